@@ -1,0 +1,1 @@
+"""Benchmark runner, accuracy metrics and speed scripts."""

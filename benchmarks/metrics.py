@@ -1,0 +1,98 @@
+"""Accuracy metrics of DESIGN.md, shared by ``flexsag bench`` and the accuracy tests.
+
+Windows: *motion* where any joint moves (|qd| above a threshold), *settled* where the arm is at
+rest and at least ``settle_s`` has passed since the last motion (or since the recording began).
+Errors are RMS per link (deflection, inclination) in rad and RMS / max of the 3-D distance
+(reflector) in m; a window with no samples gives NaN ("not supported by this recording").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimation.interface import Estimates, FrameBatch
+from estimation.kinematics import target_position
+from estimation.robot import RobotModel
+
+MOTION_THRESHOLD_RAD_S = 1e-3
+"""A joint rate above this marks motion [rad/s]."""
+SETTLE_S = 10.0
+"""Rest time after the last motion before a sample counts as settled [s]."""
+
+
+@dataclass(frozen=True)
+class Windows:
+    """Boolean masks over the frame stamps: ``motion`` and ``settled``."""
+
+    motion: np.ndarray
+    settled: np.ndarray
+
+
+def windows(t_s: np.ndarray, qd_rad_s: np.ndarray, settle_s: float = SETTLE_S,
+            threshold_rad_s: float = MOTION_THRESHOLD_RAD_S) -> Windows:
+    """Motion and settled masks from the joint rates (T, n) at stamps ``t_s`` (T,)."""
+    t_s = np.asarray(t_s, dtype=float)
+    motion = np.any(np.abs(qd_rad_s) > threshold_rad_s, axis=1)
+    last_motion = np.where(motion, t_s, -np.inf)
+    last_motion = np.maximum.accumulate(last_motion) if t_s.size else last_motion
+    reference_time = np.where(np.isfinite(last_motion), last_motion, t_s[0] if t_s.size else 0.0)
+    settled = ~motion & (t_s - reference_time >= settle_s)
+    return Windows(motion, settled)
+
+
+def rms(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """RMS over the masked rows of x (T,) or (T, n); NaN where the mask is empty."""
+    x = np.asarray(x, dtype=float)
+    if not mask.any():
+        return np.full(x.shape[1:], np.nan)
+    return np.sqrt(np.mean(x[mask] ** 2, axis=0))
+
+
+def at_times(t_s: np.ndarray, ts: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Values (T', n) of a stream sampled at ``ts`` interpolated linearly to ``t_s``."""
+    if ts.shape == t_s.shape and np.array_equal(ts, t_s):
+        return values
+    values = np.asarray(values, dtype=float)
+    flat = values.reshape(values.shape[0], -1)
+    out = np.stack([np.interp(t_s, ts, flat[:, j]) for j in range(flat.shape[1])], axis=1)
+    return out.reshape((t_s.size,) + values.shape[1:])
+
+
+def deflection_errors(estimates: Estimates, truth_t_s: np.ndarray, truth_rad: np.ndarray,
+                      win: Windows) -> dict[str, np.ndarray]:
+    """RMS deflection error per link [rad] in the settled and motion windows."""
+    err = estimates.deflection - at_times(estimates.t, truth_t_s, truth_rad)
+    return {"settled": rms(err, win.settled), "motion": rms(err, win.motion)}
+
+
+def inclination_errors(estimates: Estimates, truth_t_s: np.ndarray, truth_rad: np.ndarray,
+                       win: Windows) -> dict[str, np.ndarray]:
+    """RMS absolute-inclination error per link [rad] in the motion and settled windows."""
+    err = estimates.inclination - at_times(estimates.t, truth_t_s, truth_rad)
+    return {"settled": rms(err, win.settled), "motion": rms(err, win.motion)}
+
+
+def reflector_errors(robot: RobotModel, frames: FrameBatch, estimates: Estimates,
+                     tracker_t_s: np.ndarray, base_p_target_m: np.ndarray,
+                     win: Windows) -> dict[str, float]:
+    """Reflector prediction error vs the tracker [m]: FK(q + dq_hat) - tracker, and the rigid
+    baseline FK(q) - tracker, RMS and max of the distance in each window.
+
+    Tracker samples outside the frames' time span are ignored; encoders, estimates and windows
+    are taken at each tracker stamp by interpolation (windows: nearest frame).
+    """
+    inside = (tracker_t_s >= frames.t[0]) & (tracker_t_s <= frames.t[-1])
+    t_trk = tracker_t_s[inside]
+    measured = base_p_target_m[inside]
+    q = at_times(t_trk, frames.t, frames.q)
+    dq = at_times(t_trk, estimates.t, estimates.deflection)
+    nearest = np.clip(np.searchsorted(frames.t, t_trk), 0, len(frames) - 1)
+    out: dict[str, float] = {}
+    for label, q_model in (("compensated", q + dq), ("rigid", q)):
+        dist = np.linalg.norm(target_position(robot, q_model) - measured, axis=1)
+        for name, mask in (("settled", win.settled[nearest]), ("motion", win.motion[nearest])):
+            out[f"{label}_{name}_rms_m"] = float(rms(dist, mask))
+            out[f"{label}_{name}_max_m"] = float(dist[mask].max()) if mask.any() else float("nan")
+    return out

@@ -1,0 +1,63 @@
+"""Speed of the complementary estimator: streaming ``update`` per 3-link frame and ``run`` frames/s.
+
+    python benchmarks/speed_complementary.py [--seconds 30] [--repeats 5]
+
+Targets (issue 2): streaming <= 30 us per frame; run >= 2 M frames/s with compensation on.
+Reports the best of ``--repeats`` runs (the machine is shared; medians vary by up to ~1.7x).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+import estimation
+from controller.scenarios import paper_move
+from estimation.interface import FrameBatch
+from estimation.kinematics import imu_angular_rate, imu_specific_force
+
+
+def paper_frames(seconds: float, rate_hz: float = 2000.0, seed: int = 0) -> FrameBatch:
+    """The paper's 1 s move inside ``seconds`` of 2 kHz frames, with white sensor noise."""
+    robot = estimation.paper_rig()
+    t = np.arange(int(seconds * rate_hz)) / rate_hz
+    q, qd, qdd = paper_move(t, 1.0, 1.0)
+    rng = np.random.default_rng(seed)
+    gyro = imu_angular_rate(robot, qd) + rng.normal(0, 2e-3, (t.size, 3, 3))
+    acc = imu_specific_force(robot, q, qd, qdd) + rng.normal(0, 0.05, (t.size, 3, 3))
+    return FrameBatch(t, q, qd, qdd, gyro, acc, np.ones(q.shape, bool))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=30.0, help="recording length [s]")
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args(argv)
+    robot = estimation.paper_rig()
+    batch = paper_frames(args.seconds)
+    frames = list(batch.slice(0, min(len(batch), 20000)))
+    est = estimation.create("complementary", robot)
+    stream_us, run_fps = [], []
+    for _ in range(args.repeats):
+        est.reset()
+        start = time.perf_counter()
+        for frame in frames:
+            est.update(frame)
+        stream_us.append((time.perf_counter() - start) / len(frames) * 1e6)
+        est.reset()
+        start = time.perf_counter()
+        est.run(batch)
+        run_fps.append(len(batch) / (time.perf_counter() - start))
+    print(f"complementary update: best {min(stream_us):.1f} us/frame, "
+          f"median {statistics.median(stream_us):.1f} us/frame (target <= 30)")
+    print(f"complementary run:    best {max(run_fps) / 1e6:.2f} M frames/s, "
+          f"median {statistics.median(run_fps) / 1e6:.2f} M frames/s (target >= 2), "
+          f"{len(batch)} frames")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

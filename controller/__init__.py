@@ -1,0 +1,1 @@
+"""Compensation controller, trajectories (eq 3) and the live loop."""

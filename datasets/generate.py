@@ -1,0 +1,64 @@
+"""Regenerate the shipped recordings bit for bit.
+
+    python datasets/generate.py            # rewrite every dataset beside this file
+    python datasets/generate.py --check    # regenerate into a temporary folder and compare bytes
+"""
+
+from __future__ import annotations
+
+import argparse
+import filecmp
+import sys
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+from controller.scenarios import rigid_paper_sim
+from sensors.recording import Recording, save
+
+HERE = Path(__file__).resolve().parent
+
+DATASETS: dict[str, Callable[[], Recording]] = {
+    "rigid-sim-1s": lambda: rigid_paper_sim(noisy=False),
+    "rigid-sim-1s-noisy": lambda: rigid_paper_sim(noisy=True, seed=1),
+}
+
+
+def generate(root: Path, names: list[str]) -> None:
+    for name in names:
+        save(DATASETS[name](), root / name, compress=True)
+
+
+def check(names: list[str]) -> list[str]:
+    """Names whose regenerated files differ from the shipped ones."""
+    bad = []
+    with tempfile.TemporaryDirectory() as tmp:
+        generate(Path(tmp), names)
+        for name in names:
+            new = Path(tmp) / name
+            files = sorted(p.name for p in new.iterdir())
+            old_files = sorted(p.name for p in (HERE / name).iterdir()) if (HERE / name).is_dir() else []
+            _, mismatch, errors = filecmp.cmpfiles(new, HERE / name, files, shallow=False)
+            if mismatch or errors or files != old_files:
+                bad.append(name)
+    return bad
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("names", nargs="*", default=list(DATASETS), help="datasets (default all)")
+    parser.add_argument("--check", action="store_true", help="compare instead of writing")
+    args = parser.parse_args(argv)
+    unknown = sorted(set(args.names) - set(DATASETS))
+    if unknown:
+        parser.error(f"unknown dataset(s) {unknown}; known: {sorted(DATASETS)}")
+    if args.check:
+        bad = check(args.names)
+        print("identical" if not bad else f"differ: {bad}")
+        return 1 if bad else 0
+    generate(HERE, args.names)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

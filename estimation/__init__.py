@@ -1,0 +1,33 @@
+"""Estimators that turn synchronised frames into the static deflection of each link.
+
+    est = estimation.create("complementary", robot, tau_s=1.0)
+    e = est.update(frame)        # streaming, causal
+    es = est.run(recording)      # whole recording
+"""
+
+from estimation.interface import (
+    Estimate,
+    Estimates,
+    Estimator,
+    Frame,
+    FrameBatch,
+    as_frame_batch,
+    available,
+    create,
+    register,
+)
+from estimation.robot import ModelError, RobotModel, paper_rig
+
+
+def _complementary():
+    from estimation.complementary import ComplementaryEstimator
+
+    return ComplementaryEstimator
+
+
+register("complementary",
+         "the paper's chain: compensation (7)-(11), inclination (5), complementary filter (6), "
+         "deflection (4), 0.1 Hz low-pass", _complementary)
+
+__all__ = ["Estimate", "Estimates", "Estimator", "Frame", "FrameBatch", "ModelError",
+           "RobotModel", "as_frame_batch", "available", "create", "paper_rig", "register"]

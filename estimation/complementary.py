@@ -1,0 +1,272 @@
+"""The paper's estimator: compensation (7)-(11), inclination (5), complementary filter (6),
+deflection (4) and a 0.1 Hz low-pass to the static deflection."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from estimation import filters
+from estimation.inclination import inclination, inclination_scalar
+from estimation.interface import Estimate, Estimates, Estimator, Frame, as_frame_batch
+from estimation.kinematics import (
+    link_axial,
+    link_in_plane,
+    link_specific_force,
+    specific_force_recursion,
+)
+from estimation.robot import RobotModel
+
+
+@dataclass(frozen=True)
+class ComplementaryParams:
+    """Tuning of the complementary estimator."""
+
+    tau_s: float | tuple[float, ...] = 1.0
+    """Complementary-filter time constant tau [s], one value or one per link; eq (6) uses
+    alpha = tau / (tau + T_s)."""
+    compensate: bool = True
+    """Subtract the joint-induced acceleration of eqs (7)-(11) (gravity off) before eq (5)."""
+    cutoff_hz: float = filters.DEFAULT_CUTOFF_HZ
+    """Cut-off of the static-deflection low-pass [Hz]; keep it below the arm's lowest resonance."""
+    sample_period_s: float | None = None
+    """Nominal IMU sample period T_s for alpha and the low-pass [s]; None: 1 / rate of IMU 1."""
+
+
+@dataclass(frozen=True)
+class ComplementaryState:
+    """Mutable state of the chain, as an immutable snapshot (arrays (n,))."""
+
+    t_prev: float
+    initialized: np.ndarray
+    theta_rad: np.ndarray
+    theta_acc_rad: np.ndarray
+    static_deflection_rad: np.ndarray
+
+
+def compensated_specific_force(robot: RobotModel, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
+                               acc: np.ndarray, compensate: bool) -> np.ndarray:
+    """In-plane accelerometer reading in each link frame, complex (..., n) x + 1j*y [m/s^2],
+    minus the joint-induced part (eqs 7-11 with ^0a_0 = 0) when ``compensate``."""
+    f = link_in_plane(robot, acc)
+    if compensate:
+        f = f - link_specific_force(robot, q, qd, qdd, gravity=False)
+    return f
+
+
+class ComplementaryEstimator(Estimator):
+    """Joint-induced acceleration compensation -> eq (5) -> eq (6) -> eq (4) -> low-pass.
+
+    ``update`` runs link by link on plain floats (the streaming reference, ~10 us per frame);
+    ``run`` is the same algorithm vectorised over time with ``scipy.signal.lfilter``.
+    """
+
+    name = "complementary"
+    Params = ComplementaryParams
+
+    def __init__(self, robot: RobotModel, params: ComplementaryParams | None = None) -> None:
+        params = params or ComplementaryParams()
+        super().__init__(robot, params)
+        n = robot.n_links
+        tau = np.broadcast_to(np.asarray(params.tau_s, dtype=float), (n,)).copy()
+        if tau.shape != (n,) or not np.all(tau > 0) or not np.all(np.isfinite(tau)):
+            raise ValueError(f"tau_s: expected a positive time constant or {n} of them, "
+                             f"got {params.tau_s!r}")
+        ts = params.sample_period_s or 1.0 / robot.imus[0].rate_hz
+        if not (ts > 0 and math.isfinite(ts)):
+            raise ValueError(f"sample_period_s: expected a positive period, got {ts!r}")
+        self._alpha = [filters.complementary_alpha(x, ts) for x in tau.tolist()]
+        self._beta = filters.lowpass_coefficient(params.cutoff_hz, ts)
+        # plain-number copies of the model for the streaming path
+        self._lengths = robot.link_lengths_m.tolist()
+        self._imu_r = (robot.imu_positions_m[:, 0] + 1j * robot.imu_positions_m[:, 1]).tolist()
+        self._link_R_imu = robot.link_R_imus.tolist()
+        self._invalid = [0] * n
+        self._rejected_frames = 0
+        self.reset()
+
+    def reset(self) -> None:
+        n = self.robot.n_links
+        self._t_prev = -math.inf
+        self._initialized = [False] * n
+        self._theta = [0.0] * n
+        self._theta_acc = [0.0] * n
+        self._static = [0.0] * n
+
+    @property
+    def state(self) -> ComplementaryState:
+        return ComplementaryState(self._t_prev, np.array(self._initialized), np.array(self._theta),
+                                  np.array(self._theta_acc), np.array(self._static))
+
+    @state.setter
+    def state(self, value: ComplementaryState) -> None:
+        if not isinstance(value, ComplementaryState):
+            raise TypeError(f"state: expected ComplementaryState, got {type(value).__name__}")
+        n = self.robot.n_links
+        for name in ("initialized", "theta_rad", "theta_acc_rad", "static_deflection_rad"):
+            if np.shape(getattr(value, name)) != (n,):
+                raise ValueError(f"state.{name}: expected shape ({n},)")
+        self._t_prev = float(value.t_prev)
+        self._initialized = np.asarray(value.initialized, dtype=bool).tolist()
+        self._theta = np.asarray(value.theta_rad, dtype=float).tolist()
+        self._theta_acc = np.asarray(value.theta_acc_rad, dtype=float).tolist()
+        self._static = np.asarray(value.static_deflection_rad, dtype=float).tolist()
+
+    @property
+    def diagnostics(self) -> dict[str, Any]:
+        """``invalid_samples`` (n,): IMU samples not used for correction (status, NaN, zero
+        specific force); ``rejected_frames``: frames dropped for a non-increasing time stamp."""
+        return {"invalid_samples": np.array(self._invalid), "rejected_frames": self._rejected_frames}
+
+    def update(self, frame: Frame) -> Estimate:
+        """Process one frame (streaming, causal)."""
+        n = self.robot.n_links
+        if not frame.t > self._t_prev:
+            self._rejected_frames += 1
+            return Estimate(frame.t, np.array(self._theta), np.array(self._static), None,
+                            np.zeros(n, dtype=bool))
+        dt = frame.t - self._t_prev if math.isfinite(self._t_prev) else 0.0
+        self._t_prev = frame.t
+        q, acc, gyro, valid = frame.q.tolist(), frame.acc.tolist(), frame.gyro.tolist(), frame.valid
+        joint_induced = (specific_force_recursion(self._lengths, self._imu_r, 0.0, q,
+                                                       frame.qd.tolist(), frame.qdd.tolist())
+                         if self.params.compensate else [0j] * n)
+        theta_out, static_out, valid_out = [], [], []
+        theta_parent = 0.0
+        for i in range(n):
+            rx, ry, rz = self._link_R_imu[i]
+            a = acc[i]
+            f = (_dot(rx, a) + 1j * _dot(ry, a)) - joint_induced[i]
+            theta_acc = inclination_scalar(f.real, f.imag)
+            omega = _dot(rz, gyro[i])
+            ok = bool(valid[i]) and math.isfinite(theta_acc) and math.isfinite(omega)
+            self._invalid[i] += not ok
+            started = ok and not self._initialized[i]
+            theta = self._step_link(i, ok, theta_acc, omega, dt)
+            if not self._initialized[i]:
+                theta = theta_parent + q[i]  # follow the parent rigidly: dq = 0
+            dq = filters.link_deflection(theta, q[i], theta_parent)
+            if started:
+                self._static[i] = dq
+            elif ok:
+                self._static[i] = filters.lowpass_step(self._static[i], dq, self._beta)
+            theta_out.append(theta)
+            static_out.append(self._static[i])
+            valid_out.append(ok)
+            theta_parent = theta
+        return Estimate(frame.t, np.array(theta_out), np.array(static_out), None,
+                        np.array(valid_out))
+
+    def _step_link(self, i: int, ok: bool, theta_acc: float, omega: float, dt: float) -> float:
+        """Eq (6) for link i: start from theta_acc, blend while valid, coast on the gyro otherwise."""
+        if ok and not self._initialized[i]:
+            self._initialized[i] = True
+            self._theta_acc[i] = self._theta[i] = theta_acc
+        elif ok:
+            # unwrap theta_acc against its previous value, so theta never jumps by 2 pi
+            theta_acc = self._theta_acc[i] + filters.wrap_angle(theta_acc - self._theta_acc[i])
+            self._theta_acc[i] = theta_acc
+            self._theta[i] = filters.complementary_step(self._theta[i], omega, dt, theta_acc,
+                                                        self._alpha[i])
+        elif self._initialized[i] and math.isfinite(omega):
+            self._theta[i] += omega * dt
+        return self._theta[i]
+    def _batch_inputs(self, fb) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per-link in-plane rate omega [rad/s], accelerometer inclination theta_acc [rad] and the
+        mask of samples that may correct the state, all (T, n). Non-finite sensor values give
+        NaN here and are masked out, so their arithmetic warnings are silenced."""
+        with np.errstate(invalid="ignore"):
+            f_link = compensated_specific_force(self.robot, fb.q, fb.qd, fb.qdd, fb.acc,
+                                                self.params.compensate)
+            theta_acc = inclination(f_link.real, f_link.imag)
+            omega = link_axial(self.robot, fb.gyro)
+        ok = fb.valid & np.isfinite(theta_acc) & np.isfinite(omega)
+        return omega, theta_acc, ok
+
+    def run(self, source: Any) -> Estimates:
+        """Vectorised causal run over a recording or ``FrameBatch``; equals repeated ``update``
+        from the current state (the state is advanced to the end)."""
+        fb = as_frame_batch(source)
+        omega, theta_acc, ok = self._batch_inputs(fb)
+        if len(fb) and not fb.t[0] > self._t_prev:
+            raise ValueError(f"run: first time stamp {fb.t[0]} is not after the state's {self._t_prev}")
+        dt = np.diff(fb.t, prepend=self._t_prev if math.isfinite(self._t_prev) else fb.t[:1])
+        size, n = fb.q.shape
+        theta = np.empty((size, n))
+        static_in = np.zeros((size, n))
+        initialized = np.zeros((size, n), dtype=bool)
+        for i in range(n):
+            theta[:, i], initialized[:, i] = self._run_link(i, omega[:, i], theta_acc[:, i],
+                                                            ok[:, i], dt)
+        # links not yet initialised follow their parent rigidly (dq = 0), as in ``update``
+        for i in range(n):
+            parent = theta[:, i - 1] if i > 0 else 0.0
+            theta[:, i] = np.where(initialized[:, i], theta[:, i], parent + fb.q[:, i])
+        dq = filters.deflection(theta, fb.q)
+        for i in range(n):
+            static_in[:, i] = self._run_lowpass(i, dq[:, i], ok[:, i], initialized[:, i])
+        self._invalid = (np.array(self._invalid) + (~ok).sum(axis=0)).tolist()
+        if size:
+            self._t_prev = float(fb.t[-1])
+            self._initialized = initialized[-1].tolist()
+            self._static = static_in[-1].tolist()
+        return Estimates(fb.t.copy(), theta, static_in, None, ok & initialized)
+
+    def _run_link(self, i: int, omega: np.ndarray, theta_acc: np.ndarray, ok: np.ndarray,
+                  dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Eq (6) over time for link i: returns theta (T,) and the initialised mask (T,)."""
+        size = omega.size
+        theta = np.zeros(size)
+        initialized = np.ones(size, dtype=bool)
+        all_ok = bool(ok.all())
+        hits = None if all_ok else np.flatnonzero(ok)
+        if self._initialized[i]:
+            start, theta_prev, acc_prev = 0, self._theta[i], self._theta_acc[i]
+        else:
+            start = 0 if all_ok else (hits[0] if hits.size else size)
+            initialized[:start] = False
+            if start == size:
+                return theta, initialized
+            theta_prev = acc_prev = theta_acc[start]
+        if all_ok:
+            acc_u = filters.unwrap_from(theta_acc, acc_prev)
+        else:
+            acc_u = theta_acc.copy()
+            acc_u[hits] = filters.unwrap_from(theta_acc[hits], acc_prev)
+        alpha = self._alpha[i]
+        v = (omega if all_ok else np.where(np.isfinite(omega), omega, 0.0)) * dt  # gyro coasting
+        u = alpha * v + (1.0 - alpha) * acc_u
+        if not self._initialized[i]:
+            theta[start] = theta_prev
+            start += 1
+        theta[start:] = filters.first_order_recursion(alpha, u[start:], theta_prev, ok[start:],
+                                                      v[start:])
+        if all_ok or hits.size:
+            self._theta_acc[i] = float(acc_u[-1 if all_ok else hits[-1]])
+        self._theta[i] = float(theta[-1])
+        return theta, initialized
+
+    def _run_lowpass(self, i: int, dq: np.ndarray, ok: np.ndarray,
+                     initialized: np.ndarray) -> np.ndarray:
+        """The static low-pass over time for link i (held on invalid samples, 0 before start)."""
+        out = np.zeros_like(dq)
+        if self._initialized[i]:
+            start, y_prev = 0, self._static[i]
+        else:
+            hits = np.flatnonzero(initialized)
+            if not hits.size:
+                return out
+            start = hits[0]
+            out[start] = y_prev = dq[start]
+            start += 1
+        a = 1.0 - self._beta
+        out[start:] = filters.first_order_recursion(a, self._beta * dq[start:], y_prev,
+                                                    ok[start:], np.zeros(dq.size - start))
+        return out
+
+
+def _dot(u: list[float], v: list[float]) -> float:
+    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]

@@ -1,0 +1,103 @@
+"""The paper's signal chain after eq (5): complementary filter (6), deflection (4), low-pass.
+
+Every filter here is a first-order recursion y_k = a*y_{k-1} + u_k with a constant coefficient,
+so the streaming form is one line and the batch form is ``scipy.signal.lfilter``; samples that
+must not correct the state (invalid sensor data) instead propagate y_k = y_{k-1} + v_k.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.signal import lfilter
+
+_TWO_PI = 2.0 * math.pi
+
+DEFAULT_CUTOFF_HZ = 0.1
+"""The paper's cut-off of the static-deflection low-pass [Hz]."""
+
+
+def complementary_alpha(tau_s: float, sample_period_s: float) -> float:
+    """Eq (6) blend: alpha = tau / (tau + T_s)."""
+    return tau_s / (tau_s + sample_period_s)
+
+
+def complementary_step(theta_prev_rad, gyro_rad_s, dt_s, theta_acc_rad, alpha):
+    """Eq (6): theta <- alpha (theta + omega T_s) + (1 - alpha) theta_acc [rad]."""
+    return alpha * (theta_prev_rad + gyro_rad_s * dt_s) + (1.0 - alpha) * theta_acc_rad
+
+
+def deflection(theta_rad: np.ndarray, q_rad: np.ndarray) -> np.ndarray:
+    """Eq (4): dq_i = theta_i - (q_i + theta_{i-1}), theta_0 = 0, wrapped to [-pi, pi] [rad].
+
+    ``theta_rad`` absolute link inclinations and ``q_rad`` encoder angles, both (..., n).
+    """
+    theta_rad = np.asarray(theta_rad, dtype=float)
+    theta_before = np.concatenate([np.zeros_like(theta_rad[..., :1]), theta_rad[..., :-1]], axis=-1)
+    return link_deflection(theta_rad, np.asarray(q_rad, dtype=float), theta_before)
+
+
+def link_deflection(theta_rad, q_rad, theta_parent_rad):
+    """Eq (4) for one link: dq_i = theta_i - (q_i + theta_{i-1}), wrapped (floats or arrays)."""
+    return wrap_angle(theta_rad - (q_rad + theta_parent_rad))
+
+
+def wrap_angle(angle_rad):
+    """Wrap to [-pi, pi] [rad] (nearest multiple of 2 pi removed, ties to even); floats or arrays."""
+    if isinstance(angle_rad, float):
+        return angle_rad - _TWO_PI * round(angle_rad / _TWO_PI)
+    return angle_rad - _TWO_PI * np.rint(angle_rad / _TWO_PI)
+
+
+def unwrap_from(angle_rad: np.ndarray, previous_rad: float) -> np.ndarray:
+    """Unwrap a (T,) angle series so no step exceeds pi, continuing from ``previous_rad``."""
+    return previous_rad + np.cumsum(wrap_angle(np.diff(angle_rad, prepend=previous_rad)))
+
+
+def lowpass_coefficient(cutoff_hz: float, sample_period_s: float) -> float:
+    """Smoothing gain beta of the first-order low-pass y += beta (x - y), exact for a step:
+    beta = 1 - exp(-2 pi f_c T_s)."""
+    if not (cutoff_hz > 0.0 and math.isfinite(cutoff_hz)):
+        raise ValueError(f"cutoff_hz: expected a positive frequency, got {cutoff_hz!r}")
+    return 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * sample_period_s)
+
+
+def lowpass_step(y_prev, x, beta):
+    """One step of the first-order low-pass: y <- y + beta (x - y)."""
+    return y_prev + beta * (x - y_prev)
+
+
+def lowpass(x: np.ndarray, cutoff_hz: float = DEFAULT_CUTOFF_HZ, sample_period_s: float = 5e-4,
+            y0: float | None = None, ok: np.ndarray | None = None) -> np.ndarray:
+    """Batch first-order low-pass of a (T,) signal; equals repeated ``lowpass_step``.
+
+    ``y0`` is the state before the first sample (default: the first sample, i.e. no start-up
+    transient); samples where ``ok`` is False hold the output.
+    """
+    x = np.asarray(x, dtype=float)
+    beta = lowpass_coefficient(cutoff_hz, sample_period_s)
+    ok = np.ones(x.shape, bool) if ok is None else np.asarray(ok, bool)
+    if y0 is None:
+        y0 = float(x[ok][0]) if ok.any() else 0.0
+    return first_order_recursion(1.0 - beta, beta * x, y0, ok, np.zeros_like(x))
+
+
+def first_order_recursion(a: float, u: np.ndarray, y_prev: float, ok: np.ndarray,
+                          v: np.ndarray) -> np.ndarray:
+    """y_k = a y_{k-1} + u_k where ``ok``, else y_k = y_{k-1} + v_k; (T,) arrays, batch form.
+
+    Runs of ``ok`` samples go through ``scipy.signal.lfilter`` with the carried state, runs of
+    the others are a cumulative sum, so the result equals the sample-by-sample loop.
+    """
+    y = np.empty_like(u)
+    edges = np.flatnonzero(np.diff(ok.astype(np.int8))) + 1
+    for start, stop in zip(np.r_[0, edges], np.r_[edges, u.size], strict=True):
+        if stop == start:
+            continue
+        if ok[start]:
+            y[start:stop], _ = lfilter([1.0], [1.0, -a], u[start:stop], zi=[a * y_prev])
+        else:
+            y[start:stop] = y_prev + np.cumsum(v[start:stop])
+        y_prev = y[stop - 1]
+    return y

@@ -1,0 +1,217 @@
+"""The one estimator interface: frames in, static-deflection estimates out (DESIGN.md)."""
+
+from __future__ import annotations
+
+import dataclasses
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from estimation.robot import RobotModel
+
+
+def _array(value: Any, shape: tuple[int, ...], name: str, dtype: type = float) -> np.ndarray:
+    arr = np.asarray(value, dtype=dtype)
+    if arr.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
+    return arr
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """One synchronised sample at the IMU rate.
+
+    Attributes:
+        t: time stamp [s].
+        q, qd, qdd: encoder joint positions [rad], rates [rad/s], accelerations [rad/s^2], (n,).
+        gyro: angular rate of each IMU in its own frame [rad/s], (n, 3).
+        acc: specific force of each IMU in its own frame [m/s^2], (n, 3).
+        valid: per-IMU sensor status, (n,) bool; False means "do not trust this IMU sample".
+    """
+
+    t: float
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    gyro: np.ndarray
+    acc: np.ndarray
+    valid: np.ndarray
+
+    def __post_init__(self) -> None:
+        q = np.asarray(self.q, dtype=float)
+        if q.ndim != 1:
+            raise ValueError(f"Frame.q: expected shape (n,), got {q.shape}")
+        n = q.shape[0]
+        object.__setattr__(self, "t", float(self.t))
+        object.__setattr__(self, "q", q)
+        object.__setattr__(self, "qd", _array(self.qd, (n,), "Frame.qd"))
+        object.__setattr__(self, "qdd", _array(self.qdd, (n,), "Frame.qdd"))
+        object.__setattr__(self, "gyro", _array(self.gyro, (n, 3), "Frame.gyro"))
+        object.__setattr__(self, "acc", _array(self.acc, (n, 3), "Frame.acc"))
+        object.__setattr__(self, "valid", _array(self.valid, (n,), "Frame.valid", bool))
+
+
+@dataclass(frozen=True)
+class FrameBatch:
+    """Frames as arrays over time: ``t`` (T,), ``q/qd/qdd`` (T, n), ``gyro/acc`` (T, n, 3),
+    ``valid`` (T, n). Time stamps strictly increase."""
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    gyro: np.ndarray
+    acc: np.ndarray
+    valid: np.ndarray
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.t, dtype=float)
+        q = np.asarray(self.q, dtype=float)
+        if t.ndim != 1 or q.ndim != 2 or q.shape[0] != t.shape[0]:
+            raise ValueError(f"FrameBatch: expected t (T,) and q (T, n), got {t.shape}, {q.shape}")
+        if t.size > 1 and not np.all(np.diff(t) > 0):
+            raise ValueError("FrameBatch.t: time stamps must strictly increase")
+        size, n = q.shape
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "q", q)
+        object.__setattr__(self, "qd", _array(self.qd, (size, n), "FrameBatch.qd"))
+        object.__setattr__(self, "qdd", _array(self.qdd, (size, n), "FrameBatch.qdd"))
+        object.__setattr__(self, "gyro", _array(self.gyro, (size, n, 3), "FrameBatch.gyro"))
+        object.__setattr__(self, "acc", _array(self.acc, (size, n, 3), "FrameBatch.acc"))
+        object.__setattr__(self, "valid", _array(self.valid, (size, n), "FrameBatch.valid", bool))
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    @property
+    def n_links(self) -> int:
+        return int(self.q.shape[1])
+
+    def frame(self, k: int) -> Frame:
+        return Frame(self.t[k], self.q[k], self.qd[k], self.qdd[k], self.gyro[k], self.acc[k],
+                     self.valid[k])
+
+    def __iter__(self) -> Iterator[Frame]:
+        return (self.frame(k) for k in range(len(self)))
+
+    def slice(self, start: int | None = None, stop: int | None = None) -> FrameBatch:
+        """Frames ``start:stop`` as a new batch."""
+        s = np.s_[start:stop]
+        return FrameBatch(self.t[s], self.q[s], self.qd[s], self.qdd[s], self.gyro[s],
+                          self.acc[s], self.valid[s])
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One estimator output: ``t`` [s]; ``inclination`` (n,) absolute link angles theta_i [rad];
+    ``deflection`` (n,) static deflection dq_i to compensate [rad]; ``deflection_std`` (n,) its
+    1-sigma [rad] or None; ``valid`` (n,) bool."""
+
+    t: float
+    inclination: np.ndarray
+    deflection: np.ndarray
+    deflection_std: np.ndarray | None
+    valid: np.ndarray
+
+
+@dataclass(frozen=True)
+class Estimates:
+    """Estimator outputs over time: the fields of ``Estimate`` stacked, (T,) and (T, n)."""
+
+    t: np.ndarray
+    inclination: np.ndarray
+    deflection: np.ndarray
+    deflection_std: np.ndarray | None
+    valid: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    @classmethod
+    def stack(cls, estimates: list[Estimate]) -> Estimates:
+        """Stack streaming outputs into arrays (the streaming reference for ``run``)."""
+        stds = [e.deflection_std for e in estimates]
+        return cls(
+            t=np.array([e.t for e in estimates]),
+            inclination=np.array([e.inclination for e in estimates]),
+            deflection=np.array([e.deflection for e in estimates]),
+            deflection_std=None if any(s is None for s in stds) else np.array(stds),
+            valid=np.array([e.valid for e in estimates]),
+        )
+
+
+def as_frame_batch(source: Any) -> FrameBatch:
+    """A ``FrameBatch`` from a batch, or from anything with ``frame_batch()`` (a Recording)."""
+    if isinstance(source, FrameBatch):
+        return source
+    if hasattr(source, "frame_batch"):
+        return source.frame_batch()
+    raise TypeError(f"expected a FrameBatch or a Recording, got {type(source).__name__}")
+
+
+class Estimator(ABC):
+    """The estimator protocol: ``update`` (streaming, causal), ``run`` (whole recording),
+    ``reset``, and ``state`` (a snapshot that round-trips exactly)."""
+
+    name: ClassVar[str]
+    Params: ClassVar[type]
+
+    def __init__(self, robot: RobotModel, params: Any) -> None:
+        self.robot = robot
+        self.params = params
+
+    @abstractmethod
+    def update(self, frame: Frame) -> Estimate: ...
+
+    @abstractmethod
+    def run(self, source: Any) -> Estimates: ...
+
+    @abstractmethod
+    def reset(self) -> None: ...
+
+    @property
+    @abstractmethod
+    def state(self) -> Any: ...
+
+    @state.setter
+    @abstractmethod
+    def state(self, value: Any) -> None: ...
+
+    @property
+    def diagnostics(self) -> dict[str, Any]:
+        """Read-only counters (copies); empty unless the estimator keeps some."""
+        return {}
+
+
+_REGISTRY: dict[str, tuple[Callable[[], type[Estimator]], str]] = {}
+
+
+def register(name: str, description: str, loader: Callable[[], type[Estimator]]) -> None:
+    """Make ``create(name, ...)`` build the class returned by ``loader`` (imported lazily)."""
+    _REGISTRY[name] = (loader, description)
+
+
+def available() -> dict[str, str]:
+    """Estimator names mapped to one-line descriptions."""
+    return {name: description for name, (_, description) in _REGISTRY.items()}
+
+
+def make_params(params_cls: type, values: dict[str, Any]) -> Any:
+    """Build a frozen params dataclass; unknown names raise ``ValueError`` listing the valid ones."""
+    known = {f.name for f in dataclasses.fields(params_cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(
+            f"{params_cls.__name__}: unknown parameter(s) {unknown}; expected some of {sorted(known)}")
+    return params_cls(**values)
+
+
+def create(name: str, robot: RobotModel, **params: Any) -> Estimator:
+    """Build the estimator ``name`` (see ``available()``) for ``robot`` with tuning ``params``."""
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown estimator {name!r}; available: {sorted(_REGISTRY)}")
+    cls = _REGISTRY[name][0]()
+    return cls(robot, make_params(cls.Params, params))

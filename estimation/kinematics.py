@@ -1,0 +1,198 @@
+"""Planar kinematics of the paper's arm (DH table 1) and the IMU model of eqs (7)-(11).
+
+All joint axes are parallel (z), so in-plane vectors are handled as complex numbers
+``x + 1j*y`` and a rotation by an angle phi is a multiplication by ``exp(1j*phi)``. Every function
+is vectorised over leading (time) axes: joint arrays are (..., n), results (..., n, 3) or (..., 3).
+"""
+
+from __future__ import annotations
+
+import cmath
+
+import numpy as np
+
+from estimation.robot import RobotModel
+
+
+def _planar(p_m: np.ndarray) -> complex | np.ndarray:
+    return p_m[..., 0] + 1j * p_m[..., 1]
+
+
+def _to_xyz(v: np.ndarray, z: np.ndarray | float = 0.0) -> np.ndarray:
+    return np.stack(np.broadcast_arrays(v.real, v.imag, z), axis=-1)
+
+
+def frame_origins(robot: RobotModel, q_rad: np.ndarray) -> np.ndarray:
+    """Origin of each link frame i (distal end of link i) in the base frame, (..., n, 3) [m]."""
+    q_rad = np.asarray(q_rad, dtype=float)
+    base_p_frame = cumulative_over_links(robot.link_lengths_m * np.exp(1j * link_angles(q_rad)))
+    return _to_xyz(base_p_frame)
+
+
+def point_position(robot: RobotModel, q_rad: np.ndarray, link: int,
+                   link_p_point_m: np.ndarray) -> np.ndarray:
+    """Base-frame position (..., 3) [m] of a point fixed in link frame ``link`` (1..n), rigid FK."""
+    if not 1 <= link <= robot.n_links:
+        raise ValueError(f"link: expected 1..{robot.n_links}, got {link}")
+    q_rad = np.asarray(q_rad, dtype=float)
+    link_p_point_m = np.asarray(link_p_point_m, dtype=float)
+    rotation = np.exp(1j * link_angles(q_rad)[..., :link])
+    base_p_frame = np.sum(robot.link_lengths_m[:link] * rotation, axis=-1)
+    base_p_point = base_p_frame + rotation[..., -1] * _planar(link_p_point_m)
+    return _to_xyz(base_p_point, link_p_point_m[..., 2])
+
+
+def target_position(robot: RobotModel, q_rad: np.ndarray) -> np.ndarray:
+    """Tracker reflector centre in the base frame, (..., 3) [m], by rigid FK of ``q_rad``."""
+    if robot.target is None:
+        raise ValueError("robot model has no tracker target mount")
+    return point_position(robot, q_rad, robot.target.link, robot.target.position_m)
+
+
+def imu_positions(robot: RobotModel, q_rad: np.ndarray) -> np.ndarray:
+    """Base-frame position of every IMU origin, (..., n, 3) [m], rigid FK."""
+    q_rad = np.asarray(q_rad, dtype=float)
+    theta = link_angles(q_rad)
+    base_p_frame = cumulative_over_links(robot.link_lengths_m * np.exp(1j * theta))
+    r = robot.imu_positions_m
+    return _to_xyz(base_p_frame + np.exp(1j * theta) * _planar(r), r[:, 2])
+
+
+def cumulative_over_links(x: np.ndarray) -> np.ndarray:
+    """Cumulative sum over the last (link) axis; one vector add per link for time series, which
+    is ~10x faster than ``np.cumsum`` along a short last axis."""
+    if x.ndim == 1:
+        return np.cumsum(x)
+    out = x.copy()
+    for i in range(1, x.shape[-1]):
+        out[..., i] += out[..., i - 1]
+    return out
+
+
+def link_angles(q_rad: np.ndarray) -> np.ndarray:
+    """Absolute angle of each rigid link frame in the base frame, theta_i = q_1 + ... + q_i [rad]."""
+    return cumulative_over_links(np.asarray(q_rad, dtype=float))
+
+
+def link_angular_rates(qd_rad_s: np.ndarray) -> np.ndarray:
+    """Eq (7) for parallel z axes: ^i omega_i = ^{i-1} omega_{i-1} + qd_i z, the z components."""
+    return cumulative_over_links(qd_rad_s)
+
+
+def link_angular_accelerations(qdd_rad_s2: np.ndarray) -> np.ndarray:
+    """Eq (8) for parallel z axes: ^i omegadot_i = ^{i-1} omegadot_{i-1} + qdd_i z (z components)."""
+    return cumulative_over_links(qdd_rad_s2)
+
+
+def specific_force_recursion(lengths_m, link_r_imu, gravity_m_s2: float, q_rad, qd_rad_s,
+                             qdd_rad_s2, rotor=cmath.exp) -> list:
+    """Eqs (7)-(10) link by link, exactly as the paper writes the recursion.
+
+    With every joint axis along z, angular rates are scalars and in-plane vectors complex numbers
+    x + 1j*y, so per link i:
+      (7)  omega_i = omega_{i-1} + qd_i
+      (8)  omegadot_i = omegadot_{i-1} + qdd_i
+      (9)  ^i a_i = exp(-1j q_i) ^{i-1}a_{i-1} + (1j omegadot_i - omega_i^2) l_i
+      (10) ^i a_ia = ^i a_i + (1j omegadot_i - omega_i^2) r_{i,ia}
+    starting from ^0 a_0 = 1j g (gravity as an upward base acceleration; 0 gives the
+    joint-induced part). ``(1j omegadot - omega^2) r`` is omegadot x r + omega x (omega x r).
+
+    The joint arguments are sequences over links whose items are floats (one sample, with
+    ``rotor=cmath.exp``) or equal-shape arrays (time series, with ``rotor=np.exp``);
+    ``link_r_imu`` holds each IMU origin in its link frame as complex x + 1j*y. Returns the
+    in-plane specific force at each IMU origin in its link frame, a list over links.
+    """
+    omega = omegadot = 0.0
+    a_frame = 1j * gravity_m_s2 if gravity_m_s2 else None  # ^0 a_0; None: exactly zero
+    out = []
+    for length, r, q, qd, qdd in zip(lengths_m, link_r_imu, q_rad, qd_rad_s, qdd_rad_s2,
+                                     strict=True):
+        omega = omega + qd  # (7)
+        omegadot = omegadot + qdd  # (8)
+        rigid = 1j * omegadot - omega * omega
+        a_frame = length * rigid + (0.0 if a_frame is None else a_frame * rotor(-1j * q))  # (9)
+        out.append(a_frame + r * rigid)  # (10)
+    return out
+
+
+def link_specific_force(robot: RobotModel, q_rad: np.ndarray, qd_rad_s: np.ndarray,
+                        qdd_rad_s2: np.ndarray, gravity: bool = True) -> np.ndarray:
+    """Eqs (7)-(10) vectorised over time: in-plane specific force at each IMU origin in its link
+    frame, complex (..., n) x + 1j*y [m/s^2] (zero out of plane for planar motion).
+    ``gravity=False`` gives the joint-induced part."""
+    q_rad, qd_rad_s, qdd_rad_s2 = (np.asarray(x, dtype=float) for x in (q_rad, qd_rad_s, qdd_rad_s2))
+    _check_joint_shapes(robot, q_rad, qd_rad_s, qdd_rad_s2)
+    columns = [np.moveaxis(x, -1, 0) for x in (q_rad, qd_rad_s, qdd_rad_s2)]
+    r = robot.imu_positions_m[:, 0] + 1j * robot.imu_positions_m[:, 1]
+    out = specific_force_recursion(robot.link_lengths_m, r,
+                                   robot.gravity_m_s2 if gravity else 0.0, *columns, rotor=np.exp)
+    return np.stack(np.broadcast_arrays(*out), axis=-1)
+
+
+def imu_specific_force(robot: RobotModel, q_rad: np.ndarray, qd_rad_s: np.ndarray,
+                       qdd_rad_s2: np.ndarray, gravity: bool = True) -> np.ndarray:
+    """Eqs (7)-(11): accelerometer reading of each IMU in its own frame, (..., n, 3) [m/s^2].
+
+    ^{ia}a_{ia} = ^{ia}R_i (^i a_i + ^i omegadot_i x r_{i,ia} + ^i omega_i x (^i omega_i x r_{i,ia})).
+    ``gravity=False`` starts the recursion from ^0a_0 = 0 and so returns the joint-induced part
+    that the paper subtracts before eq (5). Inputs (..., n) joint positions, rates, accelerations.
+    """
+    return rotate_link_to_imu(robot, _to_xyz(link_specific_force(robot, q_rad, qd_rad_s,
+                                                                 qdd_rad_s2, gravity)))
+
+
+def imu_angular_rate(robot: RobotModel, qd_rad_s: np.ndarray) -> np.ndarray:
+    """Gyro reading of each IMU in its own frame, ^{ia}R_i ^i omega_i, (..., n, 3) [rad/s]."""
+    omega = link_angular_rates(np.asarray(qd_rad_s, dtype=float))
+    zeros = np.zeros_like(omega)
+    return rotate_link_to_imu(robot, np.stack([zeros, zeros, omega], axis=-1))
+
+
+def _rotate_per_link(rotations: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """out[..., k, :] = rotations[k] @ v[..., k, :]; one BLAS product per link for time series."""
+    if v.ndim == 2:
+        return np.einsum("kij,kj->ki", rotations, v)
+    out = np.empty(v.shape)
+    for k in range(rotations.shape[0]):
+        out[..., k, :] = v[..., k, :] @ rotations[k].T
+    return out
+
+
+def link_in_plane(robot: RobotModel, imu_v: np.ndarray) -> np.ndarray:
+    """In-plane part of (..., n, 3) IMU-frame vectors in each link frame, complex x + 1j*y."""
+    imu_v = np.asarray(imu_v, float)
+    R = robot.link_R_imus
+    if imu_v.ndim == 2:
+        return np.einsum("kj,kj->k", R[:, 0], imu_v) + 1j * np.einsum("kj,kj->k", R[:, 1], imu_v)
+    out = np.empty(imu_v.shape[:-1], dtype=complex)
+    for k in range(robot.n_links):
+        out[..., k].real = imu_v[..., k, :] @ R[k, 0]
+        out[..., k].imag = imu_v[..., k, :] @ R[k, 1]
+    return out
+
+
+def link_axial(robot: RobotModel, imu_v: np.ndarray) -> np.ndarray:
+    """Joint-axis (z) component of (..., n, 3) IMU-frame vectors in each link frame, (..., n)."""
+    imu_v = np.asarray(imu_v, float)
+    R = robot.link_R_imus
+    if imu_v.ndim == 2:
+        return np.einsum("kj,kj->k", R[:, 2], imu_v)
+    return np.stack([imu_v[..., k, :] @ R[k, 2] for k in range(robot.n_links)], axis=-1)
+
+
+def rotate_link_to_imu(robot: RobotModel, link_v: np.ndarray) -> np.ndarray:
+    """Rotate (..., n, 3) link-frame vectors into each IMU frame (^{ia}R_i v)."""
+    return _rotate_per_link(np.transpose(robot.link_R_imus, (0, 2, 1)), np.asarray(link_v, float))
+
+
+def rotate_imu_to_link(robot: RobotModel, imu_v: np.ndarray) -> np.ndarray:
+    """Rotate (..., n, 3) IMU-frame vectors into each link frame (link_R_imu v)."""
+    return _rotate_per_link(robot.link_R_imus, np.asarray(imu_v, float))
+
+
+def _check_joint_shapes(robot: RobotModel, *arrays: np.ndarray) -> None:
+    for arr in arrays:
+        if arr.shape[-1:] != (robot.n_links,) or arr.shape != arrays[0].shape:
+            raise ValueError(
+                f"joint arrays: expected equal shapes (..., {robot.n_links}), got "
+                f"{[a.shape for a in arrays]}")

@@ -1,0 +1,358 @@
+"""Robot model: link lengths, IMU and tracker-target mounts, gravity and optional mechanics.
+
+Frames follow the paper's DH table 1 (TranZ 0, RotZ q_i, TranX l_i, RotX 0): link frame i sits at
+the distal end of link i, its x axis along the link, z along the joint axes, motion in the x-y
+plane of the base frame with y0 up. Mount positions are given in link frame i.
+
+``recording.json`` stores each IMU's ``rotation`` as the paper's ^{ia}R_i, which maps link-frame
+vectors into the IMU frame (``imu_R_link``); the model keeps its transpose ``link_R_imu`` as
+well so that each use reads in the direction it rotates.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+
+STANDARD_GRAVITY_M_S2 = 9.81
+"""The paper's gravity: the recursion starts from ^0a_0 = [0, 9.81, 0]."""
+
+_ROTATION_TOLERANCE = 1e-6
+
+
+class ModelError(ValueError):
+    """A robot description that is inconsistent; the message names the offending field."""
+
+
+def _vector3(value: Any, name: str) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"{name}: expected 3 numbers, got {value!r}") from exc
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ModelError(f"{name}: expected 3 finite numbers, got {value!r}")
+    arr.setflags(write=False)
+    return arr
+
+
+def _rotation(value: Any, name: str) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"{name}: expected a 3x3 rotation matrix, got {value!r}") from exc
+    if arr.shape != (3, 3) or not np.all(np.isfinite(arr)):
+        raise ModelError(f"{name}: expected a 3x3 rotation matrix, got shape {arr.shape}")
+    orthogonality = np.abs(arr @ arr.T - np.eye(3)).max()
+    if orthogonality > _ROTATION_TOLERANCE or abs(np.linalg.det(arr) - 1.0) > _ROTATION_TOLERANCE:
+        raise ModelError(
+            f"{name}: not a rotation matrix (|R R^T - I| = {orthogonality:.2e}, "
+            f"det = {np.linalg.det(arr):.6f}; expected orthonormal with det +1)"
+        )
+    arr.setflags(write=False)
+    return arr
+
+
+def _positive(value: Any, name: str) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"{name}: expected a positive number, got {value!r}") from exc
+    if not math.isfinite(number) or number <= 0.0:
+        raise ModelError(f"{name}: expected a positive number, got {value!r}")
+    return number
+
+
+def _non_negative(value: Any, name: str) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"{name}: expected a non-negative number, got {value!r}") from exc
+    if not math.isfinite(number) or number < 0.0:
+        raise ModelError(f"{name}: expected a non-negative number, got {value!r}")
+    return number
+
+
+@dataclass(frozen=True)
+class ImuMount:
+    """One IMU rigidly mounted on a link.
+
+    Attributes:
+        name: sensor name, e.g. ``"imu1"``.
+        link: link number 1..n the IMU sits on.
+        position_m: IMU origin in link frame ``link`` [m].
+        link_R_imu: rotation mapping IMU-frame vectors into the link frame (transpose of the
+            paper's ^{ia}R_i).
+        model: sensor model, e.g. ``"STIM300"``.
+        rate_hz: output sample rate [Hz].
+    """
+
+    name: str
+    link: int
+    position_m: np.ndarray
+    link_R_imu: np.ndarray
+    model: str = "STIM300"
+    rate_hz: float = 2000.0
+
+    def __post_init__(self) -> None:
+        where = f"imus[{self.name}]"
+        object.__setattr__(self, "position_m", _vector3(self.position_m, f"{where}.position_m"))
+        object.__setattr__(self, "link_R_imu", _rotation(self.link_R_imu, f"{where}.link_R_imu"))
+        object.__setattr__(self, "rate_hz", _positive(self.rate_hz, f"{where}.rate_hz"))
+        if not isinstance(self.link, int | np.integer) or self.link < 1:
+            raise ModelError(f"{where}.link: expected a link number >= 1, got {self.link!r}")
+
+    @property
+    def imu_R_link(self) -> np.ndarray:
+        """The paper's ^{ia}R_i: maps link-frame vectors into the IMU frame."""
+        return self.link_R_imu.T
+
+
+@dataclass(frozen=True)
+class TargetMount:
+    """The laser-tracker reflector: its centre in link frame ``link`` [m]."""
+
+    link: int
+    position_m: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position_m", _vector3(self.position_m, "tracker.target_position_m"))
+        if not isinstance(self.link, int | np.integer) or self.link < 1:
+            raise ModelError(f"tracker.target_link: expected a link number >= 1, got {self.link!r}")
+
+
+@dataclass(frozen=True)
+class LinkMechanics:
+    """Bending stiffness EI [N m^2] and mass per length [kg/m] of one link."""
+
+    EI_N_m2: float
+    mass_per_length_kg_m: float
+
+
+@dataclass(frozen=True)
+class JointMechanics:
+    """Motor + gearbox mass [kg] at the proximal end of link i, and the torsional stiffness
+    between encoder and link [N m/rad]."""
+
+    mass_kg: float
+    stiffness_N_m_rad: float
+
+
+@dataclass(frozen=True)
+class Mechanics:
+    """Optional mechanical data of the arm (DESIGN.md ``mechanics``).
+
+    ``extra`` keeps further keys a plant writes (inertias, damping, drives) verbatim.
+    """
+
+    links: tuple[LinkMechanics, ...]
+    joints: tuple[JointMechanics, ...]
+    payload_kg: float = 0.0
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any], n_links: int) -> Mechanics:
+        if not isinstance(data, Mapping):
+            raise ModelError(f"mechanics: expected an object, got {type(data).__name__}")
+        for key in ("links", "joints"):
+            entries = data.get(key)
+            if not isinstance(entries, list) or len(entries) != n_links:
+                raise ModelError(f"mechanics.{key}: expected a list of {n_links} entries")
+        links = tuple(
+            LinkMechanics(
+                EI_N_m2=_positive(_get(e, "EI_N_m2", f"mechanics.links[{i}]"),
+                                  f"mechanics.links[{i}].EI_N_m2"),
+                mass_per_length_kg_m=_positive(
+                    _get(e, "mass_per_length_kg_m", f"mechanics.links[{i}]"),
+                    f"mechanics.links[{i}].mass_per_length_kg_m"),
+            )
+            for i, e in enumerate(data["links"])
+        )
+        joints = tuple(
+            JointMechanics(
+                mass_kg=_non_negative(_get(e, "mass_kg", f"mechanics.joints[{i}]"),
+                                      f"mechanics.joints[{i}].mass_kg"),
+                stiffness_N_m_rad=_positive(
+                    _get(e, "stiffness_N_m_rad", f"mechanics.joints[{i}]"),
+                    f"mechanics.joints[{i}].stiffness_N_m_rad"),
+            )
+            for i, e in enumerate(data["joints"])
+        )
+        payload = _non_negative(data.get("payload_kg", 0.0), "mechanics.payload_kg")
+        extra = {k: v for k, v in data.items() if k not in ("links", "joints", "payload_kg")}
+        return cls(links=links, joints=joints, payload_kg=payload, extra=extra)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "links": [{"EI_N_m2": m.EI_N_m2, "mass_per_length_kg_m": m.mass_per_length_kg_m}
+                      for m in self.links],
+            "joints": [{"mass_kg": j.mass_kg, "stiffness_N_m_rad": j.stiffness_N_m_rad}
+                       for j in self.joints],
+            "payload_kg": self.payload_kg,
+            **dict(self.extra),
+        }
+
+
+def _read_only(arr: np.ndarray) -> np.ndarray:
+    arr.setflags(write=False)
+    return arr
+
+
+def _get(entry: Any, key: str, where: str) -> Any:
+    if not isinstance(entry, Mapping):
+        raise ModelError(f"{where}: expected an object, got {entry!r}")
+    if key not in entry:
+        raise ModelError(f"{where}.{key}: missing")
+    return entry[key]
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """A planar n-link arm in a vertical plane with one IMU per link.
+
+    Attributes:
+        link_lengths_m: l_1..l_n [m], all positive.
+        imus: one ``ImuMount`` per link, in link order (IMU k on link k+1).
+        target: the tracker reflector mount, or None.
+        gravity_m_s2: magnitude of gravity [m/s^2], acting along -y0.
+        mechanics: optional mechanical data (``Mechanics``) for plants and model-based estimators.
+    """
+
+    link_lengths_m: np.ndarray
+    imus: tuple[ImuMount, ...]
+    target: TargetMount | None = None
+    gravity_m_s2: float = STANDARD_GRAVITY_M_S2
+    mechanics: Mechanics | None = None
+
+    def __post_init__(self) -> None:
+        lengths = np.array(self.link_lengths_m, dtype=float)
+        if lengths.ndim != 1 or lengths.size == 0:
+            raise ModelError(f"links: expected a non-empty list of lengths, got {self.link_lengths_m!r}")
+        for i, length in enumerate(lengths):
+            _positive(length, f"links[{i}].length_m")
+        lengths.setflags(write=False)
+        object.__setattr__(self, "link_lengths_m", lengths)
+        object.__setattr__(self, "gravity_m_s2", _positive(self.gravity_m_s2, "gravity_m_s2"))
+        imus = tuple(self.imus)
+        if len(imus) != lengths.size:
+            raise ModelError(
+                f"imus: expected one IMU per link ({lengths.size}), got {len(imus)}")
+        for k, imu in enumerate(imus):
+            if imu.link != k + 1:
+                raise ModelError(
+                    f"imus[{k}].link: expected IMU {k + 1} on link {k + 1}, got link {imu.link}")
+        object.__setattr__(self, "imus", imus)
+        if self.target is not None and self.target.link > lengths.size:
+            raise ModelError(
+                f"tracker.target_link: expected 1..{lengths.size}, got {self.target.link}")
+        if self.mechanics is not None and (
+            len(self.mechanics.links) != lengths.size or len(self.mechanics.joints) != lengths.size
+        ):
+            raise ModelError(f"mechanics: expected {lengths.size} links and joints")
+
+    @property
+    def n_links(self) -> int:
+        return int(self.link_lengths_m.size)
+
+    @cached_property
+    def imu_positions_m(self) -> np.ndarray:
+        """(n, 3) IMU origins, each in its own link frame [m]."""
+        return _read_only(np.stack([imu.position_m for imu in self.imus]))
+
+    @cached_property
+    def link_R_imus(self) -> np.ndarray:
+        """(n, 3, 3) IMU-to-link rotations."""
+        return _read_only(np.stack([imu.link_R_imu for imu in self.imus]))
+
+    @classmethod
+    def from_json(cls, meta: Mapping[str, Any]) -> RobotModel:
+        """Build the model from the robot part of a ``recording.json`` (DESIGN.md schema)."""
+        links = meta.get("links")
+        if not isinstance(links, list) or not links:
+            raise ModelError("links: expected a non-empty list of {\"length_m\": ...}")
+        lengths = [_positive(_get(e, "length_m", f"links[{i}]"), f"links[{i}].length_m")
+                   for i, e in enumerate(links)]
+        imus_json = meta.get("imus")
+        if not isinstance(imus_json, list):
+            raise ModelError("imus: expected a list of IMU mounts")
+        imus = []
+        for k, e in enumerate(imus_json):
+            where = f"imus[{k}]"
+            link = _get(e, "link", where)
+            if not isinstance(link, int) or isinstance(link, bool):
+                raise ModelError(f"{where}.link: expected an integer link number, got {link!r}")
+            imu_R_link = _rotation(_get(e, "rotation", where), f"{where}.rotation")
+            imus.append(ImuMount(
+                name=str(e.get("name", f"imu{k + 1}")),
+                link=link,
+                position_m=_vector3(_get(e, "position_m", where), f"{where}.position_m"),
+                link_R_imu=imu_R_link.T,
+                model=str(e.get("model", "STIM300")),
+                rate_hz=_positive(e.get("rate_hz", 2000.0), f"{where}.rate_hz"),
+            ))
+        imus.sort(key=lambda m: m.link)
+        target = None
+        tracker = meta.get("tracker")
+        if tracker is not None:
+            if not isinstance(tracker, Mapping):
+                raise ModelError("tracker: expected an object")
+            link = _get(tracker, "target_link", "tracker")
+            if not isinstance(link, int) or isinstance(link, bool):
+                raise ModelError(f"tracker.target_link: expected an integer, got {link!r}")
+            target = TargetMount(link=link,
+                                 position_m=_get(tracker, "target_position_m", "tracker"))
+        mechanics = None
+        if meta.get("mechanics") is not None:
+            mechanics = Mechanics.from_json(meta["mechanics"], len(lengths))
+        gravity = _positive(meta.get("gravity_m_s2", STANDARD_GRAVITY_M_S2), "gravity_m_s2")
+        return cls(link_lengths_m=np.array(lengths), imus=tuple(imus), target=target,
+                   gravity_m_s2=gravity, mechanics=mechanics)
+
+    def to_json(self) -> dict[str, Any]:
+        """The robot part of ``recording.json``; file names are added by the recording writer."""
+        out: dict[str, Any] = {
+            "gravity_m_s2": self.gravity_m_s2,
+            "links": [{"length_m": float(x)} for x in self.link_lengths_m],
+            "imus": [
+                {"name": m.name, "link": m.link, "position_m": m.position_m.tolist(),
+                 "rotation": m.imu_R_link.tolist(), "model": m.model, "rate_hz": m.rate_hz}
+                for m in self.imus
+            ],
+        }
+        if self.target is not None:
+            out["tracker"] = {"target_link": self.target.link,
+                              "target_position_m": self.target.position_m.tolist()}
+        if self.mechanics is not None:
+            out["mechanics"] = self.mechanics.to_json()
+        return out
+
+
+PAPER_IMU_R_LINK = ((0.0, 0.0, 1.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0))
+"""The paper's ^{ia}R_i: IMU y along the link, z perpendicular in the plane, x along the joint axis."""
+
+PAPER_IMU_POSITIONS_M = ((-0.185, 0.035, 0.0198), (-0.160, 0.030, 0.0198), (-0.063, 0.025, 0.0198))
+PAPER_TARGET_POSITION_M = (-0.175, 0.0430, 0.0)
+
+
+def paper_rig(mechanics: Mechanics | None = None) -> RobotModel:
+    """The paper's three-link rig: l = 1.5 m each, STIM300 mounts r1..r3, reflector on link 3.
+
+    ``mechanics`` is left to the caller (the simulated plant supplies its own default).
+    """
+    link_R_imu = np.array(PAPER_IMU_R_LINK).T
+    imus = tuple(
+        ImuMount(name=f"imu{k + 1}", link=k + 1, position_m=np.array(r), link_R_imu=link_R_imu)
+        for k, r in enumerate(PAPER_IMU_POSITIONS_M)
+    )
+    return RobotModel(
+        link_lengths_m=np.array([1.5, 1.5, 1.5]),
+        imus=imus,
+        target=TargetMount(link=3, position_m=np.array(PAPER_TARGET_POSITION_M)),
+        gravity_m_s2=STANDARD_GRAVITY_M_S2,
+        mechanics=mechanics,
+    )
+

@@ -1,0 +1,3 @@
+from flexsag.cli import main
+
+raise SystemExit(main())

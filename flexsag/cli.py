@@ -1,0 +1,72 @@
+"""The ``flexsag`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from flexsag import __version__
+
+
+def _info(args: argparse.Namespace) -> int:
+    from sensors.recording import load
+
+    rec = load(args.recording)
+    robot = rec.robot
+    print(f"{rec.path}: {rec.source}, {robot.n_links} links, {rec.duration_s:.3f} s")
+    if rec.description:
+        print(f"  {rec.description}")
+    print(f"  links [m]: {robot.link_lengths_m.tolist()}, gravity {robot.gravity_m_s2} m/s^2")
+    for imu, stream in zip(robot.imus, rec.imus, strict=True):
+        flagged = 0 if stream.status is None else int(np.count_nonzero(stream.status))
+        print(f"  {imu.name}: link {imu.link}, {imu.model} {imu.rate_hz:g} Hz, "
+              f"{stream.t_s.size} samples, {flagged} flagged, at {imu.position_m.tolist()} m")
+    print(f"  encoders: {rec.encoders.t_s.size} samples")
+    for name in ("reference", "tracker", "truth"):
+        stream = getattr(rec, name)
+        print(f"  {name}: " + ("absent" if stream is None else f"{stream.t_s.size} samples"))
+    if robot.mechanics is not None:
+        m = robot.mechanics
+        print(f"  mechanics: EI {[x.EI_N_m2 for x in m.links]} N m^2, payload {m.payload_kg} kg")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from benchmarks.runner import DEFAULT_DATASETS, ESTIMATORS, bench
+
+    paths = args.paths or [DEFAULT_DATASETS]
+    labels = args.estimators.split(",") if args.estimators else list(ESTIMATORS)
+    bench(paths, labels, args.json)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="flexsag",
+        description="Static-deflection estimation and compensation for flexible robot arms.")
+    parser.add_argument("--version", action="version", version=f"flexsag {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("info", help="summarise a recording")
+    p.add_argument("recording", type=Path)
+    p.set_defaults(func=_info)
+
+    p = sub.add_parser("bench", help="run every estimator on recordings and report accuracy/speed")
+    p.add_argument("paths", nargs="*", type=Path,
+                   help="recording folders or folders of recordings (default: datasets/)")
+    p.add_argument("--estimators", help="comma-separated benchmark labels (default: all)")
+    p.add_argument("--json", type=Path, help="also write the results as JSON here")
+    p.set_defaults(func=_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"flexsag {args.command}: error: {exc}", file=sys.stderr)
+        return 2

@@ -1,0 +1,475 @@
+"""Read, validate and write recordings in the ``flexsag.recording/1`` format (DESIGN.md).
+
+A recording is a folder with ``recording.json`` and plain CSV files (``.csv`` or ``.csv.gz``),
+SI units, one clock ``t_s``. Every malformed input raises ``RecordingError`` naming the file, the
+row or key and what was expected; a last row cut off by a killed recorder is dropped with a
+warning.
+"""
+
+from __future__ import annotations
+
+import gzip
+import io
+import json
+import warnings
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+from estimation.interface import FrameBatch
+from estimation.robot import ModelError, RobotModel
+
+FORMAT = "flexsag.recording/1"
+_AXES = ("x", "y", "z")
+
+
+class RecordingError(ValueError):
+    """A recording that breaks the format; the message names file, row or key, and expectation."""
+
+
+class TruncatedRowWarning(UserWarning):
+    """The last row of a file was cut off (e.g. the recorder was killed) and was dropped."""
+
+
+# --- column layouts -------------------------------------------------------------------------
+
+def joint_columns(prefix: str, unit: str, n: int) -> list[str]:
+    """``[prefix1_unit, ..., prefixn_unit]``, e.g. ``q1_rad .. q3_rad``."""
+    return [f"{prefix}{k}_{unit}" for k in range(1, n + 1)]
+
+
+IMU_COLUMNS = (["t_s"] + [f"gyro_{a}_rad_s" for a in _AXES] + [f"acc_{a}_m_s2" for a in _AXES])
+TRACKER_COLUMNS = ["t_s", "x_m", "y_m", "z_m"]
+
+
+def reference_columns(n: int) -> list[str]:
+    return (["t_s"] + joint_columns("q", "rad", n) + joint_columns("qd", "rad_s", n)
+            + joint_columns("qdd", "rad_s2", n))
+
+
+def truth_columns(n: int) -> list[str]:
+    return (["t_s"] + joint_columns("inclination", "rad", n) + joint_columns("deflection", "rad", n)
+            + joint_columns("static_deflection", "rad", n))
+
+
+# --- streams --------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ImuStream:
+    """One IMU's samples in its own frame: gyro [rad/s] and specific force [m/s^2], (T, 3);
+    optional STIM300 ``status`` (OR of the block status bytes, 0 = good) and ``counter``."""
+
+    t_s: np.ndarray
+    gyro_rad_s: np.ndarray
+    acc_m_s2: np.ndarray
+    status: np.ndarray | None = None
+    counter: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class JointStream:
+    """Joint angles over time: ``q_rad`` (T, n) (encoders, or a command stream)."""
+
+    t_s: np.ndarray
+    q_rad: np.ndarray
+
+
+@dataclass(frozen=True)
+class ReferenceStream:
+    """The commanded trajectory: positions, rates and accelerations (T, n)."""
+
+    t_s: np.ndarray
+    q_rad: np.ndarray
+    qd_rad_s: np.ndarray
+    qdd_rad_s2: np.ndarray
+
+
+@dataclass(frozen=True)
+class TrackerStream:
+    """Reflector centre in the base frame, (T, 3) [m]."""
+
+    t_s: np.ndarray
+    base_p_target_m: np.ndarray
+
+
+@dataclass(frozen=True)
+class TruthStream:
+    """Simulated truth (T, n): noise-free absolute inclinations at the IMUs, their eq-(4)
+    deflection, and the static deflection at the current joint angles [rad]."""
+
+    t_s: np.ndarray
+    inclination_rad: np.ndarray
+    deflection_rad: np.ndarray
+    static_deflection_rad: np.ndarray
+
+
+@dataclass(frozen=True)
+class Recording:
+    """A loaded recording: the robot model and its streams.
+
+    ``frame_batch()`` / ``frames()`` give the synchronised estimator input of DESIGN.md.
+    ``extra`` keeps unknown ``recording.json`` keys, which ``save`` writes back.
+    """
+
+    robot: RobotModel
+    imus: tuple[ImuStream, ...]
+    encoders: JointStream
+    reference: ReferenceStream | None = None
+    tracker: TrackerStream | None = None
+    truth: TruthStream | None = None
+    source: str = "simulated"
+    description: str = ""
+    encoder_rate_hz: float | None = None
+    tracker_rate_hz: float | None = None
+    tracker_model: str = "AT960"
+    extra: dict[str, Any] = field(default_factory=dict)
+    path: Path | None = None
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.imus[0].t_s[-1] - self.imus[0].t_s[0]) if self.imus[0].t_s.size else 0.0
+
+    def frame_batch(self, differentiator_window_s: float = 0.04) -> FrameBatch:
+        """Synchronised frames at the time stamps of IMU 1 (DESIGN.md "Frame").
+
+        Other IMUs and the encoders are linearly interpolated to those stamps; only stamps inside
+        every stream's time span are kept. ``qd``/``qdd`` come from ``reference`` when recorded,
+        else from a Savitzky-Golay smoothing differentiator (cubic, ``differentiator_window_s``)
+        of the encoders. ``valid`` is False where an IMU's status is non-zero.
+        """
+        t = self.imus[0].t_s
+        lo = max(s.t_s[0] for s in (*self.imus, self.encoders))
+        hi = min(s.t_s[-1] for s in (*self.imus, self.encoders))
+        t = t[(t >= lo) & (t <= hi)]
+        q = _interp_columns(t, self.encoders.t_s, self.encoders.q_rad)
+        if self.reference is not None:
+            qd = _interp_columns(t, self.reference.t_s, self.reference.qd_rad_s)
+            qdd = _interp_columns(t, self.reference.t_s, self.reference.qdd_rad_s2)
+        else:
+            qd, qdd = _smooth_derivatives(self.encoders, t, differentiator_window_s)
+        gyro, acc, valid = [], [], []
+        for imu in self.imus:
+            gyro.append(_interp_columns(t, imu.t_s, imu.gyro_rad_s))
+            acc.append(_interp_columns(t, imu.t_s, imu.acc_m_s2))
+            valid.append(_status_at(t, imu) == 0)
+        return FrameBatch(t, q, qd, qdd, np.stack(gyro, axis=1), np.stack(acc, axis=1),
+                          np.stack(valid, axis=1))
+
+    def frames(self):
+        """Iterate over ``Frame`` objects (the streaming view of ``frame_batch()``)."""
+        yield from self.frame_batch()
+
+
+def _interp_columns(t: np.ndarray, ts: np.ndarray, values: np.ndarray) -> np.ndarray:
+    if ts.shape == t.shape and np.array_equal(ts, t):
+        return values.copy()
+    return np.stack([np.interp(t, ts, values[:, j]) for j in range(values.shape[1])], axis=1)
+
+
+def _status_at(t: np.ndarray, imu: ImuStream) -> np.ndarray:
+    """Status at each stamp: exact where stamps coincide, else the OR of the bracketing samples."""
+    if imu.status is None:
+        return np.zeros(t.shape, dtype=np.int64)
+    if imu.t_s.shape == t.shape and np.array_equal(imu.t_s, t):
+        return imu.status.astype(np.int64)
+    after = np.clip(np.searchsorted(imu.t_s, t, side="left"), 0, imu.t_s.size - 1)
+    before = np.clip(np.searchsorted(imu.t_s, t, side="right") - 1, 0, imu.t_s.size - 1)
+    return imu.status[before].astype(np.int64) | imu.status[after].astype(np.int64)
+
+
+def _smooth_derivatives(encoders: JointStream, t: np.ndarray,
+                        window_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """qd, qdd at ``t`` from a cubic Savitzky-Golay differentiator on a uniform encoder grid."""
+    ts = encoders.t_s
+    dt = float(np.median(np.diff(ts)))
+    grid = np.linspace(ts[0], ts[-1], int(round((ts[-1] - ts[0]) / dt)) + 1)
+    q = _interp_columns(grid, ts, encoders.q_rad)
+    window = max(5, int(round(window_s / dt)) | 1)
+    if window > grid.size:
+        window = grid.size if grid.size % 2 else grid.size - 1
+    if window < 5:
+        zeros = np.zeros((t.size, q.shape[1]))
+        return zeros, zeros.copy()
+    qd = savgol_filter(q, window, 3, deriv=1, delta=dt, axis=0)
+    qdd = savgol_filter(q, window, 3, deriv=2, delta=dt, axis=0)
+    return _interp_columns(t, grid, qd), _interp_columns(t, grid, qdd)
+
+
+# --- reading --------------------------------------------------------------------------------
+
+def _read_text(path: Path) -> tuple[str, bool]:
+    """The file's text and whether it was cut off (gzip stream not closed)."""
+    data = path.read_bytes()
+    if path.name.endswith(".gz"):
+        inflater = zlib.decompressobj(16 + zlib.MAX_WBITS)
+        try:
+            raw = inflater.decompress(data)
+        except zlib.error as exc:
+            raise RecordingError(f"{path.name}: not a readable gzip file ({exc})") from exc
+        cut = not inflater.eof
+        data = raw
+    else:
+        cut = False
+    try:
+        return data.decode("utf-8"), cut
+    except UnicodeDecodeError as exc:
+        raise RecordingError(f"{path.name}: not UTF-8 text ({exc})") from exc
+
+
+def read_table(folder: Path, name: str, required: list[str], optional: tuple[str, ...] = (),
+               integer: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """Read one CSV of the recording; validate header, cells, finiteness and time order.
+
+    Returns the required columns and those optional ones present, as float arrays (integer
+    columns as int64).
+    """
+    path = folder / name
+    if not path.is_file():
+        raise RecordingError(f"{name}: file not found in {folder}")
+    text, gz_cut = _read_text(path)
+    lines = text.split("\n")
+    header = [h.strip() for h in lines[0].split(",")]
+    if not header or header == [""]:
+        raise RecordingError(f"{name}: empty file, expected a header row with {required}")
+    missing = [c for c in required if c not in header]
+    if missing:
+        raise RecordingError(f"{name}: missing column(s) {missing}; header has {header}")
+    rows = lines[1:]
+    cut = gz_cut or not text.endswith("\n")
+    if rows and rows[-1] == "":
+        rows = rows[:-1]
+    fields = np.array([row.count(",") + 1 for row in rows], dtype=np.int64)
+    if rows and (cut or fields[-1] != len(header)):
+        warnings.warn(f"{name}: last row {len(rows)} is cut off and was dropped",
+                      TruncatedRowWarning, stacklevel=3)
+        rows, fields = rows[:-1], fields[:-1]
+    if (wrong := np.flatnonzero(fields != len(header))).size:
+        r = wrong[0]
+        raise RecordingError(f"{name}: row {r + 1}: expected {len(header)} fields like the header, "
+                             f"got {fields[r]}")
+    columns = required + [c for c in optional if c in header]
+    index = [header.index(c) for c in columns]
+    values = _parse_rows(name, rows, columns, index)
+    if values.shape[0] == 0:
+        raise RecordingError(f"{name}: no data rows")
+    bad = ~np.isfinite(values)
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        raise RecordingError(f"{name}: row {r + 1}, column {columns[c]}: expected a finite number, "
+                             f"got {values[r, c]}")
+    if "t_s" in columns:
+        t = values[:, columns.index("t_s")]
+        back = np.flatnonzero(np.diff(t) <= 0)
+        if back.size:
+            r = back[0] + 2
+            raise RecordingError(f"{name}: row {r}, column t_s: time must strictly increase "
+                                 f"(got {t[r - 1]!r} after {t[r - 2]!r})")
+    out = {}
+    for j, c in enumerate(columns):
+        col = values[:, j]
+        if c in integer:
+            if np.any(col != np.round(col)) or np.any(col < 0):
+                r = np.flatnonzero((col != np.round(col)) | (col < 0))[0]
+                raise RecordingError(f"{name}: row {r + 1}, column {c}: expected a non-negative "
+                                     f"integer, got {col[r]!r}")
+            col = col.astype(np.int64)
+        out[c] = col
+    return out
+
+
+def _parse_rows(name: str, rows: list[str], columns: list[str], index: list[int]) -> np.ndarray:
+    if not rows:
+        return np.zeros((0, len(columns)))
+    try:
+        return np.loadtxt(rows, delimiter=",", usecols=index, ndmin=2, dtype=float)
+    except ValueError:
+        pass
+    for r, line in enumerate(rows, start=1):
+        cells = line.split(",")
+        for c, j in zip(columns, index, strict=True):
+            try:
+                float(cells[j])
+            except ValueError:
+                raise RecordingError(f"{name}: row {r}, column {c}: expected a number, "
+                                     f"got {cells[j].strip()!r}") from None
+    raise RecordingError(f"{name}: could not be parsed as CSV")  # pragma: no cover
+
+
+def _file_key(meta: dict, key: str, default: str | None) -> str | None:
+    entry = meta.get(key)
+    if entry is None or (key == "tracker" and isinstance(entry, dict) and "file" not in entry):
+        return default
+    if not isinstance(entry, dict) or not isinstance(entry.get("file"), str):
+        raise RecordingError(f"recording.json: key {key!r}: expected an object with a \"file\" name")
+    return entry["file"]
+
+
+def _rate(entry: Any, key: str) -> float | None:
+    if not isinstance(entry, dict) or entry.get("rate_hz") is None:
+        return None
+    rate = entry["rate_hz"]
+    if not isinstance(rate, int | float) or not rate > 0:
+        raise RecordingError(f"recording.json: key {key}.rate_hz: expected a positive number, "
+                             f"got {rate!r}")
+    return float(rate)
+
+
+def _base_T_tracker(tracker: dict) -> np.ndarray | None:
+    frame = tracker.get("frame", "base")
+    if frame == "base":
+        return None
+    if "base_T_tracker" not in tracker:
+        raise RecordingError(f"recording.json: key tracker.frame is {frame!r}: expected \"base\" "
+                             "or a tracker.base_T_tracker 4x4 transform")
+    T = np.array(tracker["base_T_tracker"], dtype=float)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise RecordingError("recording.json: key tracker.base_T_tracker: expected a 4x4 matrix")
+    R = T[:3, :3]
+    if (np.abs(R @ R.T - np.eye(3)).max() > 1e-6 or abs(np.linalg.det(R) - 1) > 1e-6
+            or np.abs(T[3] - [0, 0, 0, 1]).max() > 0):
+        raise RecordingError("recording.json: key tracker.base_T_tracker: expected a rigid "
+                             "transform (rotation block, last row 0 0 0 1)")
+    return T
+
+
+def load(path: str | Path) -> Recording:
+    """Load and validate a recording folder."""
+    folder = Path(path)
+    meta_path = folder / "recording.json"
+    if not meta_path.is_file():
+        raise RecordingError(f"recording.json: file not found in {folder}")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise RecordingError(f"recording.json: not valid JSON ({exc})") from exc
+    if not isinstance(meta, dict):
+        raise RecordingError("recording.json: expected a JSON object")
+    if meta.get("format") != FORMAT:
+        raise RecordingError(f"recording.json: key 'format': expected {FORMAT!r}, "
+                             f"got {meta.get('format')!r}")
+    links, imus_json = meta.get("links"), meta.get("imus")
+    if isinstance(links, list) and isinstance(imus_json, list) and len(imus_json) != len(links):
+        raise RecordingError(f"recording.json: key 'imus': expected one IMU per link "
+                             f"({len(links)}), got {len(imus_json)}")
+    try:
+        robot = RobotModel.from_json(meta)
+    except ModelError as exc:
+        raise RecordingError(f"recording.json: key {exc}") from exc
+    n = robot.n_links
+    imus = []
+    for imu in sorted(imus_json, key=lambda e: e["link"]):
+        name = imu.get("file", f"imu{imu['link']}.csv")
+        cols = read_table(folder, name, IMU_COLUMNS, ("status", "counter"), ("status", "counter"))
+        imus.append(ImuStream(cols["t_s"], _stack(cols, IMU_COLUMNS[1:4]),
+                              _stack(cols, IMU_COLUMNS[4:7]), cols.get("status"),
+                              cols.get("counter")))
+    enc_file = _file_key(meta, "encoders", "encoders.csv")
+    enc = read_table(folder, enc_file, ["t_s"] + joint_columns("q", "rad", n))
+    encoders = JointStream(enc["t_s"], _stack(enc, joint_columns("q", "rad", n)))
+    reference = None
+    if (ref_file := _file_key(meta, "reference", None)) is not None:
+        cols = reference_columns(n)
+        ref = read_table(folder, ref_file, cols)
+        reference = ReferenceStream(ref["t_s"], _stack(ref, cols[1:n + 1]),
+                                    _stack(ref, cols[n + 1:2 * n + 1]), _stack(ref, cols[2 * n + 1:]))
+    tracker = None
+    if (trk_file := _file_key(meta, "tracker", None)) is not None:
+        trk = read_table(folder, trk_file, TRACKER_COLUMNS)
+        p = _stack(trk, TRACKER_COLUMNS[1:])
+        if (T := _base_T_tracker(meta["tracker"])) is not None:
+            p = p @ T[:3, :3].T + T[:3, 3]
+        tracker = TrackerStream(trk["t_s"], p)
+    truth = None
+    if (truth_file := _file_key(meta, "truth", None)) is not None:
+        cols = truth_columns(n)
+        tr = read_table(folder, truth_file, cols)
+        truth = TruthStream(tr["t_s"], _stack(tr, cols[1:n + 1]), _stack(tr, cols[n + 1:2 * n + 1]),
+                            _stack(tr, cols[2 * n + 1:]))
+    known = {"format", "source", "description", "gravity_m_s2", "links", "imus", "encoders",
+             "reference", "tracker", "truth", "mechanics"}
+    return Recording(
+        robot=robot, imus=tuple(imus), encoders=encoders, reference=reference, tracker=tracker,
+        truth=truth, source=str(meta.get("source", "measured")),
+        description=str(meta.get("description", "")),
+        encoder_rate_hz=_rate(meta.get("encoders"), "encoders"),
+        tracker_rate_hz=_rate(meta.get("tracker"), "tracker"),
+        tracker_model=str((meta.get("tracker") or {}).get("model", "AT960")),
+        extra={k: v for k, v in meta.items() if k not in known}, path=folder)
+
+
+def _stack(cols: dict[str, np.ndarray], names: list[str]) -> np.ndarray:
+    return np.stack([cols[c] for c in names], axis=1)
+
+
+# --- writing --------------------------------------------------------------------------------
+
+def write_table(path: Path, header: list[str], columns: list[np.ndarray]) -> None:
+    """Write a CSV with full float precision (``%.17g``, lossless); ``.gz`` reproducibly."""
+    body = io.StringIO()
+    data = np.column_stack(columns) if columns else np.zeros((0, 0))
+    fmt = ["%d" if np.issubdtype(np.asarray(c).dtype, np.integer) else "%.17g" for c in columns]
+    np.savetxt(body, data, delimiter=",", fmt=fmt, header=",".join(header), comments="")
+    raw = body.getvalue().encode()
+    if path.name.endswith(".gz"):
+        with path.open("wb") as fh, gzip.GzipFile(filename="", mode="wb", fileobj=fh,
+                                                  mtime=0, compresslevel=9) as gz:
+            gz.write(raw)
+    else:
+        path.write_bytes(raw)
+
+
+def save(recording: Recording, path: str | Path, compress: bool = False) -> Path:
+    """Write ``recording`` as a folder; ``compress`` writes ``.csv.gz`` files."""
+    folder = Path(path)
+    folder.mkdir(parents=True, exist_ok=True)
+    ext = ".csv.gz" if compress else ".csv"
+    robot = recording.robot
+    n = robot.n_links
+    meta: dict[str, Any] = {"format": FORMAT, "source": recording.source,
+                            "description": recording.description}
+    robot_json = robot.to_json()
+    tracker_mount = robot_json.pop("tracker", None)
+    meta.update(robot_json)
+    for k, (imu_meta, imu) in enumerate(zip(meta["imus"], recording.imus, strict=True)):
+        imu_meta["file"] = f"imu{k + 1}{ext}"
+        header, cols = list(IMU_COLUMNS), [imu.t_s, *imu.gyro_rad_s.T, *imu.acc_m_s2.T]
+        for name in ("status", "counter"):
+            if getattr(imu, name) is not None:
+                header.append(name)
+                cols.append(np.asarray(getattr(imu, name), dtype=np.int64))
+        write_table(folder / imu_meta["file"], header, cols)
+    meta["encoders"] = {"file": f"encoders{ext}"}
+    if recording.encoder_rate_hz:
+        meta["encoders"]["rate_hz"] = recording.encoder_rate_hz
+    write_table(folder / meta["encoders"]["file"], ["t_s"] + joint_columns("q", "rad", n),
+                [recording.encoders.t_s, *recording.encoders.q_rad.T])
+    if (ref := recording.reference) is not None:
+        meta["reference"] = {"file": f"reference{ext}"}
+        write_table(folder / meta["reference"]["file"], reference_columns(n),
+                    [ref.t_s, *ref.q_rad.T, *ref.qd_rad_s.T, *ref.qdd_rad_s2.T])
+    if (trk := recording.tracker) is not None:
+        meta["tracker"] = {"file": f"tracker{ext}", "model": recording.tracker_model,
+                           "frame": "base", **(tracker_mount or {})}
+        if recording.tracker_rate_hz:
+            meta["tracker"]["rate_hz"] = recording.tracker_rate_hz
+        write_table(folder / meta["tracker"]["file"], TRACKER_COLUMNS,
+                    [trk.t_s, *trk.base_p_target_m.T])
+    elif tracker_mount is not None:
+        meta["tracker"] = tracker_mount
+    if (tr := recording.truth) is not None:
+        meta["truth"] = {"file": f"truth{ext}"}
+        write_table(folder / meta["truth"]["file"], truth_columns(n),
+                    [tr.t_s, *tr.inclination_rad.T, *tr.deflection_rad.T,
+                     *tr.static_deflection_rad.T])
+    meta.update(recording.extra)
+    (folder / "recording.json").write_text(json.dumps(meta, indent=2) + "\n")
+    return folder
+
+
+__all__ = ["FORMAT", "ImuStream", "JointStream", "Recording", "RecordingError",
+           "ReferenceStream", "TrackerStream", "TruncatedRowWarning", "TruthStream", "load",
+           "read_table", "save", "write_table"]

@@ -1,0 +1,53 @@
+import numpy as np
+import pytest
+
+from benchmarks import metrics
+from estimation import paper_rig
+from estimation.interface import Estimates, FrameBatch
+from estimation.kinematics import target_position
+
+
+def test_windows_known_answer():
+    t = np.arange(0, 30, 0.5)
+    qd = np.zeros((t.size, 3))
+    qd[(t >= 5) & (t < 7), 1] = 0.2  # one move 5..7 s
+    win = metrics.windows(t, qd, settle_s=10.0)
+    np.testing.assert_array_equal(win.motion, (t >= 5) & (t < 7))
+    # settled: >= 10 s after the recording start (before the move) or after the last motion sample
+    expected = ((t >= 10) & (t < 5)) | (t >= 6.5 + 10)
+    np.testing.assert_array_equal(win.settled, expected)
+
+
+def test_rms_known_answer_and_empty():
+    x = np.array([[3.0, 1.0], [4.0, -1.0], [100.0, 100.0]])
+    mask = np.array([True, True, False])
+    np.testing.assert_allclose(metrics.rms(x, mask), [np.sqrt(12.5), 1.0])
+    assert np.isnan(metrics.rms(x, np.zeros(3, bool))).all()
+
+
+def test_deflection_errors_constant_offset():
+    t = np.linspace(0, 20, 201)
+    truth = np.full((t.size, 3), 0.01)
+    est = Estimates(t, np.zeros((t.size, 3)), truth + [0.001, -0.002, 0.0], None,
+                    np.ones((t.size, 3), bool))
+    win = metrics.windows(t, np.zeros((t.size, 3)), settle_s=5.0)
+    errs = metrics.deflection_errors(est, t[::2], truth[::2], win)
+    np.testing.assert_allclose(errs["settled"], [0.001, 0.002, 0.0], atol=1e-15)
+    assert np.isnan(errs["motion"]).all()
+
+
+def test_reflector_errors_exact_and_offset():
+    robot = paper_rig()
+    t = np.linspace(0, 20, 401)
+    q = np.tile(np.radians([90.0, -90.0, -45.0]), (t.size, 1))
+    dq = np.tile([0.002, 0.004, 0.003], (t.size, 1))
+    frames = FrameBatch(t, q, np.zeros_like(q), np.zeros_like(q), np.zeros((t.size, 3, 3)),
+                        np.zeros((t.size, 3, 3)), np.ones_like(q, bool))
+    est = Estimates(t, q, dq, None, np.ones_like(q, bool))
+    tracker = target_position(robot, q + dq) + [0.0, 0.0005, 0.0]
+    win = metrics.windows(t, frames.qd, settle_s=1.0)
+    out = metrics.reflector_errors(robot, frames, est, t, tracker, win)
+    assert out["compensated_settled_rms_m"] == pytest.approx(0.0005, abs=1e-12)
+    assert out["compensated_settled_max_m"] == pytest.approx(0.0005, abs=1e-12)
+    assert out["rigid_settled_rms_m"] > 0.01
+    assert np.isnan(out["compensated_motion_rms_m"])

@@ -1,0 +1,116 @@
+import dataclasses
+
+import numpy as np
+import pytest
+
+import estimation
+from estimation.complementary import ComplementaryState, compensated_specific_force
+from estimation.inclination import inclination
+from estimation.interface import Estimates, FrameBatch
+from estimation.kinematics import link_angles
+
+
+def damaged(fb: FrameBatch, seed: int = 0) -> FrameBatch:
+    """Frames with some invalid samples, NaNs and a zero specific force."""
+    rng = np.random.default_rng(seed)
+    valid = fb.valid & (rng.random(fb.valid.shape) > 0.05)
+    acc, gyro = fb.acc.copy(), fb.gyro.copy()
+    acc[100:103, 1] = np.nan
+    gyro[200, 2] = np.inf
+    acc[300, 0] = 0.0
+    return dataclasses.replace(fb, acc=acc, gyro=gyro, valid=valid)
+
+
+def streaming(est, fb):
+    return Estimates.stack([est.update(f) for f in fb])
+
+
+@pytest.mark.parametrize("compensate", [True, False])
+def test_run_equals_streaming(rigid_noisy, compensate):
+    fb = damaged(rigid_noisy.frame_batch())
+    batch = estimation.create("complementary", rigid_noisy.robot, compensate=compensate).run(fb)
+    stream = streaming(estimation.create("complementary", rigid_noisy.robot, compensate=compensate), fb)
+    np.testing.assert_allclose(batch.inclination, stream.inclination, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(batch.deflection, stream.deflection, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(batch.valid, stream.valid)
+    assert np.isfinite(batch.deflection).all() and np.isfinite(batch.inclination).all()
+
+
+def test_state_round_trip_two_halves(rigid_noisy):
+    fb = damaged(rigid_noisy.frame_batch(), seed=4)
+    robot = rigid_noisy.robot
+    whole = estimation.create("complementary", robot).run(fb)
+    first = estimation.create("complementary", robot, tau_s=(0.5, 1.0, 2.0))
+    whole = first.run(fb)
+    first.reset()
+    half = len(fb) // 2
+    a = first.run(fb.slice(0, half))
+    second = estimation.create("complementary", robot, tau_s=(0.5, 1.0, 2.0))
+    second.state = first.state
+    b = second.run(fb.slice(half))
+    np.testing.assert_array_equal(np.r_[a.deflection, b.deflection], whole.deflection)
+    # and in streaming form, switching between paths
+    third = estimation.create("complementary", robot, tau_s=(0.5, 1.0, 2.0))
+    third.state = first.state
+    c = streaming(third, fb.slice(half))
+    np.testing.assert_allclose(c.deflection, b.deflection, atol=1e-9)
+
+
+def test_state_setter_rejects_bad_values():
+    est = estimation.create("complementary", estimation.paper_rig())
+    with pytest.raises(TypeError):
+        est.state = {"theta": 1}
+    bad = dataclasses.replace(est.state, theta_rad=np.zeros(2))
+    with pytest.raises(ValueError, match="theta_rad"):
+        est.state = bad
+    assert isinstance(est.state, ComplementaryState)
+
+
+def test_rigid_paper_move_compensation(rigid_exact):
+    """Rigid links, the paper's 1 s move: compensated accelerometer inclination equals the
+    cumulative joint angle (Fig 18 = Fig 19), uncompensated is off by degrees (Fig 17)."""
+    fb = rigid_exact.frame_batch()
+    robot = rigid_exact.robot
+    truth = link_angles(fb.q)
+    for compensate, check in ((True, lambda e: e < 1e-9), (False, lambda e: e > np.radians(1.0))):
+        f = compensated_specific_force(robot, fb.q, fb.qd, fb.qdd, fb.acc, compensate)
+        err = np.abs(inclination(f.real, f.imag) - truth).max(axis=0)
+        assert all(check(e) for e in err), (compensate, np.degrees(err))
+    es = estimation.create("complementary", robot).run(rigid_exact)
+    assert np.degrees(np.abs(es.deflection).max()) < 0.01
+    assert np.degrees(np.abs(es.inclination - truth).max()) < 0.05
+
+
+def test_invalid_frames_never_give_nan_and_are_counted(rigid_noisy):
+    fb = rigid_noisy.frame_batch().slice(0, 400)
+    fb = dataclasses.replace(fb, valid=np.zeros_like(fb.valid))
+    est = estimation.create("complementary", rigid_noisy.robot)
+    out = est.run(fb)
+    assert not out.valid.any()
+    assert np.isfinite(out.deflection).all()
+    np.testing.assert_array_equal(out.deflection, 0.0)
+    assert est.diagnostics["invalid_samples"].tolist() == [400, 400, 400]
+
+
+def test_non_increasing_time_is_rejected_and_counted(rigid_noisy):
+    frames = list(rigid_noisy.frame_batch().slice(0, 3))
+    est = estimation.create("complementary", rigid_noisy.robot)
+    est.update(frames[1])
+    before = est.state
+    e = est.update(frames[0])
+    assert not e.valid.any()
+    assert est.diagnostics["rejected_frames"] == 1
+    np.testing.assert_array_equal(est.state.theta_rad, before.theta_rad)
+
+
+def test_create_and_params():
+    robot = estimation.paper_rig()
+    assert "complementary" in estimation.available()
+    with pytest.raises(ValueError, match="unknown parameter"):
+        estimation.create("complementary", robot, tau=1.0)
+    with pytest.raises(ValueError, match="unknown estimator"):
+        estimation.create("nope", robot)
+    with pytest.raises(ValueError, match="tau_s"):
+        estimation.create("complementary", robot, tau_s=(1.0, -1.0, 1.0))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        estimation.create("complementary", robot).params.tau_s = 3.0
