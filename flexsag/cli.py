@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flexsag import __version__
+from flexsag import __version__, stim300_cli
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -60,6 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--estimators", help="comma-separated benchmark labels (default: all)")
     p.add_argument("--json", type=Path, help="also write the results as JSON here")
     p.set_defaults(func=_bench)
+
+    stim300_cli.add_parser(sub)
     return parser
 
 

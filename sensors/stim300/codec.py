@@ -269,6 +269,10 @@ class Scaling:
         return int(round(INTERNAL_RATE_HZ / self.sample_rate_hz))
 
 
+DEFAULT_SCALING = Scaling()
+"""The STIM300 standard configuration: 10 g, angular rate and acceleration units, 2000 Hz."""
+
+
 # --- datagram -------------------------------------------------------------------------------
 
 class Datagram(NamedTuple):
@@ -318,7 +322,7 @@ def _triple(data: bytes, offset: int, width: int) -> list[int]:
 
 
 
-def decode(data: bytes, scaling: Scaling = Scaling(), check_crc: bool = True) -> Datagram:
+def decode(data: bytes, scaling: Scaling = DEFAULT_SCALING, check_crc: bool = True) -> Datagram:
     """Decode one normal-mode datagram (without CRLF) from ``data``; raises ``ValueError`` on an
     unknown ID, a wrong length or (with ``check_crc``) a CRC mismatch."""
     if not data:
@@ -373,7 +377,7 @@ def _counts(values: np.ndarray | None, scale: float, name: str, bits: int = 24) 
     return counts
 
 
-def encode(datagram: Datagram, scaling: Scaling = Scaling(), crlf: bool = False) -> bytes:
+def encode(datagram: Datagram, scaling: Scaling = DEFAULT_SCALING, crlf: bool = False) -> bytes:
     """The exact bytes a STIM300 sends for ``datagram`` (values rounded to the LSB)."""
     layout = LAYOUTS.get(datagram.datagram_id)
     if layout is None:

@@ -1,0 +1,215 @@
+"""STIM300 serial driver on pyserial: raw port, configuration request, host time stamps
+corrected for transmission, latency and filter delay, reconnects.
+
+Time stamps follow the fact sheet's section 6.4: the measurement instant is the arrival of the
+datagram's last byte minus its transmission time (10 bits per byte), the TOV-to-transmission
+delay (<= 80 us), the latency field and the filter group delay; the result is then smoothed
+against the counter's ideal 0.5 ms tick so that host jitter (USB adapters) does not reach the
+estimator.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import serial
+
+from sensors.stim300.codec import INTERNAL_RATE_HZ, LAYOUTS, Datagram, Status
+from sensors.stim300.parser import Parser, ParserStats
+
+TOV_TO_TRANSMISSION_S = 80e-6
+"""TOV falling edge to the first start bit, at most (TS1524 Table 5-2)."""
+ACC_GROUP_DELAY_262HZ_S = 6.5e-3
+"""Accelerometer group delay with the standard 262 Hz filter (TS1524 rev.30)."""
+GYRO_GROUP_DELAY_262HZ_S = 2.2e-3
+"""Gyro group delay with the standard 262 Hz filter."""
+TICK_S = 1.0 / INTERNAL_RATE_HZ
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One STIM300 sample in SI units in the IMU frame.
+
+    ``t_s`` host-clock measurement time [s]; ``t_received_s`` when the read that delivered it
+    returned [s]; ``valid`` False when any status bit is set or the counter jumped (samples were
+    lost just before this one)."""
+
+    t_s: float
+    t_received_s: float
+    gyro_rad_s: np.ndarray
+    acc_m_s2: np.ndarray | None
+    valid: bool
+    counter: int
+    counter_gap: bool
+    status: Status
+    datagram: Datagram
+
+
+class CounterClock:
+    """Host time stamps smoothed against the STIM300 counter.
+
+    The counter is unwrapped into internal ticks (0.5 ms; wraps that the counter cannot show,
+    a multiple of 256 ticks, are resolved with the host clock). The estimate is
+    t = offset + tick * 0.5 ms, where ``offset`` follows the least-delayed host stamps:
+    offset <- min(offset + drift * dt, t_host - tick * 0.5 ms). ``drift`` bounds the clock
+    mismatch that can be followed (default 200 ppm). Stamps always increase by at least half
+    the ticks elapsed, so a late first sample cannot make time run backwards.
+    """
+
+    def __init__(self, drift: float = 200e-6) -> None:
+        self.drift = drift
+        self.reset()
+
+    def reset(self) -> None:
+        self._tick: int | None = None
+        self._counter = 0
+        self._offset = 0.0
+        self._t_host = 0.0
+        self._t_out = 0.0
+
+    def stamp(self, counter: int, t_host_s: float) -> tuple[float, int | None]:
+        """Smoothed time [s] and ticks elapsed since the previous sample (None for the first)."""
+        if self._tick is None:
+            self._tick, step = 0, None
+            self._offset = t_host_s
+        else:
+            step = (counter - self._counter) % 256
+            elapsed_ticks = (t_host_s - self._t_host) / TICK_S
+            step += 256 * max(0, round((elapsed_ticks - step) / 256))
+            self._tick += step
+            candidate = t_host_s - self._tick * TICK_S
+            self._offset = min(self._offset + self.drift * (t_host_s - self._t_host), candidate)
+        t_s = self._offset + self._tick * TICK_S
+        if step is not None:
+            t_s = max(t_s, self._t_out + 0.5 * step * TICK_S)
+        self._counter, self._t_host, self._t_out = counter, t_host_s, t_s
+        return t_s, step
+
+
+@dataclass(frozen=True)
+class DriverStats:
+    """Parser counters plus ``reconnects`` and ``bytes_read``."""
+
+    parser: ParserStats
+    reconnects: int
+    bytes_read: int
+
+
+class Stim300Serial:
+    """Read one STIM300 on a serial port.
+
+    Args:
+        port: device path (e.g. ``/dev/ttyUSB0`` or an emulator's pseudo-terminal).
+        baudrate: bit rate; 921600 is the STIM300 default, 1843200 and other non-standard rates
+            are set through pyserial's custom-baud support.
+        datagram_id, acc_range_g, crlf: passed to ``Parser`` (None: learn the format).
+        request_configuration: send ``C`` after opening so the configuration datagram tells the
+            format (it replaces the next normal datagram).
+        group_delay_s: filter group delay subtracted from the stamps (default: accelerometer,
+            262 Hz filter).
+        clock: host clock [s].
+    """
+
+    def __init__(self, port: str, baudrate: int = 921600, datagram_id: int | None = None,
+                 acc_range_g: int = 10, crlf: bool = False, request_configuration: bool = True,
+                 group_delay_s: float = ACC_GROUP_DELAY_262HZ_S, timeout_s: float = 0.02,
+                 retry_s: float = 0.2, clock: Callable[[], float] = time.monotonic) -> None:
+        self.port = port
+        self.baudrate = baudrate
+        self.parser = Parser(datagram_id=datagram_id, acc_range_g=acc_range_g, crlf=crlf)
+        self.request_configuration = request_configuration
+        self.group_delay_s = group_delay_s
+        self.timeout_s = timeout_s
+        self.retry_s = retry_s
+        self.clock = clock
+        self._clock = CounterClock()
+        self._serial: serial.Serial | None = None
+        self._reconnects = 0
+        self._bytes_read = 0
+        self._connected_once = False
+
+    @property
+    def stats(self) -> DriverStats:
+        return DriverStats(self.parser.stats, self._reconnects, self._bytes_read)
+
+    def open(self) -> None:
+        """Open the port raw: 8N1, no flow control, no CR/NL translation (pyserial sets raw mode)."""
+        self._serial = serial.Serial(
+            port=self.port, baudrate=self.baudrate, bytesize=serial.EIGHTBITS,
+            parity=serial.PARITY_NONE, stopbits=serial.STOPBITS_ONE, xonxoff=False, rtscts=False,
+            dsrdtr=False, timeout=self.timeout_s, exclusive=True)
+        if self._connected_once:
+            self._reconnects += 1
+        self._connected_once = True
+        self._serial.reset_input_buffer()  # stale bytes queued while nobody was reading
+        self.parser.reset_counter()
+        self._clock.reset()
+        if self.request_configuration:
+            self._serial.write(b"C\r")
+
+    def close(self) -> None:
+        if self._serial is not None:
+            try:
+                self._serial.close()
+            finally:
+                self._serial = None
+
+    def __enter__(self) -> Stim300Serial:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def read(self) -> list[Sample]:
+        """Read what the port has (waiting up to ``timeout_s``); return the decoded samples.
+        Raises ``serial.SerialException`` or ``OSError`` when the device is gone."""
+        if self._serial is None:
+            self.open()
+        port = self._serial
+        data = port.read(max(1, port.in_waiting))
+        t_read = self.clock()
+        if not data:
+            return []
+        self._bytes_read += len(data)
+        return self._samples(self.parser.feed(data), t_read)
+
+    def samples(self, stop: Callable[[], bool] = lambda: False) -> Iterator[Sample]:
+        """Samples until ``stop()``; reconnects (keeping statistics) when the device disappears."""
+        while not stop():
+            try:
+                yield from self.read()
+            except (serial.SerialException, OSError):
+                self.close()
+                while not stop():
+                    time.sleep(self.retry_s)
+                    try:
+                        self.open()
+                        break
+                    except (serial.SerialException, OSError):
+                        continue
+        self.close()
+
+    def _samples(self, datagrams: list[Datagram], t_read: float) -> list[Sample]:
+        bit_s = 10.0 / self.baudrate
+        length = self.datagram_length()
+        lengths = [length] * len(datagrams)
+        after = np.cumsum(lengths[::-1])[::-1] - lengths  # bytes behind each datagram in the read
+        out = []
+        for datagram, length, behind in zip(datagrams, lengths, after, strict=True):
+            t_last_byte = t_read - behind * bit_s
+            t_meas = (t_last_byte - length * bit_s - TOV_TO_TRANSMISSION_S
+                      - datagram.latency_us * 1e-6 - self.group_delay_s)
+            t_s, step = self._clock.stamp(datagram.counter, t_meas)
+            gap = step is not None and step != self.parser.scaling.counter_step
+            out.append(Sample(t_s, t_read, datagram.gyro_rad_s, datagram.acc_m_s2, datagram.ok and not gap,
+                              datagram.counter, gap, datagram.flags, datagram))
+        return out
+
+    def datagram_length(self) -> int:
+        """Transmitted bytes per normal datagram in the current format (0 while unknown)."""
+        layout_id = self.parser.datagram_id
+        return LAYOUTS[layout_id].length + 2 * self.parser.crlf if layout_id is not None else 0

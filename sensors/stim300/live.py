@@ -1,0 +1,168 @@
+"""Live frames from hardware: one STIM300 per link on its serial port plus an encoder source.
+
+Each driver reads in its own thread. Frames are formed at the stamps of IMU 1: the other IMUs
+contribute the sample nearest in time (within half a sample period), the encoders are
+interpolated to the frame stamp, and ``qd``/``qdd`` come from a reference trajectory when one
+is given, else from a causal Savitzky-Golay differentiator on the encoder samples. An IMU
+sample with a status flag or after a counter gap, or a missing one, marks that IMU invalid in
+the frame.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from typing import Protocol
+
+import numpy as np
+from scipy.signal import savgol_coeffs
+
+from estimation.interface import Frame
+from sensors.stim300.driver import Sample, Stim300Serial
+
+
+class EncoderSource(Protocol):
+    """Anything that returns the encoder samples that arrived since the last call."""
+
+    def read(self) -> list[tuple[float, np.ndarray]]:
+        """New (t [s], q (n,) [rad]) samples, oldest first."""
+        ...
+
+
+class CausalDifferentiator:
+    """First and second derivative at the newest of ``window`` uniformly spaced samples, from a
+    least-squares polynomial fit (Savitzky-Golay coefficients evaluated at the window's end)."""
+
+    def __init__(self, sample_period_s: float, window: int = 41, polyorder: int = 3) -> None:
+        self.window = window
+        self._d1 = savgol_coeffs(window, polyorder, deriv=1, delta=sample_period_s, pos=window - 1,
+                                 use="dot")
+        self._d2 = savgol_coeffs(window, polyorder, deriv=2, delta=sample_period_s, pos=window - 1,
+                                 use="dot")
+
+    def __call__(self, q_history: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(qd, qdd) from the last ``window`` rows of ``q_history`` (fewer rows: zeros)."""
+        if q_history.shape[0] < self.window:
+            zeros = np.zeros(q_history.shape[1])
+            return zeros, zeros.copy()
+        recent = q_history[-self.window:]
+        return self._d1 @ recent, self._d2 @ recent
+
+
+class LiveImuSource:
+    """Frames from n STIM300 drivers (IMU k on link k+1) and an encoder source.
+
+    Args:
+        drivers: one ``Stim300Serial`` per link, in link order.
+        encoders: an ``EncoderSource``.
+        reference: optional t -> (q, qd, qdd) of the commanded trajectory for ``qd``/``qdd``.
+        encoder_period_s: nominal encoder sample period for the differentiator [s].
+        imu_period_s: nominal IMU sample period [s] (matching tolerance is half of it).
+        wait_s: how long a frame waits for late IMUs or encoders before it goes out [s].
+    """
+
+    def __init__(self, drivers: Sequence[Stim300Serial], encoders: EncoderSource,
+                 reference: Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
+                 encoder_period_s: float = 1e-3, imu_period_s: float = 0.5e-3,
+                 wait_s: float = 5e-3) -> None:
+        self.drivers = list(drivers)
+        self.encoders = encoders
+        self.reference = reference
+        self.imu_period_s = imu_period_s
+        self.wait_s = wait_s
+        self._differentiator = CausalDifferentiator(encoder_period_s)
+        self._queues = [collections.deque() for _ in self.drivers]
+        self._enc_t: collections.deque[float] = collections.deque(maxlen=200)
+        self._enc_q: collections.deque[np.ndarray] = collections.deque(maxlen=200)
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._last = [None] * len(self.drivers)
+        self.missing = np.zeros(len(self.drivers), dtype=np.int64)
+        """Per IMU: frames that went out without a matching sample from it."""
+
+    def start(self) -> None:
+        for k, driver in enumerate(self.drivers):
+            thread = threading.Thread(target=self._read, args=(k, driver), daemon=True,
+                                      name=f"stim300-{k + 1}")
+            thread.start()
+            self._threads.append(thread)
+
+    def stop(self) -> None:
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(timeout=2)
+
+    def _read(self, k: int, driver: Stim300Serial) -> None:
+        for sample in driver.samples(stop=self._stop.is_set):
+            self._queues[k].append(sample)
+
+    def frames(self, stop: Callable[[], bool] = lambda: False) -> Iterator[Frame]:
+        """Synchronised frames until ``stop()``."""
+        while not stop() and not self._stop.is_set():
+            if not self._queues[0]:
+                time.sleep(0.0002)
+                continue
+            master: Sample = self._queues[0][0]
+            if not self._ready(master):
+                time.sleep(0.0002)
+                continue
+            self._queues[0].popleft()
+            yield self._frame(master)
+
+    def _ready(self, master: Sample) -> bool:
+        """All IMUs have a sample at or after t - T/2 and encoders reach t, or the master sample
+        has waited ``wait_s`` since it arrived."""
+        self._pull_encoders()
+        t = master.t_s
+        late = time.monotonic() - master.t_received_s > self.wait_s
+        imus = all(q and q[-1].t_s >= t - self.imu_period_s / 2 for q in self._queues[1:])
+        encoders = bool(self._enc_t) and self._enc_t[-1] >= t
+        return late or (imus and encoders)
+
+    def _pull_encoders(self) -> None:
+        for t, q in self.encoders.read():
+            if not self._enc_t or t > self._enc_t[-1]:
+                self._enc_t.append(float(t))
+                self._enc_q.append(np.asarray(q, dtype=float))
+
+    def _match(self, k: int, t: float) -> Sample | None:
+        """The sample of IMU k nearest t within half a period (older ones are discarded)."""
+        queue = self._queues[k]
+        half = self.imu_period_s / 2
+        while queue and queue[0].t_s < t - half:
+            queue.popleft()
+        if queue and abs(queue[0].t_s - t) <= half:
+            return queue.popleft()
+        return None
+
+    def _frame(self, master: Sample) -> Frame:
+        t = master.t_s
+        samples = [master] + [self._match(k, t) for k in range(1, len(self.drivers))]
+        gyro, acc, valid = [], [], []
+        for k, sample in enumerate(samples):
+            if sample is None:
+                self.missing[k] += 1
+                sample = self._last[k]
+            self._last[k] = sample
+            usable = sample is not None and sample.acc_m_s2 is not None
+            gyro.append(sample.gyro_rad_s if usable else np.zeros(3))
+            acc.append(sample.acc_m_s2 if usable else np.zeros(3))
+            valid.append(bool(usable and sample.valid and samples[k] is not None))
+        q, qd, qdd = self._joints(t)
+        return Frame(t, q, qd, qdd, np.array(gyro), np.array(acc), np.array(valid))
+
+    def _joints(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = len(self.drivers)
+        if not self._enc_t:
+            zeros = np.zeros(n)
+            return zeros, zeros.copy(), zeros.copy()
+        times = np.fromiter(self._enc_t, float)
+        history = np.array(self._enc_q)
+        q = np.array([np.interp(t, times, history[:, j]) for j in range(n)])
+        if self.reference is not None:
+            _, qd, qdd = self.reference(t)
+            return q, np.asarray(qd, float), np.asarray(qdd, float)
+        qd, qdd = self._differentiator(history)
+        return q, qd, qdd

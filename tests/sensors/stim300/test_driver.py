@@ -1,0 +1,188 @@
+"""End to end through real pseudo-terminals: emulator -> pyserial driver -> samples."""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from sensors.stim300 import Scaling, Status
+from sensors.stim300.driver import CounterClock, Stim300Serial
+from sensors.stim300.emulator import Emulator, Faults, to_datagram
+from sensors.stim300.live import CausalDifferentiator, LiveImuSource
+
+SCALING = Scaling()
+
+
+def source(n, seed, scaling=SCALING):
+    rng = np.random.default_rng(seed)
+    gyro = rng.normal(0, 0.5, (n, 3))
+    acc = rng.normal(0, 3.0, (n, 3)) + [0, 0, 9.81]
+    return gyro, acc, [to_datagram(0x93, gyro[k], acc[k], k, scaling) for k in range(n)]
+
+
+def read_all(driver, n, timeout=8.0):
+    out, start = [], time.monotonic()
+    while len(out) < n and time.monotonic() - start < timeout:
+        out += driver.read()
+    return out
+
+
+def test_three_imus_at_2khz_no_loss_within_one_lsb():
+    n = 3000  # 1.5 s at 2 kHz: the counter wraps 11 times
+    sources = [source(n, seed) for seed in range(3)]
+    emulators = [Emulator(datagrams, 2000.0) for _, _, datagrams in sources]
+    drivers = [Stim300Serial(e.open(), datagram_id=0x93, request_configuration=False)
+               for e in emulators]
+    for d in drivers:
+        d.open()
+    results = [None] * 3
+    threads = [threading.Thread(target=lambda k=k: results.__setitem__(k, read_all(drivers[k], n)))
+               for k in range(3)]
+    for t in threads:
+        t.start()
+    start = time.monotonic()
+    for e in emulators:
+        e.start()
+    for t in threads:
+        t.join()
+    elapsed = time.monotonic() - start
+    try:
+        assert elapsed > 1.4  # paced at the real rate, not dumped
+        for (gyro, acc, _), samples, driver in zip(sources, results, drivers, strict=True):
+            assert len(samples) == n, driver.stats
+            assert driver.stats.parser.counter_gaps == 0 and driver.stats.parser.crc_errors == 0
+            got_gyro = np.array([s.gyro_rad_s for s in samples])
+            got_acc = np.array([s.acc_m_s2 for s in samples])
+            assert np.abs(got_gyro - gyro).max() <= SCALING.gyro
+            assert np.abs(got_acc - acc).max() <= SCALING.acc
+            assert [s.counter for s in samples] == [k % 256 for k in range(n)]
+            t = np.array([s.t_s for s in samples])
+            assert np.all(np.diff(t) > 0)
+            assert abs((t[-1] - t[0]) - (n - 1) / 2000.0) < 0.01
+    finally:
+        for d in drivers:
+            d.close()
+        for e in emulators:
+            e.stop()
+
+
+def test_configuration_request_sets_format_and_range():
+    scaling = Scaling(acc_range_g=30)
+    gyro, acc, datagrams = source(1500, 5, scaling)
+    with Emulator(datagrams, 2000.0, scaling=scaling) as emu:
+        driver = Stim300Serial(emu.path)  # learns everything from the C response
+        samples = read_all(driver, 1200, timeout=4)
+        driver.close()
+    assert driver.parser.configuration is not None
+    assert driver.parser.scaling.acc_range_g == 30 and driver.parser.datagram_id == 0x93
+    assert emu.stats.configurations == 1
+    first = samples[5].counter
+    np.testing.assert_allclose(samples[5].acc_m_s2, acc[first], atol=scaling.acc)
+
+
+def test_reconnects_after_the_device_disappears(tmp_path):
+    _, _, datagrams = source(6000, 2)
+    link = tmp_path / "stim"
+    emu = Emulator(datagrams, 2000.0, link=link)
+    emu.start()
+    driver = Stim300Serial(str(link), datagram_id=0x93, request_configuration=False, retry_s=0.05)
+    got = []
+    stop = threading.Event()
+    reader = threading.Thread(target=lambda: got.extend(driver.samples(stop=stop.is_set)))
+    reader.start()
+    time.sleep(0.5)
+    before = driver.stats.parser.datagrams
+    emu.disconnect()
+    time.sleep(0.3)
+    emu.reconnect()
+    time.sleep(0.6)
+    stop.set()
+    reader.join(timeout=3)
+    emu.stop()
+    stats = driver.stats
+    assert before > 500
+    assert stats.reconnects == 1
+    assert stats.parser.datagrams > before + 500  # statistics carried across the reconnect
+    assert stats.parser.datagrams == len(got)
+
+
+def test_injected_faults_are_caught():
+    gyro, _, datagrams = source(3000, 3)
+    faults = Faults(bit_flip_rate=2e-4, drop_rate=1e-4, status_rate=0.01, seed=1)
+    with Emulator(datagrams, 2000.0, faults=faults) as emu:
+        driver = Stim300Serial(emu.path, datagram_id=0x93, request_configuration=False)
+        samples = read_all(driver, 3000, timeout=2.5)
+        driver.close()
+    stats = driver.stats.parser
+    assert stats.crc_errors > 5 and stats.flagged > 5 and stats.counter_gaps > 5
+    for s in samples:  # every sample that came through is a real one, to the LSB
+        assert np.abs(s.gyro_rad_s - gyro[s.counter::256]).max(axis=1).min() <= SCALING.gyro
+    flagged = [s for s in samples if s.status & Status.OVERLOAD]
+    assert flagged and not any(s.valid for s in flagged)
+    assert not all(s.valid for s in samples if s.counter_gap) or not any(s.counter_gap for s in samples)
+    assert all(not s.valid for s in samples if s.counter_gap)
+
+
+def test_counter_clock_unwraps_and_smooths():
+    clock = CounterClock()
+    rng = np.random.default_rng(0)
+    ticks = np.arange(0, 4000)
+    host = 10.0 + ticks * 0.5e-3 + rng.uniform(0, 2e-3, ticks.size)  # up to 2 ms jitter
+    stamps = [clock.stamp(int(k % 256), float(h))[0] for k, h in zip(ticks, host, strict=True)]
+    err = np.array(stamps[2000:]) - (10.0 + ticks[2000:] * 0.5e-3)
+    assert np.all(err >= -1e-9) and err.max() < 0.2e-3  # jitter removed, least-delayed kept
+    # a gap of exactly 256 ticks is resolved with the host clock
+    clock = CounterClock()
+    clock.stamp(10, 0.0)
+    t, step = clock.stamp(10, 0.128)
+    assert step == 256 and t == pytest.approx(0.128)
+
+
+class FakeEncoders:
+    def __init__(self):
+        self.start = time.monotonic()
+        self.t = self.start
+
+    def read(self):
+        now, out = time.monotonic(), []
+        while self.t <= now + 0.002:
+            out.append((self.t, np.array([0.1, 0.2, 0.3]) * (self.t - self.start)))
+            self.t += 1e-3
+        return out
+
+
+def test_live_source_builds_frames_from_three_ports():
+    emulators = [Emulator(source(2000, seed)[2], 2000.0) for seed in (7, 8, 9)]
+    drivers = [Stim300Serial(e.open(), datagram_id=0x93, request_configuration=False)
+               for e in emulators]
+    live = LiveImuSource(drivers, FakeEncoders())
+    live.start()
+    for e in emulators:
+        e.start()
+    frames = []
+    try:
+        for frame in live.frames():
+            frames.append(frame)
+            if len(frames) == 1500:
+                break
+    finally:
+        live.stop()
+        for e in emulators:
+            e.stop()
+    assert len(frames) == 1500
+    valid = np.array([f.valid for f in frames])
+    assert valid[200:].mean() > 0.99  # after start-up every IMU matched
+    t = np.array([f.t for f in frames])
+    assert np.all(np.diff(t) > 0)
+    qd = np.array([f.qd for f in frames[400:]])
+    np.testing.assert_allclose(qd.mean(axis=0), [0.1, 0.2, 0.3], atol=0.02)
+
+
+def test_causal_differentiator_on_a_cubic():
+    dt = 1e-3
+    t = np.arange(60) * dt
+    q = np.stack([t**3, 2 * t], axis=1)
+    qd, qdd = CausalDifferentiator(dt)(q)
+    np.testing.assert_allclose(qd, [3 * t[-1] ** 2, 2.0], atol=1e-9)
+    np.testing.assert_allclose(qdd, [6 * t[-1], 0.0], atol=1e-6)
