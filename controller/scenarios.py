@@ -1,11 +1,18 @@
-"""Scenarios: the paper's moves as trajectories (eq 3), paired with a plant or sensor model."""
+"""Scenarios: the paper's moves as trajectories (eq 3), paired with a sensor model or the
+simulated flexible plant."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
 import numpy as np
 
-from controller.trajectory import quintic
+from controller.trajectory import MoveSequence, quintic
 from estimation.robot import paper_rig
+from sensors.plant.mechanics import paper_mechanics
+from sensors.plant.plant import PlantConfig
+from sensors.plant.record import record
 from sensors.recording import Recording
 from sensors.rigid import rigid_recording
 
@@ -13,6 +20,10 @@ PAPER_Q0_DEG = (90.0, -90.0, -45.0)
 """The paper's start pose q0 [deg]."""
 PAPER_QF_DEG = (80.0, -45.0, -90.0)
 """The paper's end pose qf [deg]."""
+JOINT3_START_DEG = (90.0, -90.0, -90.0)
+"""Joint-3 experiment: joint 3 from -90 deg to 0 deg, the others still (links 1 up, 2 level)."""
+JOINT_LIMITS_DEG = ((45.0, 135.0), (-135.0, -30.0), (-120.0, 0.0))
+"""Joint ranges used by the random scenario [deg]."""
 
 
 def paper_move(t_s: np.ndarray, tf_s: float, t_start_s: float):
@@ -37,3 +48,66 @@ def rigid_paper_sim(noisy: bool, seed: int = 1, rest_before_s: float = 1.0,
         description=(f"Rigid links, the paper's simulation move q0 = {list(PAPER_Q0_DEG)} deg -> "
                      f"qf = {list(PAPER_QF_DEG)} deg in 1 s, {rest_before_s} s rest before and "
                      f"{rest_after_s} s after; {kind}" + (f", seed {seed}" if noisy else "")))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A named plant run: its trajectory (built from the seed), length and default payload."""
+
+    description: str
+    moves: Callable[[int], MoveSequence]
+    duration_s: float
+    payload_kg: float = 5.0
+
+
+def _single(start_deg, end_deg, rest_before_s: float, move_s: float) -> Callable[[int], MoveSequence]:
+    return lambda seed: MoveSequence(np.radians([start_deg, end_deg]), [rest_before_s], [move_s])
+
+
+def random_moves(seed: int, count: int = 4, rest_s: tuple[float, float] = (3.0, 5.0),
+                 move_s: tuple[float, float] = (4.0, 6.0)) -> MoveSequence:
+    """Seeded rest-to-rest moves between random poses inside ``JOINT_LIMITS_DEG``."""
+    rng = np.random.default_rng(seed)
+    limits = np.radians(JOINT_LIMITS_DEG)
+    poses = [np.radians(PAPER_Q0_DEG)] + [rng.uniform(limits[:, 0], limits[:, 1]) for _ in range(count)]
+    durations = rng.uniform(*move_s, count)
+    rests = rng.uniform(*rest_s, count)
+    starts = np.cumsum(rests + np.r_[0.0, durations[:-1]])
+    return MoveSequence(np.array(poses), starts, durations)
+
+
+SCENARIOS: dict[str, Scenario] = {
+    "paper-sim-1s": Scenario("the paper's simulation move q0 -> qf in 1 s; 2 s rest before, 12 s after",
+                             _single(PAPER_Q0_DEG, PAPER_QF_DEG, 2.0, 1.0), 15.0),
+    "paper-exp-5s": Scenario("the paper's experiment move q0 -> qf in 5 s; 5 s rest before, 25 s after",
+                             _single(PAPER_Q0_DEG, PAPER_QF_DEG, 5.0, 5.0), 35.0),
+    "joint3-2s": Scenario("joint 3 from -90 deg to 0 deg in 2 s, others still; 3 s rest before, 12 s after",
+                          _single(JOINT3_START_DEG, (90.0, -90.0, 0.0), 3.0, 2.0), 17.0),
+    "fast-joint3": Scenario("joint 3 from -90 deg to 0 deg in 1 s with 8 kg payload: rings for seconds; "
+                            "5 s rest before, 25 s after",
+                            _single(JOINT3_START_DEG, (90.0, -90.0, 0.0), 5.0, 1.0), 31.0, payload_kg=8.0),
+    "random-slow": Scenario("four seeded rest-to-rest moves of 4-6 s within the joint limits, 3-5 s rests, "
+                            "12 s rest at the end", random_moves, 0.0),
+}
+
+
+def simulate(name: str, seed: int = 1, payload_kg: float | None = None,
+             config: PlantConfig | None = None) -> Recording:
+    """Run scenario ``name`` on the flexible plant (default rig, or ``config``)."""
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}; available: {sorted(SCENARIOS)}")
+    scenario = SCENARIOS[name]
+    payload = scenario.payload_kg if payload_kg is None else payload_kg
+    if payload < 0:
+        raise ValueError(f"payload: expected >= 0 kg, got {payload}")
+    config = config or PlantConfig()
+    config = replace(config, mechanics=config.mechanics.with_payload(payload))
+    moves = scenario.moves(seed)
+    duration = scenario.duration_s or moves.end_s + 12.0
+    description = (f"{name}: {scenario.description}; flexible plant, default rig, payload "
+                   f"{payload:g} kg, seed {seed}")
+    return record(config, moves, duration, seed, description)
+
+
+__all__ = ["PAPER_Q0_DEG", "PAPER_QF_DEG", "SCENARIOS", "Scenario", "paper_move", "paper_mechanics",
+           "random_moves", "rigid_paper_sim", "simulate"]

@@ -39,3 +39,38 @@ def quintic(q0, qf, tf: float, t, v0=0.0, vf=0.0, a0=0.0, af=0.0, t0: float = 0.
     qdd = (powers[..., :4] * np.array([2.0, 6.0, 12.0, 20.0])) @ a[2:].reshape(4, -1)
     shape = np.shape(t) + a.shape[1:]
     return q.reshape(shape), qd.reshape(shape), qdd.reshape(shape)
+
+
+class MoveSequence:
+    """Rest-to-rest quintic moves (eq 3) through ``waypoints`` (K+1, n) [rad]: move k starts
+    at ``starts_s[k]`` and lasts ``durations_s[k]``; the arm rests in between and after."""
+
+    def __init__(self, waypoints, starts_s, durations_s) -> None:
+        self.waypoints = np.atleast_2d(np.asarray(waypoints, dtype=float))
+        self.starts_s = np.asarray(starts_s, dtype=float)
+        self.durations_s = np.asarray(durations_s, dtype=float)
+        k = self.starts_s.size
+        if self.waypoints.shape[0] != k + 1 or self.durations_s.size != k:
+            raise ValueError(f"MoveSequence: expected {k + 1} waypoints and {k} durations")
+        ends = self.starts_s + self.durations_s
+        if np.any(self.durations_s <= 0) or np.any(self.starts_s[1:] < ends[:-1]):
+            raise ValueError("MoveSequence: moves must have positive durations and not overlap")
+
+    @property
+    def end_s(self) -> float:
+        """When the last move ends [s]."""
+        return float(self.starts_s[-1] + self.durations_s[-1]) if self.starts_s.size else 0.0
+
+    def __call__(self, t_s):
+        """(q, qd, qdd), each (T, n), at times ``t_s`` (T,)."""
+        t_s = np.atleast_1d(np.asarray(t_s, dtype=float))
+        n = self.waypoints.shape[1]
+        q = np.tile(self.waypoints[0], (t_s.size, 1))
+        qd, qdd = np.zeros((t_s.size, n)), np.zeros((t_s.size, n))
+        for k, (start, tf) in enumerate(zip(self.starts_s, self.durations_s, strict=True)):
+            after = t_s >= start
+            if not after.any():
+                continue
+            seg = quintic(self.waypoints[k], self.waypoints[k + 1], tf, t_s[after], t0=start)
+            q[after], qd[after], qdd[after] = seg
+        return q, qd, qdd

@@ -9,7 +9,6 @@ warning.
 from __future__ import annotations
 
 import gzip
-import io
 import json
 import warnings
 import zlib
@@ -407,16 +406,24 @@ def _stack(cols: dict[str, np.ndarray], names: list[str]) -> np.ndarray:
 
 # --- writing --------------------------------------------------------------------------------
 
+def format_column(values: np.ndarray) -> list[str]:
+    """Shortest text that reads back to exactly the same number (Python's float repr), or the
+    integer itself: lossless and as short as the data allows."""
+    values = np.asarray(values)
+    if np.issubdtype(values.dtype, np.integer):
+        return [str(v) for v in values.tolist()]
+    return [repr(v) for v in values.astype(float).tolist()]
+
+
 def write_table(path: Path, header: list[str], columns: list[np.ndarray]) -> None:
-    """Write a CSV with full float precision (``%.17g``, lossless); ``.gz`` reproducibly."""
-    body = io.StringIO()
-    data = np.column_stack(columns) if columns else np.zeros((0, 0))
-    fmt = ["%d" if np.issubdtype(np.asarray(c).dtype, np.integer) else "%.17g" for c in columns]
-    np.savetxt(body, data, delimiter=",", fmt=fmt, header=",".join(header), comments="")
-    raw = body.getvalue().encode()
+    """Write a CSV, losslessly and compactly (``format_column``); ``.gz`` reproducibly (no
+    time stamp in the gzip header)."""
+    cells = [format_column(c) for c in columns]
+    lines = [",".join(header)] + [",".join(row) for row in zip(*cells, strict=True)]
+    raw = ("\n".join(lines) + "\n").encode()
     if path.name.endswith(".gz"):
         with path.open("wb") as fh, gzip.GzipFile(filename="", mode="wb", fileobj=fh,
-                                                  mtime=0, compresslevel=9) as gz:
+                                                  mtime=0, compresslevel=6) as gz:
             gz.write(raw)
     else:
         path.write_bytes(raw)

@@ -1,0 +1,298 @@
+"""Planar flexible n-link arm: Euler-Bernoulli links (Rayleigh-Ritz), compliant geared joints.
+
+Coordinates: motor angles ``q_m`` (n, joint units: motor angle / gear ratio, what the encoders
+read) and the arm coordinates ``y`` = [q_1..q_n, a_1 (m), ..., a_n (m)]: the link-side joint
+angles after the gearbox spring and, per link, the Ritz amplitudes of the transverse deflection
+w_i(x) = sum_k a_ik (x/L_i)^(k+1) [m] in the link's root-tangent frame (k = 1..m, m = 3 makes
+the static solution exact for tip forces, tip moments and uniform loads). In-plane positions are
+complex numbers x + 1j*y in the base frame (y up, gravity -y).
+
+A material point at station x on link i with a rigid offset ``n`` along the local beam normal
+sits at r = P_{i-1} + e^{i phi_i} (x + i w_i(x)) + e^{i(phi_i + w_i'(x))} i n, where P_{i-1} and
+phi_{i-1} + w'_{i-1}(L) are the tip position and slope of the previous link and
+phi_i = phi_{i-1} + w'_{i-1}(L_{i-1}) + q_i. Link masses are lumped at Gauss points, joint
+masses at the link roots, the payload at the last tip. Dynamics follow from virtual work on
+these points (M = sum m J^T J, gravity and velocity-product forces), the strain energy of the
+beams, the gearbox springs and the reflected motor inertias. Damping: stiffness-proportional in
+the beams and gearbox springs, viscous friction on the motors.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sensors.plant.mechanics import ArmMechanics
+
+
+@dataclass(frozen=True)
+class Station:
+    """A point rigidly mounted on link ``link`` (0-based): along the undeformed axis at
+    ``x_m`` from the root, offset ``normal_m`` along the local beam normal."""
+
+    link: int
+    x_m: float
+    normal_m: float
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """The arm's kinematics at one state: for every row point (mass points, then stations, then
+    the link tips) position ``r``, Jacobian ``J`` (P, ny) and velocity-product acceleration
+    ``acc0`` (complex); station orientations ``theta`` and their (constant-structure)
+    Jacobians ``dtheta`` (S, ny)."""
+
+    r: np.ndarray
+    J: np.ndarray
+    acc0: np.ndarray
+    theta: np.ndarray
+    dtheta: np.ndarray
+
+
+class FlexibleArm:
+    """Equations of motion and statics of the arm described by ``ArmMechanics``.
+
+    ``stations`` are points whose kinematics are wanted every step (IMU and tracker mounts).
+    """
+
+    def __init__(self, mech: ArmMechanics, stations: tuple[Station, ...] = ()) -> None:
+        self.mech = mech
+        n, m = mech.n_links, mech.ritz_terms
+        self.n, self.m = n, m
+        self.ny = n * (1 + m)
+        self.nx = n + self.ny
+        self.stations = tuple(stations)
+        self._powers = np.arange(2, m + 2)  # w = sum a_k xi^(k+1), k = 1..m
+        xi, weights = np.polynomial.legendre.leggauss(mech.quadrature_points)
+        xi = (xi + 1.0) / 2.0
+        # rows per link: Gauss points, this link's stations, the tip (which carries the next
+        # joint's mass, or the payload on the last link)
+        x_rows, normal_rows, link_rows, masses, station_rows, tips = [], [], [], [], {}, []
+        for i in range(n):
+            L, mu = mech.link_lengths_m[i], mech.mass_per_length_kg_m[i]
+            mine = [k for k, s in enumerate(self.stations) if s.link == i]
+            start = len(x_rows)
+            x_rows += list(xi * L) + [self.stations[k].x_m for k in mine] + [L]
+            normal_rows += [0.0] * xi.size + [self.stations[k].normal_m for k in mine] + [0.0]
+            tip_mass = mech.joint_mass_kg[i + 1] if i + 1 < n else mech.payload_kg
+            masses += list(weights / 2.0 * mu * L) + [0.0] * len(mine) + [tip_mass]
+            station_rows.update({k: start + xi.size + j for j, k in enumerate(mine)})
+            tips.append(len(x_rows) - 1)
+            link_rows += [i] * (len(x_rows) - start)
+        self._x = np.array(x_rows)
+        self._normal = np.array(normal_rows)
+        self._link = np.array(link_rows)
+        self._tips = np.array(tips)
+        self.masses = np.array(masses)
+        self._station_index = np.array([station_rows[k] for k in range(len(self.stations))], dtype=int)
+        # Ritz functions placed in their link's columns of y: w(row) = Psi @ y, w'(row) = dPsi @ y
+        self._Psi = np.zeros((self._x.size, self.ny))
+        self._dPsi = np.zeros((self._x.size, self.ny))
+        for i in range(n):
+            rows = self._link == i
+            psi, dpsi = self.shape(i, self._x[rows])
+            self._Psi[np.ix_(rows, np.r_[self.modal_slice(i)])] = psi
+            self._dPsi[np.ix_(rows, np.r_[self.modal_slice(i)])] = dpsi
+        self.K, self.D = self._linear_matrices()
+        self.motor_inertia = np.asarray(mech.reflected_motor_inertia_kg_m2)
+
+    # -- indexing ----------------------------------------------------------------------------
+
+    def modal_slice(self, i: int) -> slice:
+        """Indices of link i's Ritz amplitudes in y."""
+        return slice(self.n + i * self.m, self.n + (i + 1) * self.m)
+
+    def shape(self, i: int, x_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Ritz functions of link i at stations x: psi (.., m) [-] and psi' (.., m) [1/m]."""
+        L = self.mech.link_lengths_m[i]
+        xi = np.asarray(x_m, dtype=float)[..., None] / L
+        return xi**self._powers, self._powers * xi ** (self._powers - 1) / L
+
+    def beam_stiffness(self, i: int) -> np.ndarray:
+        """K_ab = EI int psi_a'' psi_b'' dx for link i (closed form for the power basis)."""
+        L, EI = self.mech.link_lengths_m[i], self.mech.EI_N_m2[i]
+        p = self._powers
+        c = p * (p - 1)
+        return EI / L**3 * np.outer(c, c) / (p[:, None] + p[None, :] - 3)
+
+    def _linear_matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        """Stiffness and damping over x = [q_m, y]: gearbox springs and beams, with
+        stiffness-proportional damping D = beta K (beta = 2 zeta / omega_1, omega_1 the arm's
+        first natural frequency with the motors held, stretched out), plus viscous friction on
+        the motors."""
+        mech, n = self.mech, self.n
+        K = np.zeros((self.nx, self.nx))
+        for i in range(n):
+            k = mech.joint_stiffness_N_m_rad[i]
+            qm, q = i, n + i
+            K[qm, qm] += k
+            K[q, q] += k
+            K[qm, q] -= k
+            K[q, qm] -= k
+            block = slice(n + self.modal_slice(i).start, n + self.modal_slice(i).stop)
+            K[block, block] = self.beam_stiffness(i)
+        self.K = K
+        self.first_frequency_rad_s = float(self.natural_frequencies_rad_s(np.zeros(n))[0])
+        D = 2.0 * mech.damping_ratio / self.first_frequency_rad_s * K
+        D[:n, :n] += np.diag(mech.joint_friction_N_m_s_rad)
+        return K, D
+
+    def natural_frequencies_rad_s(self, q_motor: np.ndarray) -> np.ndarray:
+        """Undamped natural frequencies [rad/s] with the motors held at ``q_motor``, linearised
+        about the undeformed pose (gravity's geometric stiffness neglected)."""
+        n = self.n
+        y = np.concatenate([q_motor, np.zeros(self.ny - n)])
+        M, _ = self.arm_terms(self.evaluate(y, np.zeros_like(y)))
+        eigenvalues = np.linalg.eigvals(np.linalg.solve(M, self.K[n:, n:]))
+        return np.sqrt(np.sort(eigenvalues.real))
+
+    # -- kinematics --------------------------------------------------------------------------
+
+    def evaluate(self, y: np.ndarray, ydot: np.ndarray) -> Evaluation:
+        """Kinematics of every row point (see the module docstring).
+
+        The link roots follow from a recursion over the tips only (scalars and one Jacobian row
+        per link); every row point is then evaluated at once from its link's root.
+        """
+        n, ny = self.n, self.ny
+        w, w_dot = self._Psi @ y, self._Psi @ ydot
+        slope, slope_dot = self._dPsi @ y, self._dPsi @ ydot
+        P, ACC0, E = np.zeros(n, complex), np.zeros(n, complex), np.zeros(n, complex)
+        PHI, PHI_DOT = np.zeros(n), np.zeros(n)
+        DP, DPHI = np.zeros((n, ny), complex), np.zeros((n, ny))
+        p = acc0 = 0j
+        phi, phi_dot = 0.0, 0.0
+        dp, dphi = np.zeros(ny, complex), np.zeros(ny)
+        for i, tip in enumerate(self._tips):
+            phi += y[i]
+            phi_dot += ydot[i]
+            dphi = dphi.copy()
+            dphi[i] += 1.0
+            e = complex(math.cos(phi), math.sin(phi))
+            P[i], ACC0[i], E[i], PHI[i], PHI_DOT[i], DP[i], DPHI[i] = p, acc0, e, phi, phi_dot, dp, dphi
+            z_tip = self._x[tip] + 1j * w[tip]
+            p = p + e * z_tip
+            acc0 = acc0 + e * (-phi_dot * phi_dot * z_tip - 2.0 * phi_dot * w_dot[tip])
+            dp = dp + (1j * e * z_tip) * dphi + (1j * e) * self._Psi[tip]
+            phi += slope[tip]
+            phi_dot += slope_dot[tip]
+            dphi = dphi + self._dPsi[tip]
+        k = self._link
+        e_rows, phi_dot_rows = E[k], PHI_DOT[k]
+        z = self._x + 1j * w
+        along = e_rows * z
+        offset = e_rows * np.exp(1j * slope) * (1j * self._normal)
+        arm_vec = 1j * (along + offset)
+        r = P[k] + along + offset
+        J = DP[k] + arm_vec[:, None] * DPHI[k] + (1j * e_rows)[:, None] * self._Psi \
+            + (1j * offset)[:, None] * self._dPsi
+        acc = ACC0[k] + e_rows * (-phi_dot_rows**2 * z - 2.0 * phi_dot_rows * w_dot) \
+            - (phi_dot_rows + slope_dot) ** 2 * offset
+        s = self._station_index
+        theta = PHI[k[s]] + slope[s]
+        dtheta = DPHI[k[s]] + self._dPsi[s]
+        return Evaluation(r, J, acc, theta, dtheta)
+
+    @property
+    def station_rows(self) -> np.ndarray:
+        """Row of each station in an ``Evaluation``."""
+        return self._station_index
+
+    def station_state(self, ev: Evaluation, ydot: np.ndarray, yddot: np.ndarray | None = None):
+        """Stations' position r, velocity (complex), orientation theta [rad], rate [rad/s] and,
+        with ``yddot``, acceleration (complex) from an evaluation."""
+        rows = self._station_index
+        J = ev.J[rows]
+        rdot = J @ ydot
+        acc = None if yddot is None else J @ yddot + ev.acc0[rows]
+        return ev.r[rows], rdot, ev.theta, ev.dtheta @ ydot, acc
+
+    # -- dynamics ----------------------------------------------------------------------------
+
+    def arm_terms(self, ev: Evaluation) -> tuple[np.ndarray, np.ndarray]:
+        """Mass matrix M(y) (ny, ny) and the nonlinear generalized force (ny,): gravity and the
+        velocity-product (Coriolis, centrifugal) terms, Q = -sum m Re(conj(acc0 + i g) J)."""
+        m = self.masses
+        Jr, Ji = ev.J.real, ev.J.imag
+        M = Jr.T @ (m[:, None] * Jr) + Ji.T @ (m[:, None] * Ji)
+        Q = -(m * ev.acc0.real) @ Jr - (m * (ev.acc0.imag + self.mech.gravity_m_s2)) @ Ji
+        return M, Q
+
+    def gravity_force(self, y: np.ndarray) -> np.ndarray:
+        """Generalized gravity force on y (ny,)."""
+        ev = self.evaluate(y, np.zeros_like(y))
+        return -self.mech.gravity_m_s2 * (self.masses @ ev.J.imag)
+
+    def full_terms(self, x: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, Evaluation]:
+        """M and nonlinear Q over the full coordinates x = [q_m, y], and the evaluation."""
+        n = self.n
+        ev = self.evaluate(x[n:], v[n:])
+        M_arm, Q_arm = self.arm_terms(ev)
+        M = np.zeros((self.nx, self.nx))
+        M[:n, :n] = np.diag(self.motor_inertia)
+        M[n:, n:] = M_arm
+        return M, np.concatenate([np.zeros(n), Q_arm]), ev
+
+    def rigid_inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """Joint torques (n,) [N m] that move the arm along (q, qd, qdd) if links and gearboxes
+        were rigid: M_qq qdd + J_rotor qdd - Q_q (gravity and velocity-product terms)."""
+        n = self.n
+        y = np.concatenate([q, np.zeros(self.ny - n)])
+        ydot = np.concatenate([qd, np.zeros(self.ny - n)])
+        M, Q = self.arm_terms(self.evaluate(y, ydot))
+        return M[:n, :n] @ qdd + self.motor_inertia * qdd - Q[:n]
+
+    def energy(self, x: np.ndarray, v: np.ndarray) -> float:
+        """Kinetic + gravitational + elastic energy [J] (for conservation checks)."""
+        M, _, ev = self.full_terms(x, v)
+        potential = self.mech.gravity_m_s2 * (self.masses @ ev.r.imag)
+        return float(0.5 * v @ M @ v + potential + 0.5 * x @ self.K @ x)
+
+    def step(self, x: np.ndarray, v: np.ndarray, motor_torque: np.ndarray, dt: float,
+             passes: int = 2, damping: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """One implicit-midpoint step with the motor torques held over the step.
+
+        Afterwards ``last_midpoint`` holds (evaluation at the midpoint, midpoint velocity,
+        step-average acceleration) for the sensors: the average of a station's acceleration
+        over the step is J v_dot + acc0 there (to second order).
+
+        Springs and dampers are trapezoidal (linearly implicit), the mass matrix and the
+        nonlinear forces are evaluated at the midpoint by ``passes`` fixed-point passes:
+        (M/dt + dt/4 K + D/2) dv = Q(x_m, v_m) - K x - dt/2 K v - D v + B tau.
+        """
+        K, D = self.K, (self.D if damping else np.zeros_like(self.D))
+        tau = np.zeros(self.nx)
+        tau[:self.n] = motor_torque
+        static = -K @ x - 0.5 * dt * (K @ v) - D @ v + tau
+        v_mid, x_mid = v, x + 0.5 * dt * v
+        for _ in range(passes):
+            M, Q, ev = self.full_terms(x_mid, v_mid)
+            dv = np.linalg.solve(M / dt + 0.25 * dt * K + 0.5 * D, Q + static)
+            v_mid = v + 0.5 * dv
+            x_mid = x + 0.5 * dt * v_mid
+        self.last_midpoint = (ev, v_mid, dv / dt)
+        return x + dt * v_mid, v + dv
+
+    # -- statics -----------------------------------------------------------------------------
+
+    def static_equilibrium(self, q_motor: np.ndarray, y_guess: np.ndarray | None = None,
+                           load: np.ndarray | None = None, tol: float = 1e-13,
+                           max_iter: int = 50) -> np.ndarray:
+        """Arm coordinates y at rest with the motors held at ``q_motor`` under gravity and an
+        optional generalized ``load`` (ny,): K_yy y + K_ym q_m = Q_gravity(y) + load, by
+        fixed-point iteration (the sag is small against the stiffness, so each pass gains about
+        two digits)."""
+        n = self.n
+        Kyy_inv = np.linalg.inv(self.K[n:, n:])
+        Kym = self.K[n:, :n]
+        extra = np.zeros(self.ny) if load is None else np.asarray(load, dtype=float)
+        y = np.concatenate([q_motor, np.zeros(self.ny - n)]) if y_guess is None else y_guess.copy()
+        for _ in range(max_iter):
+            y_new = Kyy_inv @ (self.gravity_force(y) + extra - Kym @ q_motor)
+            if np.abs(y_new - y).max() < tol:
+                return y_new
+            y = y_new
+        raise RuntimeError(f"static equilibrium did not converge in {max_iter} passes "
+                           f"(last step {np.abs(y_new - y).max():.2e})")
