@@ -64,8 +64,8 @@ def _single(start_deg, end_deg, rest_before_s: float, move_s: float) -> Callable
     return lambda seed: MoveSequence(np.radians([start_deg, end_deg]), [rest_before_s], [move_s])
 
 
-def random_moves(seed: int, count: int = 4, rest_s: tuple[float, float] = (3.0, 5.0),
-                 move_s: tuple[float, float] = (4.0, 6.0)) -> MoveSequence:
+def random_moves(seed: int, count: int = 2, rest_s: tuple[float, float] = (2.0, 3.0),
+                 move_s: tuple[float, float] = (3.0, 5.0)) -> MoveSequence:
     """Seeded rest-to-rest moves between random poses inside ``JOINT_LIMITS_DEG``."""
     rng = np.random.default_rng(seed)
     limits = np.radians(JOINT_LIMITS_DEG)
@@ -84,9 +84,9 @@ SCENARIOS: dict[str, Scenario] = {
     "joint3-2s": Scenario("joint 3 from -90 deg to 0 deg in 2 s, others still; 3 s rest before, 12 s after",
                           _single(JOINT3_START_DEG, (90.0, -90.0, 0.0), 3.0, 2.0), 17.0),
     "fast-joint3": Scenario("joint 3 from -90 deg to 0 deg in 1 s with 8 kg payload: rings for seconds; "
-                            "5 s rest before, 25 s after",
-                            _single(JOINT3_START_DEG, (90.0, -90.0, 0.0), 5.0, 1.0), 31.0, payload_kg=8.0),
-    "random-slow": Scenario("four seeded rest-to-rest moves of 4-6 s within the joint limits, 3-5 s rests, "
+                            "3 s rest before, 18 s after",
+                            _single(JOINT3_START_DEG, (90.0, -90.0, 0.0), 3.0, 1.0), 22.0, payload_kg=8.0),
+    "random-slow": Scenario("two seeded rest-to-rest moves of 3-5 s within the joint limits, 2-3 s rests, "
                             "12 s rest at the end", random_moves, 0.0),
 }
 

@@ -13,7 +13,7 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-from controller.scenarios import rigid_paper_sim
+from controller.scenarios import rigid_paper_sim, simulate
 from sensors.recording import Recording, save
 
 HERE = Path(__file__).resolve().parent
@@ -21,12 +21,25 @@ HERE = Path(__file__).resolve().parent
 DATASETS: dict[str, Callable[[], Recording]] = {
     "rigid-sim-1s": lambda: rigid_paper_sim(noisy=False),
     "rigid-sim-1s-noisy": lambda: rigid_paper_sim(noisy=True, seed=1),
+    "paper-sim-1s": lambda: simulate("paper-sim-1s", seed=1),
+    "paper-exp-5s": lambda: simulate("paper-exp-5s", seed=1),
+    "joint3-2s": lambda: simulate("joint3-2s", seed=1),
+    "fast-joint3": lambda: simulate("fast-joint3", seed=1),
+    "random-slow": lambda: simulate("random-slow", seed=1),
+    "paper-sim-1s-payload-10kg": lambda: simulate("paper-sim-1s", seed=2, payload_kg=10.0),
 }
+"""Folder name -> recording. Regenerate only when the plant or a sensor model really changes:
+every regenerated dataset stays in the repository's history."""
 
 
 def generate(root: Path, names: list[str]) -> None:
     for name in names:
-        save(DATASETS[name](), root / name, compress=True)
+        folder = root / name
+        if folder.exists():
+            for old in folder.iterdir():
+                old.unlink()
+        save(DATASETS[name](), folder, compress=True)
+        print(f"{name}: written", flush=True)
 
 
 def check(names: list[str]) -> list[str]:

@@ -43,6 +43,16 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _simulate(args: argparse.Namespace) -> int:
+    from controller.scenarios import simulate
+    from sensors.recording import save
+
+    rec = simulate(args.scenario, seed=args.seed, payload_kg=args.payload)
+    folder = save(rec, args.out, compress=args.compress)
+    print(f"{folder}: {rec.description}; {rec.duration_s:.1f} s")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="flexsag",
@@ -60,6 +70,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--estimators", help="comma-separated benchmark labels (default: all)")
     p.add_argument("--json", type=Path, help="also write the results as JSON here")
     p.set_defaults(func=_bench)
+
+    from controller.scenarios import SCENARIOS
+
+    p = sub.add_parser("simulate", help="run a scenario on the simulated flexible plant and record it")
+    p.add_argument("--scenario", required=True, choices=sorted(SCENARIOS))
+    p.add_argument("--out", type=Path, required=True, help="recording folder to write")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--payload", type=float, help="payload at the tip [kg] (default: the scenario's)")
+    p.add_argument("--compress", action="store_true", help="write .csv.gz files")
+    p.set_defaults(func=_simulate)
 
     stim300_cli.add_parser(sub)
     return parser

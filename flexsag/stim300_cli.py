@@ -20,9 +20,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("stim300", help="STIM300 emulator, live reader and capture decoder")
     cmds = p.add_subparsers(dest="stim300_command", required=True)
 
-    e = cmds.add_parser("emulate", help="serve a recording's IMU streams as STIM300 datagrams on "
-                                        "pseudo-terminals, at the real rate")
-    e.add_argument("recording", type=Path)
+    e = cmds.add_parser("emulate", help="serve a recording's IMU streams (or the live plant's) as "
+                                        "STIM300 datagrams on pseudo-terminals, at the real rate")
+    e.add_argument("recording", type=Path, nargs="?", help="recording folder (or use --plant)")
+    e.add_argument("--plant", metavar="SCENARIO",
+                   help="run the simulated plant along this scenario instead of a recording")
     e.add_argument("--imu", default="all", help="IMU number 1..n or 'all' (default)")
     e.add_argument("--datagram", type=_int, default=0x93, help="datagram ID (default 0x93)")
     e.add_argument("--crlf", action="store_true", help="terminate datagrams with CR LF")
@@ -58,19 +60,50 @@ def _interrupt_on_sigterm() -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
+def _plant_sources(scenario: str, datagram_id: int, seed: int):
+    """Per-IMU datagram streams of the live plant running ``scenario``, and the IMU rate."""
+    from controller.scenarios import SCENARIOS
+    from sensors.plant.plant import FlexiblePlant, PlantConfig
+    from sensors.stim300.emulator import PlantFeed
+
+    if scenario not in SCENARIOS:
+        raise ValueError(f"--plant: unknown scenario {scenario!r}; available: {sorted(SCENARIOS)}")
+    spec = SCENARIOS[scenario]
+    moves = spec.moves(seed)
+    config = PlantConfig()
+    config = PlantConfig(mechanics=config.mechanics.with_payload(spec.payload_kg))
+    plant = FlexiblePlant(config, moves(0.0)[0][0], np.random.default_rng(seed))
+
+    def reference(t: float):
+        q, qd, qdd = moves(t)
+        return q[0], qd[0], qdd[0]
+
+    feed = PlantFeed(plant, reference, datagram_id, duration_s=spec.duration_s or moves.end_s + 12.0)
+    return feed.streams(), config.imu_errors.output_rate_hz
+
+
 def _emulate(args: argparse.Namespace) -> int:
     from sensors.recording import load
     from sensors.stim300.emulator import Emulator, Faults, datagrams_from_stream
 
-    rec = load(args.recording)
-    picks = range(len(rec.imus)) if args.imu == "all" else [int(args.imu) - 1]
-    rate = rec.robot.imus[0].rate_hz
+    if (args.recording is None) == (args.plant is None):
+        raise ValueError("emulate: give a recording folder or --plant SCENARIO (one of them)")
+    if args.plant:
+        streams, rate = _plant_sources(args.plant, args.datagram, args.seed)
+        picks = range(len(streams)) if args.imu == "all" else [int(args.imu) - 1]
 
-    def source(k: int):
-        while True:
-            yield from datagrams_from_stream(rec.imus[k], args.datagram)
-            if not args.loop:
-                return
+        def source(k: int):
+            return streams[k]
+    else:
+        rec = load(args.recording)
+        picks = range(len(rec.imus)) if args.imu == "all" else [int(args.imu) - 1]
+        rate = rec.robot.imus[0].rate_hz
+
+        def source(k: int):
+            while True:
+                yield from datagrams_from_stream(rec.imus[k], args.datagram)
+                if not args.loop:
+                    return
 
     _interrupt_on_sigterm()
     emulators = []

@@ -76,7 +76,8 @@ class Stim300Array:
         self._lsb = np.array([spec.gyro_lsb_rad_s] * 3 + [spec.acc_lsb_m_s2] * 3)
         self._limit = np.array([spec.gyro_saturation_rad_s] * 3 + [spec.acc_overload_m_s2] * 3)
 
-    def sample(self, gyro_rad_s: np.ndarray, acc_m_s2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def sample(self, gyro_rad_s: np.ndarray,
+               acc_m_s2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One internal sample from the true rates and specific forces (n, 3) in the IMU frames:
         measured gyro, acc (n, 3) and status bytes (n,) (OVERLOAD with axis bits)."""
         e = self.errors

@@ -16,6 +16,11 @@ from sensors.recording import (
 )
 from sensors.specs import STIM300, Stim300Spec, at960_sigma_m
 
+IMU_DECIMALS = (6, 5)
+"""Stored precision of noisy gyro [rad/s] and accelerometer [m/s^2] values (below the LSBs)."""
+TRACKER_DECIMALS = 7
+"""Stored precision of noisy tracker coordinates [m]."""
+
 
 def rigid_recording(robot: RobotModel, t_s: np.ndarray, q_rad: np.ndarray, qd_rad_s: np.ndarray,
                     qdd_rad_s2: np.ndarray, rng: np.random.Generator | None = None,
@@ -25,17 +30,19 @@ def rigid_recording(robot: RobotModel, t_s: np.ndarray, q_rad: np.ndarray, qd_ra
 
     With ``rng`` None every stream is exact; otherwise the IMUs get white noise at the STIM300
     random-walk densities (per-sample sigma N sqrt(f)) and the tracker AT960 noise at
-    ``tracker_distance_m``. Encoders and reference share the IMU stamps; the tracker takes every
-    ``tracker_every``-th stamp. Truth: inclination = cumulative joint angle, zero deflection.
+    ``tracker_distance_m``, stored at the precision of the flexible-plant recordings. Encoders
+    and reference share the IMU stamps; the tracker takes every ``tracker_every``-th stamp.
+    Truth: inclination = cumulative joint angle, zero deflection.
     """
     gyro = imu_angular_rate(robot, qd_rad_s)
     acc = imu_specific_force(robot, q_rad, qd_rad_s, qdd_rad_s2)
     t_trk = t_s[::tracker_every]
     target = target_position(robot, q_rad[::tracker_every])
     if rng is not None:
-        gyro = gyro + rng.normal(0.0, spec.gyro_sigma_rad_s, gyro.shape)
-        acc = acc + rng.normal(0.0, spec.acc_sigma_m_s2, acc.shape)
-        target = target + rng.normal(0.0, at960_sigma_m(tracker_distance_m), target.shape)
+        gyro = np.round(gyro + rng.normal(0.0, spec.gyro_sigma_rad_s, gyro.shape), IMU_DECIMALS[0])
+        acc = np.round(acc + rng.normal(0.0, spec.acc_sigma_m_s2, acc.shape), IMU_DECIMALS[1])
+        target = np.round(target + rng.normal(0.0, at960_sigma_m(tracker_distance_m), target.shape),
+                          TRACKER_DECIMALS)
     zeros = np.zeros_like(q_rad)
     rate = robot.imus[0].rate_hz
     return Recording(

@@ -159,26 +159,30 @@ class FlexibleArm:
         n, ny = self.n, self.ny
         w, w_dot = self._Psi @ y, self._Psi @ ydot
         slope, slope_dot = self._dPsi @ y, self._dPsi @ ydot
-        P, ACC0, E = np.zeros(n, complex), np.zeros(n, complex), np.zeros(n, complex)
-        PHI, PHI_DOT = np.zeros(n), np.zeros(n)
-        DP, DPHI = np.zeros((n, ny), complex), np.zeros((n, ny))
+        P, ACC0, E = np.empty(n, complex), np.empty(n, complex), np.empty(n, complex)
+        PHI, PHI_DOT = np.empty(n), np.empty(n)
+        DP, DPHI = np.empty((n, ny), complex), np.empty((n, ny))
+        tips = self._tips
+        x_tip, w_tip, w_dot_tip = self._x[tips].tolist(), w[tips].tolist(), w_dot[tips].tolist()
+        slope_tip, slope_dot_tip = slope[tips].tolist(), slope_dot[tips].tolist()
+        q, q_dot = y[:n].tolist(), ydot[:n].tolist()
         p = acc0 = 0j
-        phi, phi_dot = 0.0, 0.0
+        phi = phi_dot = 0.0
         dp, dphi = np.zeros(ny, complex), np.zeros(ny)
-        for i, tip in enumerate(self._tips):
-            phi += y[i]
-            phi_dot += ydot[i]
-            dphi = dphi.copy()
+        for i in range(n):
+            phi += q[i]
+            phi_dot += q_dot[i]
             dphi[i] += 1.0
             e = complex(math.cos(phi), math.sin(phi))
-            P[i], ACC0[i], E[i], PHI[i], PHI_DOT[i], DP[i], DPHI[i] = p, acc0, e, phi, phi_dot, dp, dphi
-            z_tip = self._x[tip] + 1j * w[tip]
-            p = p + e * z_tip
-            acc0 = acc0 + e * (-phi_dot * phi_dot * z_tip - 2.0 * phi_dot * w_dot[tip])
-            dp = dp + (1j * e * z_tip) * dphi + (1j * e) * self._Psi[tip]
-            phi += slope[tip]
-            phi_dot += slope_dot[tip]
-            dphi = dphi + self._dPsi[tip]
+            P[i], ACC0[i], E[i], PHI[i], PHI_DOT[i] = p, acc0, e, phi, phi_dot
+            DP[i], DPHI[i] = dp, dphi
+            z_tip = complex(x_tip[i], w_tip[i])
+            p += e * z_tip
+            acc0 += e * (-phi_dot * phi_dot * z_tip - 2.0 * phi_dot * w_dot_tip[i])
+            dp = dp + (1j * e * z_tip) * dphi + (1j * e) * self._Psi[tips[i]]
+            phi += slope_tip[i]
+            phi_dot += slope_dot_tip[i]
+            dphi = dphi + self._dPsi[tips[i]]
         k = self._link
         e_rows, phi_dot_rows = E[k], PHI_DOT[k]
         z = self._x + 1j * w

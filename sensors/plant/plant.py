@@ -51,6 +51,8 @@ class PlantConfig:
     gains: DriveGains | None = None
     torque_feedforward: bool = True
     """Rigid-body inverse dynamics of the reference as drive torque feed-forward."""
+    feedforward_period_s: float = 2e-3
+    """The feed-forward is recomputed at this period and held in between (it is smooth)."""
 
 
 def robot_stations(robot: RobotModel) -> tuple[Station, ...]:
@@ -83,6 +85,8 @@ class FlexiblePlant:
         self._encoder_every = int(round(1.0 / (config.encoder.rate_hz * self.dt)))
         self._tracker_every = int(round(1.0 / (config.tracker.rate_hz * self.dt)))
         self._imu_R = robot.link_R_imus.transpose(0, 2, 1)  # link -> IMU
+        self._feedforward_every = max(1, int(round(config.feedforward_period_s / self.dt)))
+        self._torque_ff = None
         self.steps = 0
         self.reset(q0_rad)
 
@@ -103,13 +107,16 @@ class FlexiblePlant:
         self.v = np.zeros(self.arm.nx)
         spring_torque = (self.arm.K @ self.x)[:n]
         zeros = np.zeros(n)
+        self._torque_ff = None
         self.drives.hold(self.config.encoder.read(q0), spring_torque, self._feedforward(q0, zeros, zeros))
         self.steps = 0
 
     def _feedforward(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray | float:
         if not self.config.torque_feedforward:
             return 0.0
-        return self.arm.rigid_inverse_dynamics(q, qd, qdd)
+        if self.steps % self._feedforward_every == 0 or self._torque_ff is None:
+            self._torque_ff = self.arm.rigid_inverse_dynamics(q, qd, qdd)
+        return self._torque_ff
 
     def step(self, q_ref: np.ndarray, qd_ref: np.ndarray | None = None,
              qdd_ref: np.ndarray | None = None) -> PlantSample:

@@ -11,19 +11,21 @@ from scipy.interpolate import CubicSpline
 from estimation.filters import deflection
 from sensors.plant.plant import FlexiblePlant, PlantConfig
 from sensors.recording import ImuStream, JointStream, Recording, ReferenceStream, TrackerStream, TruthStream
+from sensors.rigid import IMU_DECIMALS as RIGID_IMU_DECIMALS
+from sensors.rigid import TRACKER_DECIMALS as RIGID_TRACKER_DECIMALS
 
 Trajectory = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 """t (T,) [s] -> q, qd, qdd (T, n) of the commanded joint trajectory."""
 
 STATIC_TRUTH_RATE_HZ = 250.0
 """Rate of the static-equilibrium solves behind ``static_deflection`` (cubic in between)."""
-IMU_DECIMALS = (6, 5)
+IMU_DECIMALS = RIGID_IMU_DECIMALS
 """Stored precision of gyro [rad/s] and accelerometer [m/s^2] values: 1e-6 rad/s and 1e-5
 m/s^2, at the STIM300 LSBs (1.07e-6 rad/s, 1.87e-5 m/s^2), so the shipped files stay small."""
 ANGLE_DECIMALS = 10
 """Stored precision of encoder, reference and truth angles: 1e-10 rad (the encoder resolution
 is 3.7e-8 rad)."""
-TRACKER_DECIMALS = 7
+TRACKER_DECIMALS = RIGID_TRACKER_DECIMALS
 """Stored precision of tracker coordinates: 0.1 um (its noise is about 20 um)."""
 TRUTH_RATE_HZ = 500.0
 """Rate of ``truth.csv`` rows (every fourth IMU stamp at 2 kHz)."""

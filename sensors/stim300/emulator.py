@@ -1,14 +1,17 @@
 """A STIM300 emulator on a real pseudo-terminal: the same bytes at the same rate as the device.
 
 The emulator opens ``os.openpty()``, puts the slave side in raw mode and writes encoded
-datagrams to the master at the output rate, paced by the host clock. It answers the ``C``
-command with a configuration datagram that replaces the next normal datagram (as the device
-does), and can inject faults: bit flips and dropped bytes on the wire, status flags in the
-datagrams. A driver opens the printed slave path (or the ``link`` symlink) like a serial port.
+datagrams to the master at the output rate, paced by the host clock. Datagrams come from a
+recording's IMU stream (``datagrams_from_stream``) or from the live plant (``PlantFeed``).
+It answers the ``C`` command with a configuration datagram that replaces the next normal
+datagram (as the device does), and can inject faults: bit flips and dropped bytes on the
+wire, status flags in the datagrams. A driver opens the printed slave path (or the ``link``
+symlink) like a serial port.
 """
 
 from __future__ import annotations
 
+import collections
 import os
 import threading
 import time
@@ -291,3 +294,57 @@ class Emulator:
                 return
         if b"C" in incoming:
             self._config_requested = True
+
+
+class PlantFeed:
+    """Datagram streams for every IMU of a live plant, stepped on demand.
+
+    ``streams()`` gives one iterator per IMU for separate ``Emulator`` instances; whichever
+    needs the next sample first steps the plant (under a lock) and the samples of the other IMUs
+    wait in their queues. ``reference`` maps t [s] to (q, qd, qdd) joint references (n,).
+    ``encoders`` keeps the plant's (t, q) encoder samples for an encoder source to read.
+    """
+
+    def __init__(self, plant, reference, datagram_id: int = 0x93,
+                 scaling: Scaling = DEFAULT_SCALING, duration_s: float | None = None) -> None:
+        self.plant = plant
+        self.reference = reference
+        self.datagram_id = datagram_id
+        self.scaling = scaling
+        self.duration_s = duration_s
+        self._lock = threading.Lock()
+        n = plant.robot.n_links
+        self._queues = [collections.deque() for _ in range(n)]
+        self._counter = 0
+        self.encoders: collections.deque = collections.deque(maxlen=10000)
+
+    def _advance(self) -> bool:
+        plant = self.plant
+        if self.duration_s is not None and plant.t >= self.duration_s:
+            return False
+        q, qd, qdd = self.reference(plant.t)
+        sample = plant.step(q, qd, qdd)
+        if sample.encoders_rad is not None:
+            self.encoders.append((sample.t_s, sample.encoders_rad))
+        if sample.gyro_rad_s is not None:
+            for k, queue in enumerate(self._queues):
+                d = to_datagram(self.datagram_id, sample.gyro_rad_s[k], sample.acc_m_s2[k],
+                                self._counter, self.scaling)
+                if sample.imu_status[k]:
+                    d.status["gyro"] |= Status(int(sample.imu_status[k]) & 0xFF)
+                queue.append(d)
+            self._counter += self.scaling.counter_step
+        return True
+
+    def _stream(self, k: int) -> Iterator[Datagram]:
+        queue = self._queues[k]
+        while True:
+            with self._lock:
+                while not queue:
+                    if not self._advance():
+                        return
+                datagram = queue.popleft()
+            yield datagram
+
+    def streams(self) -> list[Iterator[Datagram]]:
+        return [self._stream(k) for k in range(len(self._queues))]

@@ -75,7 +75,8 @@ def test_clamped_free_frequencies(tip_mass):
 
 def test_energy_is_conserved_without_damping_and_torque():
     arm = FlexibleArm(paper_mechanics())
-    x = np.concatenate([np.radians([90.0, -90.0, -45.0]), arm.static_equilibrium(np.radians([90.0, -90.0, -45.0]))])
+    q0 = np.radians([90.0, -90.0, -45.0])
+    x = np.concatenate([q0, arm.static_equilibrium(q0)])
     v = np.zeros(arm.nx)
     v[3:6] = [0.3, -0.4, 0.6]
     e0 = arm.energy(x, v)

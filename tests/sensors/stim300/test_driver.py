@@ -17,7 +17,7 @@ SCALING = Scaling()
 def source(n, seed, scaling=SCALING):
     rng = np.random.default_rng(seed)
     gyro = rng.normal(0, 0.5, (n, 3))
-    acc = rng.normal(0, 3.0, (n, 3)) + [0, 0, 9.81]
+    acc = rng.normal(0, 1.0, (n, 3)) + [0, 0, 9.81]  # inside the inclinometer range
     return gyro, acc, [to_datagram(0x93, gyro[k], acc[k], k, scaling) for k in range(n)]
 
 
