@@ -1,7 +1,8 @@
 """Live frames from hardware: one STIM300 per link on its serial port plus an encoder source.
 
 Each driver reads in its own thread. Frames are formed at the stamps of IMU 1: the other IMUs
-contribute the sample nearest in time (within half a sample period), the encoders are
+contribute the sample nearest in time (within ``match_tolerance`` sample periods: free-running
+units have arbitrary relative phase, and host-clock jitter moves their stamps), the encoders are
 interpolated to the frame stamp, and ``qd``/``qdd`` come from a reference trajectory when one
 is given, else from a causal Savitzky-Golay differentiator on the encoder samples. An IMU
 sample with a status flag or after a counter gap, or a missing one, marks that IMU invalid in
@@ -59,18 +60,20 @@ class LiveImuSource:
         encoders: an ``EncoderSource``.
         reference: optional t -> (q, qd, qdd) of the commanded trajectory for ``qd``/``qdd``.
         encoder_period_s: nominal encoder sample period for the differentiator [s].
-        imu_period_s: nominal IMU sample period [s] (matching tolerance is half of it).
+        imu_period_s: nominal IMU sample period [s].
+        match_tolerance: largest stamp difference for a match, in sample periods.
         wait_s: how long a frame waits for late IMUs or encoders before it goes out [s].
     """
 
     def __init__(self, drivers: Sequence[Stim300Serial], encoders: EncoderSource,
                  reference: Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
                  encoder_period_s: float = 1e-3, imu_period_s: float = 0.5e-3,
-                 wait_s: float = 5e-3) -> None:
+                 match_tolerance: float = 0.75, wait_s: float = 0.02) -> None:
         self.drivers = list(drivers)
         self.encoders = encoders
         self.reference = reference
         self.imu_period_s = imu_period_s
+        self.match_s = match_tolerance * imu_period_s
         self.wait_s = wait_s
         self._differentiator = CausalDifferentiator(encoder_period_s)
         self._queues = [collections.deque() for _ in self.drivers]
@@ -112,12 +115,12 @@ class LiveImuSource:
             yield self._frame(master)
 
     def _ready(self, master: Sample) -> bool:
-        """All IMUs have a sample at or after t - T/2 and encoders reach t, or the master sample
-        has waited ``wait_s`` since it arrived."""
+        """Every other IMU has a sample past t + tolerance and the encoders reach t, or the
+        master sample has waited ``wait_s`` since it arrived."""
         self._pull_encoders()
         t = master.t_s
         late = time.monotonic() - master.t_received_s > self.wait_s
-        imus = all(q and q[-1].t_s >= t - self.imu_period_s / 2 for q in self._queues[1:])
+        imus = all(q and q[-1].t_s >= t + self.match_s for q in self._queues[1:])
         encoders = bool(self._enc_t) and self._enc_t[-1] >= t
         return late or (imus and encoders)
 
@@ -128,14 +131,15 @@ class LiveImuSource:
                 self._enc_q.append(np.asarray(q, dtype=float))
 
     def _match(self, k: int, t: float) -> Sample | None:
-        """The sample of IMU k nearest t within half a period (older ones are discarded)."""
+        """The sample of IMU k nearest t within the tolerance (older ones are discarded)."""
         queue = self._queues[k]
-        half = self.imu_period_s / 2
-        while queue and queue[0].t_s < t - half:
+        while queue and queue[0].t_s < t - self.match_s:
             queue.popleft()
-        if queue and abs(queue[0].t_s - t) <= half:
-            return queue.popleft()
-        return None
+        if not queue or abs(queue[0].t_s - t) > self.match_s:
+            return None
+        if len(queue) > 1 and abs(queue[1].t_s - t) < abs(queue[0].t_s - t):
+            queue.popleft()
+        return queue.popleft()
 
     def _frame(self, master: Sample) -> Frame:
         t = master.t_s
