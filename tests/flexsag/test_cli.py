@@ -39,3 +39,13 @@ def test_errors_are_reported_not_raised(tmp_path, capsys):
     assert main(["info", str(tmp_path)]) == 2
     assert "recording.json: file not found" in capsys.readouterr().err
     assert main(["bench", "--estimators", "bogus", str(DATASETS)]) == 2
+
+
+def test_simulate_rejects_bad_arguments(tmp_path, capsys):
+    import pytest
+
+    with pytest.raises(SystemExit):
+        main(["simulate", "--scenario", "nope", "--out", str(tmp_path / "x")])
+    assert main(["simulate", "--scenario", "paper-sim-1s", "--out", str(tmp_path / "x"),
+                 "--payload", "-1"]) == 2
+    assert "payload" in capsys.readouterr().err

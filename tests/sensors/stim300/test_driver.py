@@ -186,3 +186,15 @@ def test_causal_differentiator_on_a_cubic():
     qd, qdd = CausalDifferentiator(dt)(q)
     np.testing.assert_allclose(qd, [3 * t[-1] ** 2, 2.0], atol=1e-9)
     np.testing.assert_allclose(qdd, [6 * t[-1], 0.0], atol=1e-6)
+
+
+def test_non_standard_bit_rate_opens_and_reads():
+    """1843200 bit/s is not a POSIX B-constant; pyserial's custom-baud path must take it."""
+    _, _, datagrams = source(400, 11)
+    with Emulator(datagrams, 2000.0) as emu:
+        driver = Stim300Serial(emu.path, baudrate=1843200, datagram_id=0x93,
+                               request_configuration=False)
+        samples = read_all(driver, 200, timeout=3)
+        assert driver._serial.baudrate == 1843200
+        driver.close()
+    assert len(samples) >= 200
