@@ -20,6 +20,14 @@ def _array(value: Any, shape: tuple[int, ...], name: str, dtype: type = float) -
     return arr
 
 
+def _check_sensor_fields(obj: Any, lead: tuple[int, ...], n: int) -> None:
+    """Validate and convert qd, qdd (lead + (n,)), gyro, acc (lead + (n, 3)), valid (bool)."""
+    kind = type(obj).__name__
+    for name, shape, dtype in (("qd", (n,), float), ("qdd", (n,), float), ("gyro", (n, 3), float),
+                               ("acc", (n, 3), float), ("valid", (n,), bool)):
+        object.__setattr__(obj, name, _array(getattr(obj, name), lead + shape, f"{kind}.{name}", dtype))
+
+
 @dataclass(frozen=True, slots=True)
 class Frame:
     """One synchronised sample at the IMU rate.
@@ -47,11 +55,7 @@ class Frame:
         n = q.shape[0]
         object.__setattr__(self, "t", float(self.t))
         object.__setattr__(self, "q", q)
-        object.__setattr__(self, "qd", _array(self.qd, (n,), "Frame.qd"))
-        object.__setattr__(self, "qdd", _array(self.qdd, (n,), "Frame.qdd"))
-        object.__setattr__(self, "gyro", _array(self.gyro, (n, 3), "Frame.gyro"))
-        object.__setattr__(self, "acc", _array(self.acc, (n, 3), "Frame.acc"))
-        object.__setattr__(self, "valid", _array(self.valid, (n,), "Frame.valid", bool))
+        _check_sensor_fields(self, (), n)
 
 
 @dataclass(frozen=True)
@@ -77,11 +81,7 @@ class FrameBatch:
         size, n = q.shape
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "q", q)
-        object.__setattr__(self, "qd", _array(self.qd, (size, n), "FrameBatch.qd"))
-        object.__setattr__(self, "qdd", _array(self.qdd, (size, n), "FrameBatch.qdd"))
-        object.__setattr__(self, "gyro", _array(self.gyro, (size, n, 3), "FrameBatch.gyro"))
-        object.__setattr__(self, "acc", _array(self.acc, (size, n, 3), "FrameBatch.acc"))
-        object.__setattr__(self, "valid", _array(self.valid, (size, n), "FrameBatch.valid", bool))
+        _check_sensor_fields(self, (size,), n)
 
     def __len__(self) -> int:
         return int(self.t.shape[0])

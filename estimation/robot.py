@@ -57,24 +57,23 @@ def _rotation(value: Any, name: str) -> np.ndarray:
     return arr
 
 
-def _positive(value: Any, name: str) -> float:
+def _number(value: Any, name: str, allow_zero: bool) -> float:
+    expected = "a non-negative number" if allow_zero else "a positive number"
     try:
         number = float(value)
     except (TypeError, ValueError) as exc:
-        raise ModelError(f"{name}: expected a positive number, got {value!r}") from exc
-    if not math.isfinite(number) or number <= 0.0:
-        raise ModelError(f"{name}: expected a positive number, got {value!r}")
+        raise ModelError(f"{name}: expected {expected}, got {value!r}") from exc
+    if not math.isfinite(number) or number < 0.0 or (number == 0.0 and not allow_zero):
+        raise ModelError(f"{name}: expected {expected}, got {value!r}")
     return number
+
+
+def _positive(value: Any, name: str) -> float:
+    return _number(value, name, allow_zero=False)
 
 
 def _non_negative(value: Any, name: str) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ModelError(f"{name}: expected a non-negative number, got {value!r}") from exc
-    if not math.isfinite(number) or number < 0.0:
-        raise ModelError(f"{name}: expected a non-negative number, got {value!r}")
-    return number
+    return _number(value, name, allow_zero=True)
 
 
 @dataclass(frozen=True)
@@ -162,26 +161,16 @@ class Mechanics:
             entries = data.get(key)
             if not isinstance(entries, list) or len(entries) != n_links:
                 raise ModelError(f"mechanics.{key}: expected a list of {n_links} entries")
-        links = tuple(
-            LinkMechanics(
-                EI_N_m2=_positive(_get(e, "EI_N_m2", f"mechanics.links[{i}]"),
-                                  f"mechanics.links[{i}].EI_N_m2"),
-                mass_per_length_kg_m=_positive(
-                    _get(e, "mass_per_length_kg_m", f"mechanics.links[{i}]"),
-                    f"mechanics.links[{i}].mass_per_length_kg_m"),
-            )
-            for i, e in enumerate(data["links"])
-        )
-        joints = tuple(
-            JointMechanics(
-                mass_kg=_non_negative(_get(e, "mass_kg", f"mechanics.joints[{i}]"),
-                                      f"mechanics.joints[{i}].mass_kg"),
-                stiffness_N_m_rad=_positive(
-                    _get(e, "stiffness_N_m_rad", f"mechanics.joints[{i}]"),
-                    f"mechanics.joints[{i}].stiffness_N_m_rad"),
-            )
-            for i, e in enumerate(data["joints"])
-        )
+        def value(group: str, i: int, key: str, check) -> float:
+            where = f"mechanics.{group}[{i}]"
+            return check(_get(data[group][i], key, where), f"{where}.{key}")
+
+        links = tuple(LinkMechanics(value("links", i, "EI_N_m2", _positive),
+                                    value("links", i, "mass_per_length_kg_m", _positive))
+                      for i in range(n_links))
+        joints = tuple(JointMechanics(value("joints", i, "mass_kg", _non_negative),
+                                      value("joints", i, "stiffness_N_m_rad", _positive))
+                       for i in range(n_links))
         payload = _non_negative(data.get("payload_kg", 0.0), "mechanics.payload_kg")
         extra = {k: v for k, v in data.items() if k not in ("links", "joints", "payload_kg")}
         return cls(links=links, joints=joints, payload_kg=payload, extra=extra)
