@@ -22,13 +22,6 @@ def _to_xyz(v: np.ndarray, z: np.ndarray | float = 0.0) -> np.ndarray:
     return np.stack(np.broadcast_arrays(v.real, v.imag, z), axis=-1)
 
 
-def frame_origins(robot: RobotModel, q_rad: np.ndarray) -> np.ndarray:
-    """Origin of each link frame i (distal end of link i) in the base frame, (..., n, 3) [m]."""
-    q_rad = np.asarray(q_rad, dtype=float)
-    base_p_frame = cumulative_over_links(robot.link_lengths_m * np.exp(1j * link_angles(q_rad)))
-    return _to_xyz(base_p_frame)
-
-
 def point_position(robot: RobotModel, q_rad: np.ndarray, link: int,
                    link_p_point_m: np.ndarray) -> np.ndarray:
     """Base-frame position (..., 3) [m] of a point fixed in link frame ``link`` (1..n), rigid FK."""
@@ -77,11 +70,6 @@ def link_angles(q_rad: np.ndarray) -> np.ndarray:
 def link_angular_rates(qd_rad_s: np.ndarray) -> np.ndarray:
     """Eq (7) for parallel z axes: ^i omega_i = ^{i-1} omega_{i-1} + qd_i z, the z components."""
     return cumulative_over_links(qd_rad_s)
-
-
-def link_angular_accelerations(qdd_rad_s2: np.ndarray) -> np.ndarray:
-    """Eq (8) for parallel z axes: ^i omegadot_i = ^{i-1} omegadot_{i-1} + qdd_i z (z components)."""
-    return cumulative_over_links(qdd_rad_s2)
 
 
 def specific_force_recursion(lengths_m, link_r_imu, gravity_m_s2: float, q_rad, qd_rad_s,
@@ -183,11 +171,6 @@ def link_axial(robot: RobotModel, imu_v: np.ndarray) -> np.ndarray:
 def rotate_link_to_imu(robot: RobotModel, link_v: np.ndarray) -> np.ndarray:
     """Rotate (..., n, 3) link-frame vectors into each IMU frame (^{ia}R_i v)."""
     return _rotate_per_link(np.transpose(robot.link_R_imus, (0, 2, 1)), np.asarray(link_v, float))
-
-
-def rotate_imu_to_link(robot: RobotModel, imu_v: np.ndarray) -> np.ndarray:
-    """Rotate (..., n, 3) IMU-frame vectors into each link frame (link_R_imu v)."""
-    return _rotate_per_link(robot.link_R_imus, np.asarray(imu_v, float))
 
 
 def _check_joint_shapes(robot: RobotModel, *arrays: np.ndarray) -> None:

@@ -23,6 +23,11 @@ from estimation.interface import FrameBatch
 from estimation.robot import ModelError, RobotModel
 
 FORMAT = "flexsag.recording/1"
+IMU_STORAGE_DECIMALS = (6, 5)
+"""Decimals kept when simulated noisy IMU data is stored: gyro 1e-6 rad/s, accelerometer
+1e-5 m/s^2, at the STIM300 LSBs (1.07e-6 rad/s, 1.87e-5 m/s^2), so shipped files stay small."""
+TRACKER_STORAGE_DECIMALS = 7
+"""Decimals kept for simulated tracker coordinates: 0.1 um (AT960 noise is about 20 um)."""
 _AXES = ("x", "y", "z")
 
 

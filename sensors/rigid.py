@@ -7,6 +7,8 @@ import numpy as np
 from estimation.kinematics import imu_angular_rate, imu_specific_force, link_angles, target_position
 from estimation.robot import RobotModel
 from sensors.recording import (
+    IMU_STORAGE_DECIMALS,
+    TRACKER_STORAGE_DECIMALS,
     ImuStream,
     JointStream,
     Recording,
@@ -15,11 +17,6 @@ from sensors.recording import (
     TruthStream,
 )
 from sensors.specs import STIM300, Stim300Spec, at960_sigma_m
-
-IMU_DECIMALS = (6, 5)
-"""Stored precision of noisy gyro [rad/s] and accelerometer [m/s^2] values (below the LSBs)."""
-TRACKER_DECIMALS = 7
-"""Stored precision of noisy tracker coordinates [m]."""
 
 
 def rigid_recording(robot: RobotModel, t_s: np.ndarray, q_rad: np.ndarray, qd_rad_s: np.ndarray,
@@ -39,10 +36,11 @@ def rigid_recording(robot: RobotModel, t_s: np.ndarray, q_rad: np.ndarray, qd_ra
     t_trk = t_s[::tracker_every]
     target = target_position(robot, q_rad[::tracker_every])
     if rng is not None:
-        gyro = np.round(gyro + rng.normal(0.0, spec.gyro_sigma_rad_s, gyro.shape), IMU_DECIMALS[0])
-        acc = np.round(acc + rng.normal(0.0, spec.acc_sigma_m_s2, acc.shape), IMU_DECIMALS[1])
+        gyro_decimals, acc_decimals = IMU_STORAGE_DECIMALS
+        gyro = np.round(gyro + rng.normal(0.0, spec.gyro_sigma_rad_s, gyro.shape), gyro_decimals)
+        acc = np.round(acc + rng.normal(0.0, spec.acc_sigma_m_s2, acc.shape), acc_decimals)
         target = np.round(target + rng.normal(0.0, at960_sigma_m(tracker_distance_m), target.shape),
-                          TRACKER_DECIMALS)
+                          TRACKER_STORAGE_DECIMALS)
     zeros = np.zeros_like(q_rad)
     rate = robot.imus[0].rate_hz
     return Recording(

@@ -10,23 +10,25 @@ from scipy.interpolate import CubicSpline
 
 from estimation.filters import deflection
 from sensors.plant.plant import FlexiblePlant, PlantConfig
-from sensors.recording import ImuStream, JointStream, Recording, ReferenceStream, TrackerStream, TruthStream
-from sensors.rigid import IMU_DECIMALS as RIGID_IMU_DECIMALS
-from sensors.rigid import TRACKER_DECIMALS as RIGID_TRACKER_DECIMALS
+from sensors.recording import (
+    IMU_STORAGE_DECIMALS,
+    TRACKER_STORAGE_DECIMALS,
+    ImuStream,
+    JointStream,
+    Recording,
+    ReferenceStream,
+    TrackerStream,
+    TruthStream,
+)
 
 Trajectory = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 """t (T,) [s] -> q, qd, qdd (T, n) of the commanded joint trajectory."""
 
 STATIC_TRUTH_RATE_HZ = 250.0
 """Rate of the static-equilibrium solves behind ``static_deflection`` (cubic in between)."""
-IMU_DECIMALS = RIGID_IMU_DECIMALS
-"""Stored precision of gyro [rad/s] and accelerometer [m/s^2] values: 1e-6 rad/s and 1e-5
-m/s^2, at the STIM300 LSBs (1.07e-6 rad/s, 1.87e-5 m/s^2), so the shipped files stay small."""
 ANGLE_DECIMALS = 10
 """Stored precision of encoder, reference and truth angles: 1e-10 rad (the encoder resolution
 is 3.7e-8 rad)."""
-TRACKER_DECIMALS = RIGID_TRACKER_DECIMALS
-"""Stored precision of tracker coordinates: 0.1 um (its noise is about 20 um)."""
 TRUTH_RATE_HZ = 500.0
 """Rate of ``truth.csv`` rows (every fourth IMU stamp at 2 kHz)."""
 
@@ -73,8 +75,8 @@ def record(config: PlantConfig, trajectory: Trajectory, duration_s: float, seed:
     every = max(1, int(round(1.0 / (TRUTH_RATE_HZ * dt))))
     truth_t, incl, motor = (np.array(x)[every - 1::every] for x in (truth_t, incl, motor))
     static = static_deflection_truth(plant, truth_t, motor)
-    gyro = np.round(np.array(gyro), IMU_DECIMALS[0])
-    acc = np.round(np.array(acc), IMU_DECIMALS[1])
+    gyro = np.round(np.array(gyro), IMU_STORAGE_DECIMALS[0])
+    acc = np.round(np.array(acc), IMU_STORAGE_DECIMALS[1])
     status = np.array(status)
     imu_t = np.array(imu_t)
     n = plant.arm.n
@@ -87,7 +89,8 @@ def record(config: PlantConfig, trajectory: Trajectory, duration_s: float, seed:
         imus=tuple(ImuStream(imu_t, gyro[:, k], acc[:, k], status[:, k]) for k in range(n)),
         encoders=JointStream(enc_t, angles(enc)),
         reference=ReferenceStream(enc_t, *ref),
-        tracker=TrackerStream(np.array(trk_t), np.round(np.array(trk), TRACKER_DECIMALS)) if trk else None,
+        tracker=(TrackerStream(np.array(trk_t), np.round(np.array(trk), TRACKER_STORAGE_DECIMALS))
+                 if trk else None),
         truth=TruthStream(truth_t, angles(incl), angles(deflection(incl, motor)), angles(static)),
         source="simulated", description=description, encoder_rate_hz=config.encoder.rate_hz,
         tracker_rate_hz=config.tracker.rate_hz if trk else None,

@@ -198,3 +198,26 @@ def test_non_standard_bit_rate_opens_and_reads():
         assert driver._serial.baudrate == 1843200
         driver.close()
     assert len(samples) >= 200
+
+
+def test_plant_feed_serves_every_imu_from_one_plant():
+    from controller.trajectory import MoveSequence
+    from sensors.plant.plant import FlexiblePlant, PlantConfig
+    from sensors.stim300.emulator import PlantFeed
+
+    q0 = np.radians([90.0, -90.0, -45.0])
+    moves = MoveSequence([q0, q0 + 0.1], [0.01], [0.05])
+    plant = FlexiblePlant(PlantConfig(), q0, np.random.default_rng(0))
+
+    def reference(t):
+        q, qd, qdd = moves(t)
+        return q[0], qd[0], qdd[0]
+
+    feed = PlantFeed(plant, reference, duration_s=0.1)
+    streams = feed.streams()
+    first = [next(s) for s in streams]
+    rest = [list(s) for s in streams]
+    assert [d.counter for d in first] == [0, 0, 0]
+    assert [len(r) for r in rest] == [199, 199, 199]  # 0.1 s at 2 kHz, in lockstep
+    assert abs(np.linalg.norm(first[0].acc_m_s2) - 9.81) < 0.2
+    assert len(feed.encoders) == 100
