@@ -39,7 +39,6 @@ def test_run_equals_streaming(rigid_noisy, compensate):
 def test_state_round_trip_two_halves(rigid_noisy):
     fb = damaged(rigid_noisy.frame_batch(), seed=4)
     robot = rigid_noisy.robot
-    whole = estimation.create("complementary", robot).run(fb)
     first = estimation.create("complementary", robot, tau_s=(0.5, 1.0, 2.0))
     whole = first.run(fb)
     first.reset()

@@ -120,7 +120,6 @@ def test_injected_faults_are_caught():
         assert np.abs(s.gyro_rad_s - gyro[s.counter::256]).max(axis=1).min() <= SCALING.gyro
     flagged = [s for s in samples if s.status & Status.OVERLOAD]
     assert flagged and not any(s.valid for s in flagged)
-    assert not all(s.valid for s in samples if s.counter_gap) or not any(s.counter_gap for s in samples)
     assert all(not s.valid for s in samples if s.counter_gap)
 
 
