@@ -82,6 +82,15 @@ def _plant_sources(scenario: str, datagram_id: int, seed: int):
     return feed.streams(), config.imu_errors.output_rate_hz
 
 
+def _picks(imu: str, count: int) -> list[int]:
+    """0-based IMU indices from ``--imu`` ('all' or a number 1..count)."""
+    if imu == "all":
+        return list(range(count))
+    if not imu.isdigit() or not 1 <= int(imu) <= count:
+        raise ValueError(f"--imu: expected 'all' or 1..{count}, got {imu!r}")
+    return [int(imu) - 1]
+
+
 def _emulate(args: argparse.Namespace) -> int:
     from sensors.recording import load
     from sensors.stim300.emulator import Emulator, Faults, datagrams_from_stream
@@ -90,13 +99,13 @@ def _emulate(args: argparse.Namespace) -> int:
         raise ValueError("emulate: give a recording folder or --plant SCENARIO (one of them)")
     if args.plant:
         streams, rate = _plant_sources(args.plant, args.datagram, args.seed)
-        picks = range(len(streams)) if args.imu == "all" else [int(args.imu) - 1]
+        picks = _picks(args.imu, len(streams))
 
         def source(k: int):
             return streams[k]
     else:
         rec = load(args.recording)
-        picks = range(len(rec.imus)) if args.imu == "all" else [int(args.imu) - 1]
+        picks = _picks(args.imu, len(rec.imus))
         rate = rec.robot.imus[0].rate_hz
 
         def source(k: int):
@@ -126,10 +135,16 @@ def _emulate(args: argparse.Namespace) -> int:
 
 
 def _read(args: argparse.Namespace) -> int:
+    import serial
+
     from sensors.stim300.driver import Stim300Serial
 
     driver = Stim300Serial(args.device, args.baud, datagram_id=args.datagram,
                            acc_range_g=args.acc_range, request_configuration=not args.no_config)
+    try:
+        driver.open()
+    except serial.SerialException as exc:
+        raise ValueError(f"{args.device}: cannot open the port ({exc})") from exc
     _interrupt_on_sigterm()
     start = last_print = time.monotonic()
     count = 0

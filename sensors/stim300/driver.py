@@ -178,7 +178,10 @@ class Stim300Serial:
         return self._samples(self.parser.feed(data), t_read)
 
     def samples(self, stop: Callable[[], bool] = lambda: False) -> Iterator[Sample]:
-        """Samples until ``stop()``; reconnects (keeping statistics) when the device disappears."""
+        """Samples until ``stop()``; reconnects (keeping statistics) when the device disappears.
+        A port that cannot be opened at the start raises ``serial.SerialException``."""
+        if self._serial is None:
+            self.open()
         while not stop():
             try:
                 yield from self.read()

@@ -60,3 +60,11 @@ def test_emulate_command_serves_a_recording(tmp_path):
     # the sample's counter places it in the recording (the counter wraps every 256 samples)
     candidates = [d for d in expected if d.counter == s.counter]
     assert min(np.abs(d.acc_m_s2 - s.acc_m_s2).max() for d in candidates) <= Scaling().acc
+
+
+def test_read_and_emulate_report_bad_arguments(tmp_path, capsys):
+    assert main(["stim300", "read", str(tmp_path / "no-such-port"), "--seconds", "0.1"]) == 2
+    assert "cannot open the port" in capsys.readouterr().err
+    assert main(["stim300", "emulate", str(DATASETS / "rigid-sim-1s"), "--imu", "4"]) == 2
+    assert "--imu: expected 'all' or 1..3" in capsys.readouterr().err
+    assert main(["stim300", "emulate"]) == 2
