@@ -94,6 +94,34 @@ class ArmMechanics:
             start += L
         return total + self.payload_kg * start**2
 
+    @classmethod
+    def from_robot(cls, robot) -> ArmMechanics:
+        """The mechanics a recording's robot model carries (DESIGN.md ``mechanics`` plus the
+        plant's extra keys; rotor data default to the rig's when absent)."""
+        m = robot.mechanics
+        if m is None:
+            raise ValueError("robot model has no mechanics")
+        n = robot.n_links
+        default = cls()
+        extra = dict(m.extra)
+
+        def per_joint(key: str, fallback: tuple[float, ...]) -> tuple[float, ...]:
+            values = extra.get(key, fallback[:n] if len(fallback) >= n else (fallback[0],) * n)
+            return tuple(float(v) for v in values)
+
+        return cls(
+            link_lengths_m=tuple(float(x) for x in robot.link_lengths_m),
+            EI_N_m2=tuple(link.EI_N_m2 for link in m.links),
+            mass_per_length_kg_m=tuple(link.mass_per_length_kg_m for link in m.links),
+            joint_mass_kg=tuple(j.mass_kg for j in m.joints),
+            joint_stiffness_N_m_rad=tuple(j.stiffness_N_m_rad for j in m.joints),
+            gear_ratio=per_joint("gear_ratio", default.gear_ratio),
+            motor_inertia_kg_m2=per_joint("motor_inertia_kg_m2", default.motor_inertia_kg_m2),
+            joint_friction_N_m_s_rad=per_joint("joint_friction_N_m_s_rad", default.joint_friction_N_m_s_rad),
+            payload_kg=m.payload_kg,
+            damping_ratio=float(extra.get("damping_ratio", default.damping_ratio)),
+            gravity_m_s2=robot.gravity_m_s2)
+
     def with_payload(self, payload_kg: float) -> ArmMechanics:
         return replace(self, payload_kg=payload_kg)
 
