@@ -100,4 +100,7 @@ def test_warns_when_the_cutoff_is_above_the_lowest_resonance():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         check_cutoff(0.1, f1)
+        check_cutoff(0.02, f1, damping_ratio=0.015)
+    with pytest.warns(ResonanceWarning, match="twice its damping ratio"):
+        check_cutoff(0.1, f1, damping_ratio=0.015)
     assert lowest_resonance_hz(paper_rig()) is None
