@@ -296,6 +296,11 @@ class Datagram(NamedTuple):
     latency_us: int
 
     @property
+    def temperatures(self) -> dict[str, np.ndarray] | None:
+        """The temperature blocks [degC] (``temperatures_c``), or None."""
+        return self.temperatures_c
+
+    @property
     def flags(self) -> Status:
         """OR of every block's status."""
         out = Status(0)

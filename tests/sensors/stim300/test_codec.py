@@ -32,6 +32,7 @@ def test_hardware_vector_crc_and_decode():
     np.testing.assert_allclose(d.acc_m_s2 / G0_M_S2, [-0.0118904, -0.0169868, 1.0138283], atol=5e-8)
     np.testing.assert_allclose(d.incl_m_s2 / G0_M_S2, [-0.0079079, -0.0198946, 0.9996407], atol=5e-8)
     np.testing.assert_array_equal(d.temperatures_c["gyro"], [35.625, 35.75, 35.625])
+    assert d.temperatures is d.temperatures_c
     np.testing.assert_allclose(d.temperatures_c["acc"], [35.098, 35.039, 35.109], atol=5e-4)
     np.testing.assert_allclose(d.temperatures_c["incl"], [35.582, 35.711, 35.582], atol=5e-4)
     assert d.aux == pytest.approx(-1.3e-3, abs=5e-5)
