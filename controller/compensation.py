@@ -59,25 +59,28 @@ class Command:
 
 
 def check_cutoff(cutoff_hz: float, lowest_resonance_hz: float | None,
-                 damping_ratio: float | None = None) -> None:
+                 damping_ratio: float | None = None, stages: int = 1) -> None:
     """Warn (``ResonanceWarning``) when the static low-pass is not below the lowest resonance:
     the compensation would then feed vibration back into the joints (the paper's caution).
 
-    With the mode's ``damping_ratio`` known, also warn when a first-order low-pass still passes
-    more of the resonance (gain ~ f_c / f_1) than twice the damping ratio: measured on the
-    simulated rig, 0.1 Hz against a 2.1 Hz, 1.5 %-damped mode (5 % > 3 %) rings the arm up in
-    closed loop, 0.02 Hz does not.
+    With the mode's ``damping_ratio`` known, also warn when the low-pass (``stages`` first-order
+    sections, gain ~ (f_c / f_1)^stages) still passes more of the resonance than twice the damping
+    ratio, the mode's peak being 1 / (2 zeta): measured on the simulated rig, one 0.1 Hz section
+    against a 2.1 Hz, 1.5 %-damped mode (5 % > 3 %) rings the arm up in closed loop; 0.02 Hz or
+    two 0.1 Hz sections do not.
     """
     if lowest_resonance_hz is None:
         return
     if cutoff_hz >= lowest_resonance_hz:
         warnings.warn(f"static low-pass cut-off {cutoff_hz:g} Hz is not below the arm's lowest "
                       f"resonance {lowest_resonance_hz:.3g} Hz", ResonanceWarning, stacklevel=2)
-    elif damping_ratio is not None and cutoff_hz / lowest_resonance_hz >= 2.0 * damping_ratio:
-        warnings.warn(f"static low-pass cut-off {cutoff_hz:g} Hz passes "
-                      f"{cutoff_hz / lowest_resonance_hz:.1%} of the {lowest_resonance_hz:.3g} Hz "
-                      f"resonance, more than twice its damping ratio {damping_ratio:.1%}: the "
-                      "closed loop may ring up", ResonanceWarning, stacklevel=2)
+        return
+    gain = (cutoff_hz / lowest_resonance_hz) ** stages
+    if damping_ratio is not None and gain >= 2.0 * damping_ratio:
+        warnings.warn(f"static low-pass cut-off {cutoff_hz:g} Hz ({stages} section(s)) passes "
+                      f"{gain:.1%} of the {lowest_resonance_hz:.3g} Hz resonance, more than twice "
+                      f"its damping ratio {damping_ratio:.1%}: the closed loop may ring up",
+                      ResonanceWarning, stacklevel=2)
 
 
 def lowest_resonance_hz(robot: RobotModel, q_rad: np.ndarray | None = None) -> float | None:
@@ -95,11 +98,11 @@ class CompensationController:
 
     def __init__(self, n_joints: int, params: CompensationParams | None = None,
                  cutoff_hz: float | None = None, lowest_resonance_hz: float | None = None,
-                 damping_ratio: float | None = None) -> None:
+                 damping_ratio: float | None = None, lowpass_stages: int = 1) -> None:
         self.params = params or CompensationParams()
         self.n = n_joints
         if cutoff_hz is not None:
-            check_cutoff(cutoff_hz, lowest_resonance_hz, damping_ratio)
+            check_cutoff(cutoff_hz, lowest_resonance_hz, damping_ratio, lowpass_stages)
         self._correction = np.zeros(n_joints)
         self._held = np.zeros(n_joints)
         self._level = 0.0

@@ -32,6 +32,10 @@ class ComplementaryParams:
     """Subtract the joint-induced acceleration of eqs (7)-(11) (gravity off) before eq (5)."""
     cutoff_hz: float = filters.DEFAULT_CUTOFF_HZ
     """Cut-off of the static-deflection low-pass [Hz]; keep it below the arm's lowest resonance."""
+    lowpass_stages: int = 1
+    """Identical first-order sections in cascade at ``cutoff_hz`` (1: the paper's filter). Each
+    stage multiplies the attenuation of a resonance at f_1 by about f_c / f_1, so two stages let a
+    closed loop keep the paper's 0.1 Hz where one would pass too much of the first mode."""
     sample_period_s: float | None = None
     """Nominal IMU sample period T_s for alpha and the low-pass [s]; None: 1 / rate of IMU 1."""
 
@@ -44,7 +48,8 @@ class ComplementaryState:
     initialized: np.ndarray
     theta_rad: np.ndarray
     theta_acc_rad: np.ndarray
-    static_deflection_rad: np.ndarray
+    lowpass_rad: np.ndarray
+    """(stages, n): the low-pass sections; the last row is the static deflection."""
 
 
 def compensated_specific_force(robot: RobotModel, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
@@ -80,6 +85,9 @@ class ComplementaryEstimator(Estimator):
             raise ValueError(f"sample_period_s: expected a positive period, got {ts!r}")
         self._alpha = [filters.complementary_alpha(x, ts) for x in tau.tolist()]
         self._beta = filters.lowpass_coefficient(params.cutoff_hz, ts)
+        if not (isinstance(params.lowpass_stages, int) and params.lowpass_stages >= 1):
+            raise ValueError(f"lowpass_stages: expected an integer >= 1, got {params.lowpass_stages!r}")
+        self._stages = params.lowpass_stages
         # plain-number copies of the model for the streaming path
         self._lengths = robot.link_lengths_m.tolist()
         self._imu_r = (robot.imu_positions_m[:, 0] + 1j * robot.imu_positions_m[:, 1]).tolist()
@@ -94,26 +102,28 @@ class ComplementaryEstimator(Estimator):
         self._initialized = [False] * n
         self._theta = [0.0] * n
         self._theta_acc = [0.0] * n
-        self._static = [0.0] * n
+        self._lowpass = [[0.0] * n for _ in range(self._stages)]
 
     @property
     def state(self) -> ComplementaryState:
         return ComplementaryState(self._t_prev, np.array(self._initialized), np.array(self._theta),
-                                  np.array(self._theta_acc), np.array(self._static))
+                                  np.array(self._theta_acc), np.array(self._lowpass))
 
     @state.setter
     def state(self, value: ComplementaryState) -> None:
         if not isinstance(value, ComplementaryState):
             raise TypeError(f"state: expected ComplementaryState, got {type(value).__name__}")
         n = self.robot.n_links
-        for name in ("initialized", "theta_rad", "theta_acc_rad", "static_deflection_rad"):
+        for name in ("initialized", "theta_rad", "theta_acc_rad"):
             if np.shape(getattr(value, name)) != (n,):
                 raise ValueError(f"state.{name}: expected shape ({n},)")
+        if np.shape(value.lowpass_rad) != (self._stages, n):
+            raise ValueError(f"state.lowpass_rad: expected shape ({self._stages}, {n})")
         self._t_prev = float(value.t_prev)
         self._initialized = np.asarray(value.initialized, dtype=bool).tolist()
         self._theta = np.asarray(value.theta_rad, dtype=float).tolist()
         self._theta_acc = np.asarray(value.theta_acc_rad, dtype=float).tolist()
-        self._static = np.asarray(value.static_deflection_rad, dtype=float).tolist()
+        self._lowpass = np.asarray(value.lowpass_rad, dtype=float).tolist()
 
     @property
     def diagnostics(self) -> dict[str, Any]:
@@ -126,7 +136,7 @@ class ComplementaryEstimator(Estimator):
         n = self.robot.n_links
         if not frame.t > self._t_prev:
             self._rejected_frames += 1
-            return Estimate(frame.t, np.array(self._theta), np.array(self._static), None,
+            return Estimate(frame.t, np.array(self._theta), np.array(self._lowpass[-1]), None,
                             np.zeros(n, dtype=bool))
         dt = frame.t - self._t_prev if math.isfinite(self._t_prev) else 0.0
         self._t_prev = frame.t
@@ -149,12 +159,13 @@ class ComplementaryEstimator(Estimator):
             if not self._initialized[i]:
                 theta = theta_parent + q[i]  # follow the parent rigidly: dq = 0
             dq = filters.link_deflection(theta, q[i], theta_parent)
-            if started:
-                self._static[i] = dq
-            elif ok:
-                self._static[i] = filters.lowpass_step(self._static[i], dq, self._beta)
+            for stage in self._lowpass:
+                if started:
+                    stage[i] = dq
+                elif ok:
+                    stage[i] = dq = filters.lowpass_step(stage[i], dq, self._beta)
             theta_out.append(theta)
-            static_out.append(self._static[i])
+            static_out.append(self._lowpass[-1][i])
             valid_out.append(ok)
             theta_parent = theta
         return Estimate(frame.t, np.array(theta_out), np.array(static_out), None,
@@ -207,12 +218,13 @@ class ComplementaryEstimator(Estimator):
             theta[:, i] = np.where(initialized[:, i], theta[:, i], parent + fb.q[:, i])
         dq = filters.deflection(theta, fb.q)
         for i in range(n):
-            static_in[:, i] = self._run_lowpass(i, dq[:, i], ok[:, i], initialized[:, i])
+            for stage in range(self._stages):
+                dq[:, i] = static_in[:, i] = self._run_lowpass(stage, i, dq[:, i], ok[:, i],
+                                                               initialized[:, i])
         self._invalid = (np.array(self._invalid) + (~ok).sum(axis=0)).tolist()
         if size:
             self._t_prev = float(fb.t[-1])
             self._initialized = initialized[-1].tolist()
-            self._static = static_in[-1].tolist()
         return Estimates(fb.t.copy(), theta, static_in, None, ok & initialized)
 
     def _run_link(self, i: int, omega: np.ndarray, theta_acc: np.ndarray, ok: np.ndarray,
@@ -249,12 +261,13 @@ class ComplementaryEstimator(Estimator):
         self._theta[i] = float(theta[-1])
         return theta, initialized
 
-    def _run_lowpass(self, i: int, dq: np.ndarray, ok: np.ndarray,
+    def _run_lowpass(self, stage: int, i: int, dq: np.ndarray, ok: np.ndarray,
                      initialized: np.ndarray) -> np.ndarray:
-        """The static low-pass over time for link i (held on invalid samples, 0 before start)."""
+        """One low-pass section over time for link i (held on invalid samples, 0 before start);
+        advances that section's state."""
         out = np.zeros_like(dq)
         if self._initialized[i]:
-            start, y_prev = 0, self._static[i]
+            start, y_prev = 0, self._lowpass[stage][i]
         else:
             hits = np.flatnonzero(initialized)
             if not hits.size:
@@ -265,6 +278,8 @@ class ComplementaryEstimator(Estimator):
         a = 1.0 - self._beta
         out[start:] = filters.first_order_recursion(a, self._beta * dq[start:], y_prev,
                                                     ok[start:], np.zeros(dq.size - start))
+        if out.size:
+            self._lowpass[stage][i] = float(out[-1])
         return out
 
 

@@ -101,6 +101,7 @@ def test_warns_when_the_cutoff_is_above_the_lowest_resonance():
         warnings.simplefilter("error")
         check_cutoff(0.1, f1)
         check_cutoff(0.02, f1, damping_ratio=0.015)
+        check_cutoff(0.1, f1, damping_ratio=0.015, stages=2)
     with pytest.warns(ResonanceWarning, match="twice its damping ratio"):
         check_cutoff(0.1, f1, damping_ratio=0.015)
     assert lowest_resonance_hz(paper_rig()) is None

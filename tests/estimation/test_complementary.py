@@ -25,31 +25,34 @@ def streaming(est, fb):
     return Estimates.stack([est.update(f) for f in fb])
 
 
-@pytest.mark.parametrize("compensate", [True, False])
-def test_run_equals_streaming(rigid_noisy, compensate):
+@pytest.mark.parametrize("compensate, stages", [(True, 1), (False, 1), (True, 2)])
+def test_run_equals_streaming(rigid_noisy, compensate, stages):
     fb = damaged(rigid_noisy.frame_batch())
-    batch = estimation.create("complementary", rigid_noisy.robot, compensate=compensate).run(fb)
-    stream = streaming(estimation.create("complementary", rigid_noisy.robot, compensate=compensate), fb)
+    params = {"compensate": compensate, "lowpass_stages": stages}
+    batch = estimation.create("complementary", rigid_noisy.robot, **params).run(fb)
+    stream = streaming(estimation.create("complementary", rigid_noisy.robot, **params), fb)
     np.testing.assert_allclose(batch.inclination, stream.inclination, rtol=0, atol=1e-9)
     np.testing.assert_allclose(batch.deflection, stream.deflection, rtol=0, atol=1e-9)
     np.testing.assert_array_equal(batch.valid, stream.valid)
     assert np.isfinite(batch.deflection).all() and np.isfinite(batch.inclination).all()
 
 
-def test_state_round_trip_two_halves(rigid_noisy):
+@pytest.mark.parametrize("stages", [1, 2])
+def test_state_round_trip_two_halves(rigid_noisy, stages):
     fb = damaged(rigid_noisy.frame_batch(), seed=4)
     robot = rigid_noisy.robot
-    first = estimation.create("complementary", robot, tau_s=(0.5, 1.0, 2.0))
+    params = {"tau_s": (0.5, 1.0, 2.0), "lowpass_stages": stages}
+    first = estimation.create("complementary", robot, **params)
     whole = first.run(fb)
     first.reset()
     half = len(fb) // 2
     a = first.run(fb.slice(0, half))
-    second = estimation.create("complementary", robot, tau_s=(0.5, 1.0, 2.0))
+    second = estimation.create("complementary", robot, **params)
     second.state = first.state
     b = second.run(fb.slice(half))
     np.testing.assert_array_equal(np.r_[a.deflection, b.deflection], whole.deflection)
     # and in streaming form, switching between paths
-    third = estimation.create("complementary", robot, tau_s=(0.5, 1.0, 2.0))
+    third = estimation.create("complementary", robot, **params)
     third.state = first.state
     c = streaming(third, fb.slice(half))
     np.testing.assert_allclose(c.deflection, b.deflection, atol=1e-9)
@@ -113,3 +116,23 @@ def test_create_and_params():
         estimation.create("complementary", robot, tau_s=(1.0, -1.0, 1.0))
     with pytest.raises(dataclasses.FrozenInstanceError):
         estimation.create("complementary", robot).params.tau_s = 3.0
+
+
+def test_two_lowpass_stages_have_the_critically_damped_step_response():
+    """Two first-order sections at f_c: y(t) = 1 - (1 + t/tau) exp(-t/tau), tau = 1/(2 pi f_c),
+    on a step of the static deflection (the discrete sections are exact for a step)."""
+    from estimation import filters
+
+    ts, fc = 5e-4, 0.1
+    beta = filters.lowpass_coefficient(fc, ts)
+    y1 = y2 = 0.0
+    out = []
+    for _ in range(40000):
+        y1 = filters.lowpass_step(y1, 1.0, beta)
+        y2 = filters.lowpass_step(y2, y1, beta)
+        out.append(y2)
+    t = np.arange(1, 40001) * ts
+    tau = 1.0 / (2 * np.pi * fc)
+    np.testing.assert_allclose(out, 1 - (1 + t / tau) * np.exp(-t / tau), atol=2e-4)
+    with pytest.raises(ValueError, match="lowpass_stages"):
+        estimation.create("complementary", estimation.paper_rig(), lowpass_stages=0)
