@@ -158,6 +158,8 @@ class Estimator(ABC):
 
     name: ClassVar[str]
     Params: ClassVar[type]
+    provides_std: ClassVar[bool] = False
+    """Whether ``Estimate.deflection_std`` is filled (else None)."""
 
     def __init__(self, robot: RobotModel, params: Any) -> None:
         self.robot = robot

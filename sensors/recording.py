@@ -60,6 +60,21 @@ def truth_columns(n: int) -> list[str]:
             + joint_columns("static_deflection", "rad", n))
 
 
+def commands_columns(n: int) -> list[str]:
+    """``commands.csv`` of a closed-loop run: the joint references sent to the drives."""
+    return ["t_s"] + joint_columns("q", "rad", n)
+
+
+def estimates_columns(n: int, with_std: bool) -> list[str]:
+    """``estimates.csv`` of a live run: the estimator's static deflection (and its 1-sigma)."""
+    std = joint_columns("deflection_std", "rad", n) if with_std else []
+    return ["t_s"] + joint_columns("deflection", "rad", n) + std
+
+
+OPTIONAL_STREAMS = ("reference", "tracker", "truth", "commands", "estimates")
+"""Streams a recording may hold besides the IMUs and encoders (``recording.json`` keys)."""
+
+
 # --- streams --------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -112,6 +127,16 @@ class TruthStream:
 
 
 @dataclass(frozen=True)
+class EstimateStream:
+    """A live run's estimator output (T, n): static deflection and, when the estimator gives
+    one, its 1-sigma [rad]."""
+
+    t_s: np.ndarray
+    deflection_rad: np.ndarray
+    deflection_std_rad: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
 class Recording:
     """A loaded recording: the robot model and its streams.
 
@@ -125,6 +150,10 @@ class Recording:
     reference: ReferenceStream | None = None
     tracker: TrackerStream | None = None
     truth: TruthStream | None = None
+    commands: JointStream | None = None
+    """Closed-loop runs: the compensated joint references sent to the drives."""
+    estimates: EstimateStream | None = None
+    """Live runs: what the estimator gave the controller."""
     source: str = "simulated"
     description: str = ""
     encoder_rate_hz: float | None = None
@@ -393,11 +422,22 @@ def load(path: str | Path) -> Recording:
         tr = read_table(folder, truth_file, cols)
         truth = TruthStream(tr["t_s"], _stack(tr, cols[1:n + 1]), _stack(tr, cols[n + 1:2 * n + 1]),
                             _stack(tr, cols[2 * n + 1:]))
+    commands = None
+    if (cmd_file := _file_key(meta, "commands", None)) is not None:
+        cmd = read_table(folder, cmd_file, commands_columns(n))
+        commands = JointStream(cmd["t_s"], _stack(cmd, commands_columns(n)[1:]))
+    estimates = None
+    if (est_file := _file_key(meta, "estimates", None)) is not None:
+        std_cols = joint_columns("deflection_std", "rad", n)
+        est = read_table(folder, est_file, estimates_columns(n, False), tuple(std_cols))
+        std = _stack(est, std_cols) if all(c in est for c in std_cols) else None
+        estimates = EstimateStream(est["t_s"], _stack(est, estimates_columns(n, False)[1:]), std)
     known = {"format", "source", "description", "gravity_m_s2", "links", "imus", "encoders",
-             "reference", "tracker", "truth", "mechanics"}
+             "mechanics", *OPTIONAL_STREAMS}
     return Recording(
         robot=robot, imus=tuple(imus), encoders=encoders, reference=reference, tracker=tracker,
-        truth=truth, source=str(meta.get("source", "measured")),
+        truth=truth, commands=commands, estimates=estimates,
+        source=str(meta.get("source", "measured")),
         description=str(meta.get("description", "")),
         encoder_rate_hz=_rate(meta.get("encoders"), "encoders"),
         tracker_rate_hz=_rate(meta.get("tracker"), "tracker"),
@@ -434,54 +474,82 @@ def write_table(path: Path, header: list[str], columns: list[np.ndarray]) -> Non
         path.write_bytes(raw)
 
 
+def metadata(robot: RobotModel, streams: tuple[str, ...], ext: str = ".csv", *, source: str,
+             description: str = "", encoder_rate_hz: float | None = None,
+             tracker_model: str = "AT960", tracker_rate_hz: float | None = None,
+             extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``recording.json`` for ``robot`` with the IMU and encoder files and the ``streams`` of
+    ``OPTIONAL_STREAMS`` it holds, named ``imuK<ext>``, ``encoders<ext>``, ``<stream><ext>``."""
+    unknown = set(streams) - set(OPTIONAL_STREAMS)
+    if unknown:
+        raise ValueError(f"streams: unknown {sorted(unknown)}; expected some of {OPTIONAL_STREAMS}")
+    meta: dict[str, Any] = {"format": FORMAT, "source": source, "description": description}
+    robot_json = robot.to_json()
+    tracker_mount = robot_json.pop("tracker", None)
+    meta.update(robot_json)
+    for k, imu_meta in enumerate(meta["imus"]):
+        imu_meta["file"] = f"imu{k + 1}{ext}"
+    meta["encoders"] = {"file": f"encoders{ext}"}
+    if encoder_rate_hz:
+        meta["encoders"]["rate_hz"] = encoder_rate_hz
+    for name in streams:
+        meta[name] = {"file": f"{name}{ext}"}
+    if "tracker" in streams:
+        meta["tracker"].update({"model": tracker_model, "frame": "base", **(tracker_mount or {})})
+        if tracker_rate_hz:
+            meta["tracker"]["rate_hz"] = tracker_rate_hz
+    elif tracker_mount is not None:
+        meta["tracker"] = tracker_mount
+    meta.update(extra or {})
+    return meta
+
+
+def imu_table(imu: ImuStream) -> tuple[list[str], list[np.ndarray]]:
+    """Header and columns of one ``imuK.csv``."""
+    header, cols = list(IMU_COLUMNS), [imu.t_s, *imu.gyro_rad_s.T, *imu.acc_m_s2.T]
+    for name in ("status", "counter"):
+        if getattr(imu, name) is not None:
+            header.append(name)
+            cols.append(np.asarray(getattr(imu, name), dtype=np.int64))
+    return header, cols
+
+
 def save(recording: Recording, path: str | Path, compress: bool = False) -> Path:
     """Write ``recording`` as a folder; ``compress`` writes ``.csv.gz`` files."""
     folder = Path(path)
     folder.mkdir(parents=True, exist_ok=True)
     ext = ".csv.gz" if compress else ".csv"
-    robot = recording.robot
-    n = robot.n_links
-    meta: dict[str, Any] = {"format": FORMAT, "source": recording.source,
-                            "description": recording.description}
-    robot_json = robot.to_json()
-    tracker_mount = robot_json.pop("tracker", None)
-    meta.update(robot_json)
-    for k, (imu_meta, imu) in enumerate(zip(meta["imus"], recording.imus, strict=True)):
-        imu_meta["file"] = f"imu{k + 1}{ext}"
-        header, cols = list(IMU_COLUMNS), [imu.t_s, *imu.gyro_rad_s.T, *imu.acc_m_s2.T]
-        for name in ("status", "counter"):
-            if getattr(imu, name) is not None:
-                header.append(name)
-                cols.append(np.asarray(getattr(imu, name), dtype=np.int64))
-        write_table(folder / imu_meta["file"], header, cols)
-    meta["encoders"] = {"file": f"encoders{ext}"}
-    if recording.encoder_rate_hz:
-        meta["encoders"]["rate_hz"] = recording.encoder_rate_hz
-    write_table(folder / meta["encoders"]["file"], ["t_s"] + joint_columns("q", "rad", n),
-                [recording.encoders.t_s, *recording.encoders.q_rad.T])
+    n = recording.robot.n_links
+    tables: dict[str, tuple[list[str], list[np.ndarray]]] = {
+        "encoders": (["t_s"] + joint_columns("q", "rad", n),
+                     [recording.encoders.t_s, *recording.encoders.q_rad.T])}
     if (ref := recording.reference) is not None:
-        meta["reference"] = {"file": f"reference{ext}"}
-        write_table(folder / meta["reference"]["file"], reference_columns(n),
-                    [ref.t_s, *ref.q_rad.T, *ref.qd_rad_s.T, *ref.qdd_rad_s2.T])
+        tables["reference"] = (reference_columns(n),
+                               [ref.t_s, *ref.q_rad.T, *ref.qd_rad_s.T, *ref.qdd_rad_s2.T])
     if (trk := recording.tracker) is not None:
-        meta["tracker"] = {"file": f"tracker{ext}", "model": recording.tracker_model,
-                           "frame": "base", **(tracker_mount or {})}
-        if recording.tracker_rate_hz:
-            meta["tracker"]["rate_hz"] = recording.tracker_rate_hz
-        write_table(folder / meta["tracker"]["file"], TRACKER_COLUMNS,
-                    [trk.t_s, *trk.base_p_target_m.T])
-    elif tracker_mount is not None:
-        meta["tracker"] = tracker_mount
+        tables["tracker"] = (TRACKER_COLUMNS, [trk.t_s, *trk.base_p_target_m.T])
     if (tr := recording.truth) is not None:
-        meta["truth"] = {"file": f"truth{ext}"}
-        write_table(folder / meta["truth"]["file"], truth_columns(n),
-                    [tr.t_s, *tr.inclination_rad.T, *tr.deflection_rad.T,
-                     *tr.static_deflection_rad.T])
-    meta.update(recording.extra)
+        tables["truth"] = (truth_columns(n), [tr.t_s, *tr.inclination_rad.T, *tr.deflection_rad.T,
+                                              *tr.static_deflection_rad.T])
+    if (cmd := recording.commands) is not None:
+        tables["commands"] = (commands_columns(n), [cmd.t_s, *cmd.q_rad.T])
+    if (est := recording.estimates) is not None:
+        std = est.deflection_std_rad
+        tables["estimates"] = (estimates_columns(n, std is not None),
+                               [est.t_s, *est.deflection_rad.T, *([] if std is None else std.T)])
+    meta = metadata(recording.robot, tuple(s for s in OPTIONAL_STREAMS if s in tables), ext,
+                    source=recording.source, description=recording.description,
+                    encoder_rate_hz=recording.encoder_rate_hz,
+                    tracker_model=recording.tracker_model, tracker_rate_hz=recording.tracker_rate_hz,
+                    extra=recording.extra)
+    for imu_meta, imu in zip(meta["imus"], recording.imus, strict=True):
+        write_table(folder / imu_meta["file"], *imu_table(imu))
+    for name, (header, cols) in tables.items():
+        write_table(folder / meta[name]["file"], header, cols)
     (folder / "recording.json").write_text(json.dumps(meta, indent=2) + "\n")
     return folder
 
 
-__all__ = ["FORMAT", "ImuStream", "JointStream", "Recording", "RecordingError",
-           "ReferenceStream", "TrackerStream", "TruncatedRowWarning", "TruthStream", "load",
-           "read_table", "save", "write_table"]
+__all__ = ["FORMAT", "OPTIONAL_STREAMS", "EstimateStream", "ImuStream", "JointStream", "Recording",
+           "RecordingError", "ReferenceStream", "TrackerStream", "TruncatedRowWarning", "TruthStream", "load",
+           "metadata", "read_table", "save", "write_table"]
