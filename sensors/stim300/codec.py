@@ -374,7 +374,7 @@ def decode_unchecked(data: bytes, layout: Layout, scaling: Scaling) -> Datagram:
 def _counts(values: np.ndarray | None, scale: float, name: str, bits: int = 24) -> list[int]:
     if values is None:
         raise ValueError(f"{name}: required by this datagram ID")
-    counts = [int(round(float(v) / scale)) for v in np.asarray(values, dtype=float).reshape(3)]
+    counts = [int(round(v / scale)) for v in np.asarray(values, dtype=float).reshape(3).tolist()]
     limit = 1 << (bits - 1)
     for c in counts:
         if not -limit <= c < limit:

@@ -10,6 +10,7 @@ estimator.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -48,11 +49,17 @@ class Sample:
     datagram: Datagram
 
 
+WRAP_SLACK_TICKS = 32
+"""Host-clock error (early side) tolerated when resolving counter wraps [ticks of 0.5 ms]."""
+
+
 class CounterClock:
     """Host time stamps smoothed against the STIM300 counter.
 
     The counter is unwrapped into internal ticks (0.5 ms; wraps that the counter cannot show,
-    a multiple of 256 ticks, are resolved with the host clock). The estimate is
+    a multiple of 256 ticks, are resolved with the host clock: counted only when the host time
+    elapsed exceeds them less ``WRAP_SLACK_TICKS``, because host stamps are only ever late, so a
+    delay of the stream is not mistaken for 128 ms of lost samples). The estimate is
     t = offset + tick * 0.5 ms, where ``offset`` follows the least-delayed host stamps:
     offset <- min(offset + drift * dt, t_host - tick * 0.5 ms). ``drift`` bounds the clock
     mismatch that can be followed (default 200 ppm). Stamps always increase by at least half
@@ -78,7 +85,7 @@ class CounterClock:
         else:
             step = (counter - self._counter) % 256
             elapsed_ticks = (t_host_s - self._t_host) / TICK_S
-            step += 256 * max(0, round((elapsed_ticks - step) / 256))
+            step += 256 * max(0, math.floor((elapsed_ticks - step + WRAP_SLACK_TICKS) / 256))
             self._tick += step
             candidate = t_host_s - self._tick * TICK_S
             self._offset = min(self._offset + self.drift * (t_host_s - self._t_host), candidate)
@@ -130,6 +137,7 @@ class Stim300Serial:
         self._reconnects = 0
         self._bytes_read = 0
         self._connected_once = False
+        self._last_attempt = -math.inf
 
     @property
     def stats(self) -> DriverStats:
@@ -164,13 +172,17 @@ class Stim300Serial:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def read(self) -> list[Sample]:
-        """Read what the port has (waiting up to ``timeout_s``); return the decoded samples.
-        Raises ``serial.SerialException`` or ``OSError`` when the device is gone."""
+    def read(self, wait: bool = True) -> list[Sample]:
+        """Read what the port has (waiting up to ``timeout_s`` for a first byte unless
+        ``wait=False``); return the decoded samples. Raises ``serial.SerialException`` or
+        ``OSError`` when the device is gone."""
         if self._serial is None:
             self.open()
         port = self._serial
-        data = port.read(max(1, port.in_waiting))
+        waiting = port.in_waiting
+        if not wait and not waiting:
+            return []
+        data = port.read(max(1, waiting))
         t_read = self.clock()
         if not data:
             return []
@@ -196,16 +208,40 @@ class Stim300Serial:
                         continue
         self.close()
 
+    def poll(self) -> list[Sample]:
+        """Non-blocking ``read`` for a single-threaded loop: what has arrived, or nothing; a
+        vanished device is closed and reopened (at most every ``retry_s``), keeping statistics."""
+        now = time.monotonic()
+        try:
+            if self._serial is None:
+                if now - self._last_attempt < self.retry_s:
+                    return []
+                self._last_attempt = now
+                self.open()
+            return self.read(wait=False)
+        except (serial.SerialException, OSError):
+            self.close()
+            self._last_attempt = now
+            return []
+
     def _samples(self, datagrams: list[Datagram], t_read: float) -> list[Sample]:
+        """Samples of one read, stamped per fact sheet 6.4: the last datagram's bytes ended at
+        ``t_read``; each earlier one ended the later of its wire time and its sample spacing
+        (counter ticks) before the next. Spacing by wire time alone would make a batch that
+        waited in the buffer (the reader was late) look younger than it is, and the clock would
+        then read a long pause as a counter wrap."""
+        if not datagrams:
+            return []
         bit_s = 10.0 / self.baudrate
-        length = self.datagram_length()
-        lengths = [length] * len(datagrams)
-        after = np.cumsum(lengths[::-1])[::-1] - lengths  # bytes behind each datagram in the read
+        wire_s = self.datagram_length() * bit_s
+        ends = [t_read]
+        for newer, older in zip(datagrams[:0:-1], datagrams[-2::-1], strict=True):
+            ticks = (newer.counter - older.counter) % 256
+            ends.append(ends[-1] - max(wire_s, ticks * TICK_S))
         out = []
-        for datagram, length, behind in zip(datagrams, lengths, after, strict=True):
-            t_last_byte = t_read - behind * bit_s
-            t_meas = (t_last_byte - length * bit_s - TOV_TO_TRANSMISSION_S
-                      - datagram.latency_us * 1e-6 - self.group_delay_s)
+        for datagram, t_end in zip(datagrams, ends[::-1], strict=True):
+            t_meas = (t_end - wire_s - TOV_TO_TRANSMISSION_S - datagram.latency_us * 1e-6
+                      - self.group_delay_s)
             t_s, step = self._clock.stamp(datagram.counter, t_meas)
             gap = step is not None and step != self.parser.scaling.counter_step
             out.append(Sample(t_s, t_read, datagram.gyro_rad_s, datagram.acc_m_s2, datagram.ok and not gap,

@@ -16,33 +16,42 @@ import os
 import threading
 import time
 import tty
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from sensors.recording import ImuStream
-from sensors.stim300.codec import DEFAULT_SCALING, LAYOUTS, Datagram, Scaling, Status, encode
+from sensors.stim300.codec import (
+    DEFAULT_SCALING,
+    LAYOUTS,
+    Datagram,
+    Scaling,
+    Status,
+    datagram_crc,
+    decode,
+    encode,
+)
 from sensors.stim300.init import Configuration
 
 GYRO_SATURATION_RAD_S = np.radians(480.0)
 """The gyro output saturates at +-480 deg/s with the overload bit set."""
 INCL_OVERLOAD_M_S2 = 1.87 * 9.80665
+BACKLOG_BYTES = 32768
+"""Bytes an emulator holds back while the pseudo-terminal is full (~0.4 s of 0x93 at 2 kHz)."""
 """Inclinometer overload flag threshold (+-1.87 g)."""
 _AXES = (Status.X, Status.Y, Status.Z)
 
 
 def _limit(values: np.ndarray, flag_at: float, clip_at: float) -> tuple[np.ndarray, Status]:
-    """Clip to +-clip_at; OVERLOAD with axis bits where |value| exceeds flag_at."""
-    over = np.abs(values) > flag_at
-    status = Status(0)
-    if over.any():
-        status = Status.OVERLOAD
-        for axis, bit in zip(over, _AXES, strict=True):
-            if axis:
-                status |= bit
-    return np.clip(values, -clip_at, clip_at), status
+    """Clip to +-clip_at; OVERLOAD with axis bits where |value| exceeds flag_at (plain floats:
+    this runs for every block of every emulated datagram)."""
+    v = [float(x) for x in values]
+    bits = sum(bit for x, bit in zip(v, (1, 2, 4), strict=True) if abs(x) > flag_at)
+    status = Status(Status.OVERLOAD | bits) if bits else Status(0)
+    return np.array([min(max(x, -clip_at), clip_at) for x in v]), status
 
 
 def to_datagram(datagram_id: int, gyro_rad_s: np.ndarray, acc_m_s2: np.ndarray, counter: int,
@@ -63,6 +72,71 @@ def to_datagram(datagram_id: int, gyro_rad_s: np.ndarray, acc_m_s2: np.ndarray, 
         temps = {b[:-5]: np.full(3, temperature_c) for b in layout.blocks if b.endswith("_temp")}
     aux = 0.0 if layout.aux or layout.pps else None
     return Datagram(datagram_id, gyro, acc, incl, temps, aux, status, counter % 256, latency_us)
+
+
+class Encoded(NamedTuple):
+    """A normal-mode datagram already encoded (``data``: the bytes without CR LF)."""
+
+    datagram_id: int
+    data: bytes
+
+
+class BatchEncoder:
+    """``encode(to_datagram(...))`` for k IMUs at once, bit for bit, vectorised with numpy: the
+    plant feed's hot path (three datagrams per 0.5 ms step)."""
+
+    def __init__(self, datagram_id: int, scaling: Scaling = DEFAULT_SCALING,
+                 latency_us: int = 506, temperature_c: float = 25.0) -> None:
+        layout = LAYOUTS[datagram_id]
+        zero = np.zeros(3)
+        template = encode(to_datagram(datagram_id, zero, zero, 0, scaling, latency_us, temperature_c),
+                          scaling)
+        self.datagram_id = datagram_id
+        self._body = np.frombuffer(template[:layout.body_length], np.uint8)
+        o = layout.offsets
+        field_max = 2**23 - 1
+        g0 = 9.80665
+        # per inertial block in wire order: offset, scale, overload flag and clip levels; the
+        # accelerometers and inclinometers both read the specific force
+        blocks = [("gyro", scaling.gyro, GYRO_SATURATION_RAD_S, GYRO_SATURATION_RAD_S)]
+        if layout.acc:
+            blocks.append(("acc", scaling.acc, 1.1 * scaling.acc_range_g * g0, field_max * scaling.acc))
+        if layout.incl:
+            blocks.append(("incl", scaling.incl, INCL_OVERLOAD_M_S2, field_max * scaling.incl))
+        self._n_blocks = len(blocks)
+        self._scale = np.array([[b[1]] for b in blocks])
+        self._flag_at = np.array([[b[2]] for b in blocks])
+        self._clip_at = np.array([[b[3]] for b in blocks])
+        self._data_index = np.concatenate([o[b[0]] + np.arange(9) for b in blocks])
+        self._status_index = np.array([o[b[0]] + 9 for b in blocks])
+        self._gyro_status = o["gyro"] + 9
+        self._counter = o["counter"]
+
+    def __call__(self, gyro_rad_s: np.ndarray, acc_m_s2: np.ndarray, counter: int,
+                 gyro_status: np.ndarray | None = None) -> list[Encoded]:
+        """Datagrams for gyro and specific force (k, 3) with the same counter; ``gyro_status``
+        (k,) bits are OR-ed into the gyro block's STATUS (as ``PlantFeed`` does)."""
+        gyro, acc = np.asarray(gyro_rad_s, float), np.asarray(acc_m_s2, float)
+        if not (np.isfinite(gyro).all() and np.isfinite(acc).all()):
+            raise ValueError("BatchEncoder: non-finite sample")
+        k = gyro.shape[0]
+        values = np.empty((k, self._n_blocks, 3))
+        values[:, 0] = gyro
+        values[:, 1:] = acc[:, None, :]
+        bits = (np.abs(values) > self._flag_at) @ np.array([1, 2, 4])
+        counts = np.rint(np.clip(values, -self._clip_at, self._clip_at) / self._scale).astype(np.int64)
+        raw = (counts & 0xFFFFFF).astype(">u4").view(np.uint8).reshape(k, -1, 4)[:, :, 1:]
+        body = np.repeat(self._body[None, :], k, axis=0)
+        body[:, self._data_index] = raw.reshape(k, -1)
+        body[:, self._status_index] = np.where(bits > 0, int(Status.OVERLOAD) | bits, 0)
+        if gyro_status is not None:
+            body[:, self._gyro_status] |= (np.asarray(gyro_status, np.int64) & 0xFF).astype(np.uint8)
+        body[:, self._counter] = counter & 0xFF
+        out = []
+        for row in body:
+            data = row.tobytes()
+            out.append(Encoded(self.datagram_id, data + datagram_crc(data).to_bytes(4, "big")))
+        return out
 
 
 def datagrams_from_stream(stream: ImuStream, datagram_id: int = 0x93,
@@ -153,6 +227,8 @@ class Emulator:
         self._master = self._slave = -1
         self._counts = dict.fromkeys(EmulatorStats.__dataclass_fields__, 0)
         self._config_requested = False
+        self._sent = 0
+        self._backlog = bytearray()
         self.path = ""
 
     @property
@@ -226,33 +302,48 @@ class Emulator:
 
     def _run(self) -> None:
         start = time.monotonic()
-        sent = 0
         try:
             while not self._stop.is_set():
                 due = int((time.monotonic() - start) * self.rate_hz) + 1 if self.realtime \
-                    else sent + 64
-                chunk = bytearray()
-                while sent < due:
-                    datagram = next(self._source, None)
-                    if datagram is None:
-                        self._flush(bytes(chunk))
-                        return
-                    chunk += self._encode(datagram)
-                    sent += 1
-                self._flush(bytes(chunk))
-                self._poll_commands()
+                    else self._sent + 64
+                if not self.pump(due):
+                    return
                 time.sleep(0.0005 if self.realtime else 0.0)
         finally:
             self._done.set()
 
-    def _encode(self, datagram: Datagram) -> bytes:
+    def pump(self, due: int) -> bool:
+        """Send datagrams until ``due`` have gone out in total, then answer a pending ``C``;
+        False once the source is exhausted. ``EmulatorGroup`` calls this for several emulators
+        from one thread."""
+        chunk = bytearray()
+        more = True
+        while self._sent < due:
+            datagram = next(self._source, None)
+            if datagram is None:
+                more = False
+                break
+            chunk += self._encode(datagram)
+            self._sent += 1
+        self._flush(bytes(chunk))
+        self._poll_commands()
+        if not more:
+            self._done.set()
+        return more
+
+    def _encode(self, datagram: Datagram | Encoded) -> bytes:
         self._counts["datagrams"] += 1
         if self._config_requested:
             self._config_requested = False
             self._counts["configurations"] += 1
             config = self.configuration or self._configuration(datagram.datagram_id)
             return config.encode()  # replaces this normal datagram, as on the device
-        if self.faults.status_rate and self._rng.random() < self.faults.status_rate:
+        status_fault = self.faults.status_rate and self._rng.random() < self.faults.status_rate
+        if isinstance(datagram, Encoded):
+            if not status_fault:
+                return datagram.data + b"\r\n" if self.crlf else datagram.data
+            datagram = decode(datagram.data, self.scaling)
+        if status_fault:
             datagram.status["gyro"] |= Status.OVERLOAD | Status.X
         return encode(datagram, self.scaling, self.crlf)
 
@@ -267,22 +358,30 @@ class Emulator:
             acc_range_g=s.acc_range_g)
 
     def _flush(self, data: bytes) -> None:
+        """Write to the pseudo-terminal. What it cannot take now waits in a backlog of at most
+        ``BACKLOG_BYTES`` (the device keeps sending at its rate; a burst after a stall of this
+        process must not be lost) and older bytes beyond that are dropped, as on a wire nobody
+        reads."""
         if self.faults.active:
             data = damage_bytes(data, self.faults, self._rng)
         with self._lock:
             if self._master < 0:
-                self._counts["bytes_dropped"] += len(data)
+                self._counts["bytes_dropped"] += len(data) + len(self._backlog)
+                self._backlog.clear()
                 return
+            self._backlog += data
             written = 0
             try:
-                while written < len(data):
-                    written += os.write(self._master, data[written:])
-            except BlockingIOError:
-                pass  # nobody is reading: the bytes are lost, as on the wire
+                while written < len(self._backlog):
+                    written += os.write(self._master, self._backlog[written:])
             except OSError:
-                pass
+                pass  # full (BlockingIOError) or gone: keep the rest for the next write
+            del self._backlog[:written]
             self._counts["bytes_written"] += written
-            self._counts["bytes_dropped"] += len(data) - written
+            if len(self._backlog) > BACKLOG_BYTES:
+                excess = len(self._backlog) - BACKLOG_BYTES
+                del self._backlog[:excess]
+                self._counts["bytes_dropped"] += excess
 
     def _poll_commands(self) -> None:
         with self._lock:
@@ -296,18 +395,83 @@ class Emulator:
             self._config_requested = True
 
 
+class EmulatorGroup:
+    """Paces several emulators from one thread (``start``/``stop``/``wait`` like ``Emulator``).
+
+    Emulators that share a ``PlantFeed`` step the same plant: one thread for all of them avoids
+    the contention of one Python thread each (measured: a 5 s plant run with three emulators
+    took 6.6 s of wall time with a thread each, 5.3 s from one thread)."""
+
+    def __init__(self, emulators: list[Emulator], rate_hz: float = 2000.0,
+                 on_tick: Callable[[], bool] | None = None) -> None:
+        self.emulators = list(emulators)
+        self.rate_hz = rate_hz
+        self.on_tick = on_tick
+        """Called once per pacing iteration from the thread (e.g. to read commands); False
+        ends the run."""
+        self._stop = threading.Event()
+        self._done = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.worst_backlog = 0
+        """Most datagrams per emulator that were due at once (1 when never behind)."""
+
+    def open(self) -> list[str]:
+        return [e.open() for e in self.emulators]
+
+    def start(self) -> list[str]:
+        paths = self.open()
+        self._thread = threading.Thread(target=self._run, name="stim300-emulators", daemon=True)
+        self._thread.start()
+        return paths
+
+    def _run(self) -> None:
+        start = time.monotonic()
+        try:
+            while not self._stop.is_set():
+                due = int((time.monotonic() - start) * self.rate_hz) + 1
+                self.worst_backlog = max(self.worst_backlog, due - self.emulators[0]._sent)
+                if not all([e.pump(due) for e in self.emulators]):
+                    return
+                if self.on_tick is not None and not self.on_tick():
+                    return
+                time.sleep(0.0005)
+        finally:
+            self._done.set()
+
+    @property
+    def finished(self) -> bool:
+        return self._done.is_set()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return self._done.wait(timeout)
+
+    def stop_soon(self) -> None:
+        """Ask the pacing thread to end (safe from any thread, including its own)."""
+        self._stop.set()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5)
+        for e in self.emulators:
+            e.stop()
+
+
 class PlantFeed:
     """Datagram streams for every IMU of a live plant, stepped on demand.
 
     ``streams()`` gives one iterator per IMU for separate ``Emulator`` instances; whichever
     needs the next sample first steps the plant (under a lock) and the samples of the other IMUs
     wait in their queues. ``reference`` maps t [s] to (q, qd, qdd) joint references (n,).
-    ``encoders`` keeps the plant's (t, q) encoder samples for an encoder source to read.
+    ``encoders`` keeps the plant's (t, q) encoder samples for an encoder source to read;
+    ``on_sample``, if given, sees every ``PlantSample`` (e.g. to forward encoders and tracker).
     """
 
     def __init__(self, plant, reference, datagram_id: int = 0x93,
-                 scaling: Scaling = DEFAULT_SCALING, duration_s: float | None = None) -> None:
+                 scaling: Scaling = DEFAULT_SCALING, duration_s: float | None = None,
+                 on_sample=None) -> None:
         self.plant = plant
+        self.on_sample = on_sample
         self.reference = reference
         self.datagram_id = datagram_id
         self.scaling = scaling
@@ -316,6 +480,7 @@ class PlantFeed:
         n = plant.robot.n_links
         self._queues = [collections.deque() for _ in range(n)]
         self._counter = 0
+        self._encoder = BatchEncoder(datagram_id, scaling)
         self.encoders: collections.deque = collections.deque(maxlen=10000)
 
     def _advance(self) -> bool:
@@ -324,15 +489,15 @@ class PlantFeed:
             return False
         q, qd, qdd = self.reference(plant.t)
         sample = plant.step(q, qd, qdd)
+        if self.on_sample is not None:
+            self.on_sample(sample)
         if sample.encoders_rad is not None:
             self.encoders.append((sample.t_s, sample.encoders_rad))
         if sample.gyro_rad_s is not None:
-            for k, queue in enumerate(self._queues):
-                d = to_datagram(self.datagram_id, sample.gyro_rad_s[k], sample.acc_m_s2[k],
-                                self._counter, self.scaling)
-                if sample.imu_status[k]:
-                    d.status["gyro"] |= Status(int(sample.imu_status[k]) & 0xFF)
-                queue.append(d)
+            encoded = self._encoder(sample.gyro_rad_s, sample.acc_m_s2, self._counter,
+                                    sample.imu_status)
+            for queue, datagram in zip(self._queues, encoded, strict=True):
+                queue.append(datagram)
             self._counter += self.scaling.counter_step
         return True
 

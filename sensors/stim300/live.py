@@ -6,7 +6,7 @@ units have arbitrary relative phase, and host-clock jitter moves their stamps), 
 interpolated to the frame stamp, and ``qd``/``qdd`` come from a reference trajectory when one
 is given, else from a causal Savitzky-Golay differentiator on the encoder samples. An IMU
 sample with a status flag or after a counter gap, or a missing one, marks that IMU invalid in
-the frame.
+the frame; frames before the first encoder sample are invalid throughout.
 """
 
 from __future__ import annotations
@@ -52,6 +52,17 @@ class CausalDifferentiator:
         return self._d1 @ recent, self._d2 @ recent
 
 
+def _interp_rows(t: float, times: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Linear interpolation of the rows (T, n) at ``t``, held constant outside ``times``."""
+    k = int(np.searchsorted(times, t))
+    if k == 0:
+        return rows[0].copy()
+    if k == times.size:
+        return rows[-1].copy()
+    w = (t - times[k - 1]) / (times[k] - times[k - 1])
+    return rows[k - 1] + w * (rows[k] - rows[k - 1])
+
+
 class LiveImuSource:
     """Frames from n STIM300 drivers (IMU k on link k+1) and an encoder source.
 
@@ -63,22 +74,34 @@ class LiveImuSource:
         imu_period_s: nominal IMU sample period [s].
         match_tolerance: largest stamp difference for a match, in sample periods.
         wait_s: how long a frame waits for late IMUs or encoders before it goes out [s].
+        tap: optional (k, Sample) callback for every sample of IMU k as it arrives, e.g. to
+            record the raw streams.
+        threaded: read each driver in its own thread (``start``); False reads all of them
+            non-blocking inside ``poll`` instead — one thread for a whole control loop, which in
+            Python avoids the threads' contention for the interpreter lock.
     """
 
     def __init__(self, drivers: Sequence[Stim300Serial], encoders: EncoderSource,
                  reference: Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
                  encoder_period_s: float = 1e-3, imu_period_s: float = 0.5e-3,
-                 match_tolerance: float = 0.75, wait_s: float = 0.02) -> None:
+                 match_tolerance: float = 0.75, wait_s: float = 0.02,
+                 tap: Callable[[int, Sample], None] | None = None, threaded: bool = True) -> None:
         self.drivers = list(drivers)
         self.encoders = encoders
         self.reference = reference
         self.imu_period_s = imu_period_s
         self.match_s = match_tolerance * imu_period_s
         self.wait_s = wait_s
+        self.tap = tap
+        self.threaded = threaded
+        self.epoch_s = 0.0
+        """Host time of t = 0 for the frames' stamps (samples keep host time)."""
         self._differentiator = CausalDifferentiator(encoder_period_s)
         self._queues = [collections.deque() for _ in self.drivers]
         self._enc_t: collections.deque[float] = collections.deque(maxlen=200)
         self._enc_q: collections.deque[np.ndarray] = collections.deque(maxlen=200)
+        self._enc_arrays: tuple[np.ndarray, np.ndarray] | None = None
+        """(times, history) of the encoder deques, rebuilt only when a sample arrives."""
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._last = [None] * len(self.drivers)
@@ -86,6 +109,8 @@ class LiveImuSource:
         """Per IMU: frames that went out without a matching sample from it."""
 
     def start(self) -> None:
+        if not self.threaded:
+            return
         for k, driver in enumerate(self.drivers):
             thread = threading.Thread(target=self._read, args=(k, driver), daemon=True,
                                       name=f"stim300-{k + 1}")
@@ -94,25 +119,39 @@ class LiveImuSource:
 
     def stop(self) -> None:
         self._stop.set()
+        if not self.threaded:
+            for driver in self.drivers:
+                driver.close()
         for thread in self._threads:
             thread.join(timeout=2)
 
     def _read(self, k: int, driver: Stim300Serial) -> None:
         for sample in driver.samples(stop=self._stop.is_set):
-            self._queues[k].append(sample)
+            self._receive(k, sample)
+
+    def _receive(self, k: int, sample: Sample) -> None:
+        self._queues[k].append(sample)
+        if self.tap is not None:
+            self.tap(k, sample)
 
     def frames(self, stop: Callable[[], bool] = lambda: False) -> Iterator[Frame]:
         """Synchronised frames until ``stop()``."""
         while not stop() and not self._stop.is_set():
-            if not self._queues[0]:
+            ready = self.poll()
+            if not ready:
                 time.sleep(0.0002)
-                continue
-            master: Sample = self._queues[0][0]
-            if not self._ready(master):
-                time.sleep(0.0002)
-                continue
-            self._queues[0].popleft()
-            yield self._frame(master)
+            yield from ready
+
+    def poll(self) -> list[Frame]:
+        """The frames that are ready now (without waiting), oldest first."""
+        if not self.threaded:
+            for k, driver in enumerate(self.drivers):
+                for sample in driver.poll():
+                    self._receive(k, sample)
+        out = []
+        while self._queues[0] and self._ready(self._queues[0][0]):
+            out.append(self._frame(self._queues[0].popleft()))
+        return out
 
     def _ready(self, master: Sample) -> bool:
         """Every other IMU has a sample past t + tolerance and the encoders reach t, or the
@@ -129,6 +168,7 @@ class LiveImuSource:
             if not self._enc_t or t > self._enc_t[-1]:
                 self._enc_t.append(float(t))
                 self._enc_q.append(np.asarray(q, dtype=float))
+                self._enc_arrays = None
 
     def _match(self, k: int, t: float) -> Sample | None:
         """The sample of IMU k nearest t within the tolerance (older ones are discarded)."""
@@ -154,17 +194,20 @@ class LiveImuSource:
             gyro.append(sample.gyro_rad_s if usable else np.zeros(3))
             acc.append(sample.acc_m_s2 if usable else np.zeros(3))
             valid.append(bool(usable and sample.valid and samples[k] is not None))
+        if not self._enc_t or t < self._enc_t[0]:
+            valid = [False] * len(valid)  # no encoder reading yet: eq (4) has no joint angles
         q, qd, qdd = self._joints(t)
-        return Frame(t, q, qd, qdd, np.array(gyro), np.array(acc), np.array(valid))
+        return Frame(t - self.epoch_s, q, qd, qdd, np.array(gyro), np.array(acc), np.array(valid))
 
     def _joints(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = len(self.drivers)
         if not self._enc_t:
             zeros = np.zeros(n)
             return zeros, zeros.copy(), zeros.copy()
-        times = np.fromiter(self._enc_t, float)
-        history = np.array(self._enc_q)
-        q = np.array([np.interp(t, times, history[:, j]) for j in range(n)])
+        if self._enc_arrays is None:
+            self._enc_arrays = (np.fromiter(self._enc_t, float), np.array(self._enc_q))
+        times, history = self._enc_arrays
+        q = _interp_rows(t, times, history)
         if self.reference is not None:
             _, qd, qdd = self.reference(t)
             return q, np.asarray(qd, float), np.asarray(qdd, float)

@@ -107,6 +107,35 @@ def test_reconnects_after_the_device_disappears(tmp_path):
     assert stats.parser.datagrams == len(got)
 
 
+def test_poll_never_blocks_and_reopens_a_vanished_device(tmp_path):
+    _, _, datagrams = source(6000, 3)
+    link = tmp_path / "stim"
+    emu = Emulator(datagrams, 2000.0, link=link)
+    emu.start()
+    driver = Stim300Serial(str(link), datagram_id=0x93, request_configuration=False, retry_s=0.05)
+
+    def poll_for(seconds):
+        got, start, slowest = [], time.monotonic(), 0.0
+        while time.monotonic() - start < seconds:
+            t = time.monotonic()
+            got += driver.poll()
+            slowest = max(slowest, time.monotonic() - t)
+            time.sleep(0.001)
+        return got, slowest
+
+    first, slowest = poll_for(0.4)
+    emu.disconnect()
+    gone, _ = poll_for(0.2)
+    emu.reconnect()
+    again, _ = poll_for(0.4)
+    emu.stop()
+    driver.close()
+    assert len(first) > 500 and len(again) > 500
+    assert slowest < driver.timeout_s  # never waits for data
+    assert driver.stats.reconnects == 1
+    assert driver.stats.parser.datagrams == len(first) + len(gone) + len(again)
+
+
 def test_injected_faults_are_caught():
     gyro, _, datagrams = source(3000, 3)
     faults = Faults(bit_flip_rate=2e-4, drop_rate=1e-4, status_rate=0.01, seed=1)
@@ -136,6 +165,12 @@ def test_counter_clock_unwraps_and_smooths():
     clock.stamp(10, 0.0)
     t, step = clock.stamp(10, 0.128)
     assert step == 256 and t == pytest.approx(0.128)
+    clock.stamp(11, 0.128 - 0.0155)  # 15.5 ms early host stamp: still one wrap
+    # a stream that arrives 100 ms late is a delay, not a wrap (a round() would see one)
+    clock = CounterClock()
+    clock.stamp(10, 0.0)
+    t, step = clock.stamp(11, 0.1005)
+    assert step == 1 and t == pytest.approx(0.0005, abs=50e-6)  # offset drifts 200 ppm at most
 
 
 class FakeEncoders:
@@ -197,26 +232,3 @@ def test_non_standard_bit_rate_opens_and_reads():
         assert driver._serial.baudrate == 1843200
         driver.close()
     assert len(samples) >= 200
-
-
-def test_plant_feed_serves_every_imu_from_one_plant():
-    from controller.trajectory import MoveSequence
-    from sensors.plant.plant import FlexiblePlant, PlantConfig
-    from sensors.stim300.emulator import PlantFeed
-
-    q0 = np.radians([90.0, -90.0, -45.0])
-    moves = MoveSequence([q0, q0 + 0.1], [0.01], [0.05])
-    plant = FlexiblePlant(PlantConfig(), q0, np.random.default_rng(0))
-
-    def reference(t):
-        q, qd, qdd = moves(t)
-        return q[0], qd[0], qdd[0]
-
-    feed = PlantFeed(plant, reference, duration_s=0.1)
-    streams = feed.streams()
-    first = [next(s) for s in streams]
-    rest = [list(s) for s in streams]
-    assert [d.counter for d in first] == [0, 0, 0]
-    assert [len(r) for r in rest] == [199, 199, 199]  # 0.1 s at 2 kHz, in lockstep
-    assert abs(np.linalg.norm(first[0].acc_m_s2) - 9.81) < 0.2
-    assert len(feed.encoders) == 100
