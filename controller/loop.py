@@ -1,63 +1,334 @@
-"""Closed loop on the simulated plant, as fast as possible: plant -> frames -> estimator ->
-compensation controller -> joint references, one IMU sample per step."""
+"""The live loop: source -> estimator -> compensation controller -> drives, at a fixed rate.
+
+One loop for every source: the simulated plant in this process (``SimSource``), the plant in its
+own process behind STIM300 pseudo-terminals and a socket (``controller.hil.HilSource``), or real
+hardware with the same interface. Each control period k (default 1 kHz) the loop takes what the
+source measured up to t_k, feeds every IMU frame to the estimator, computes the command for
+t_{k+1} = t_k + T from the desired trajectory and the newest estimate, sends it, and queues every
+stream for the crash-safe recorder. Paced in real time (deadline t_k + T, misses counted) or as
+fast as possible.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import gc
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Protocol
 
 import numpy as np
 
-from controller.compensation import CompensationController, CompensationParams
+from controller.compensation import CompensationController, CompensationParams, lowest_resonance_hz
 from controller.trajectory import MoveSequence
-from estimation.interface import Estimator, Frame
+from estimation.interface import Estimate, Estimator, Frame
+from estimation.robot import RobotModel
+from sensors.plant.drives import JointCommand
 from sensors.plant.plant import FlexiblePlant
+from sensors.plant.record import TruthSampler
+from sensors.recorder import Recorder
+
+
+@dataclass
+class SourceBlock:
+    """What a source measured during one control period (rows oldest first).
+
+    ``frames``: estimator input; ``imu``: per IMU the raw (t, gyro (3,), acc (3,), status) rows;
+    ``encoders``: (t, q (n,)); ``tracker``: (t, base_p_target (3,)); ``truth`` (simulation only):
+    (t, inclination (n,), deflection (n,), static_deflection (n,)).
+    """
+
+    frames: list[Frame] = field(default_factory=list)
+    imu: list[list[tuple]] = field(default_factory=list)
+    encoders: list[tuple] = field(default_factory=list)
+    tracker: list[tuple] = field(default_factory=list)
+    truth: list[tuple] = field(default_factory=list)
+
+
+class LoopSource(Protocol):
+    """A place the loop reads sensors from and sends joint references to."""
+
+    robot: RobotModel
+    streams: tuple[str, ...]
+    """Optional recording streams it provides besides IMUs and encoders (tracker, truth)."""
+
+    def start(self) -> None: ...
+
+    def poll(self, t_s: float) -> SourceBlock:
+        """Everything measured up to loop time ``t_s`` [s] not returned before."""
+        ...
+
+    def send(self, t_s: float, q_ref: np.ndarray, qd_ref: np.ndarray, qdd_ref: np.ndarray) -> None:
+        """Joint references for the drives, to hold from ``t_s`` on."""
+        ...
+
+    def close(self) -> None: ...
+
+
+class SimSource:
+    """The simulated plant in this process: ``poll(t)`` steps it to ``t``, the drives
+    interpolating along the last command (``JointCommand``).
+
+    ``qd``/``qdd`` of the frames come from the commanded trajectory (as a live source with a
+    reference would), ``q`` from the latest encoder sample.
+    """
+
+    streams = ("tracker", "truth")
+
+    def __init__(self, plant: FlexiblePlant, truth_rate_hz: float = 50.0) -> None:
+        self.plant = plant
+        self.robot = replace(plant.robot, mechanics=plant.config.mechanics.to_recording())
+        self._truth = TruthSampler(plant, truth_rate_hz)
+        n = self.robot.n_links
+        self._command = JointCommand(0.0, plant.motor_angles, np.zeros(n), np.zeros(n))
+        self._q_enc = plant.motor_angles
+
+    def start(self) -> None:
+        pass
+
+    def poll(self, t_s: float) -> SourceBlock:
+        n = self.robot.n_links
+        block = SourceBlock(imu=[[] for _ in range(n)])
+        while self.plant.t < t_s - 0.5 * self.plant.dt:
+            q_ref, qd_ref, qdd_ref = self._command.at(self.plant.t)
+            s = self.plant.step(q_ref, qd_ref, qdd_ref)
+            if s.encoders_rad is not None:
+                self._q_enc = s.encoders_rad
+                block.encoders.append((s.t_s, s.encoders_rad))
+            if s.tracker_m is not None:
+                block.tracker.append((s.t_s, s.tracker_m))
+            if (truth := self._truth.sample(s)) is not None:
+                block.truth.append(truth)
+            if s.gyro_rad_s is not None:
+                for k in range(n):
+                    block.imu[k].append((s.t_imu_s, s.gyro_rad_s[k], s.acc_m_s2[k], s.imu_status[k]))
+                block.frames.append(Frame(s.t_imu_s, self._q_enc, qd_ref, qdd_ref, s.gyro_rad_s,
+                                          s.acc_m_s2, s.imu_status == 0))
+        return block
+
+    def send(self, t_s: float, q_ref: np.ndarray, qd_ref: np.ndarray, qdd_ref: np.ndarray) -> None:
+        self._command = JointCommand(t_s, np.asarray(q_ref, float), np.asarray(qd_ref, float),
+                                     np.asarray(qdd_ref, float))
+
+    def close(self) -> None:
+        pass
 
 
 @dataclass(frozen=True)
-class LoopResult:
-    """Streams of a closed-loop run: tracker samples (t, base_p_target), the desired and the
-    commanded joint angles at each control step, and the estimator's static deflection."""
+class ImuFault:
+    """An estimator-input fault on IMU ``link`` (1-based) for ``start_s <= t < stop_s``:
+    ``nan`` (readings NaN, flagged valid), ``invalid`` (status flag set) or ``silent`` (no
+    samples: flagged invalid, readings held at the last ones before the fault)."""
 
-    tracker_t_s: np.ndarray
-    tracker_m: np.ndarray
-    t_s: np.ndarray
-    q_desired_rad: np.ndarray
-    q_command_rad: np.ndarray
-    deflection_rad: np.ndarray
-    frozen: np.ndarray
+    link: int
+    start_s: float
+    stop_s: float
+    kind: str = "invalid"
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("nan", "invalid", "silent"):
+            raise ValueError(f"kind: expected 'nan', 'invalid' or 'silent', got {self.kind!r}")
+        if not self.stop_s > self.start_s:
+            raise ValueError(f"ImuFault: stop_s {self.stop_s} must be after start_s {self.start_s}")
 
 
-def run_closed_loop(plant: FlexiblePlant, moves: MoveSequence, duration_s: float,
-                    estimator: Estimator, compensate: bool = True,
-                    params: CompensationParams | None = None) -> LoopResult:
-    """Drive ``plant`` along ``moves`` for ``duration_s`` with the correction of ``estimator``
-    (``compensate=False``: the same loop without correction). The estimator sees each IMU sample
-    with the latest encoder reading and the reference rates, as a live frame source would."""
-    n = plant.robot.n_links
-    controller = CompensationController(n, params)
+class FaultySource:
+    """Wraps a source and injects ``ImuFault``s into the frames the estimator sees (the raw
+    sensor rows that are recorded stay as measured)."""
+
+    def __init__(self, source: LoopSource, faults: list[ImuFault]) -> None:
+        self.source = source
+        self.faults = list(faults)
+        self.robot = source.robot
+        self.streams = source.streams
+        self._held: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def start(self) -> None:
+        self.source.start()
+
+    def send(self, *args) -> None:
+        self.source.send(*args)
+
+    def close(self) -> None:
+        self.source.close()
+
+    def poll(self, t_s: float) -> SourceBlock:
+        block = self.source.poll(t_s)
+        block.frames = [self._apply(f) for f in block.frames]
+        return block
+
+    def _apply(self, frame: Frame) -> Frame:
+        gyro, acc, valid = frame.gyro.copy(), frame.acc.copy(), frame.valid.copy()
+        for fault in self.faults:
+            k = fault.link - 1
+            if not fault.start_s <= frame.t < fault.stop_s:
+                if frame.t < fault.start_s:
+                    self._held[k] = (frame.gyro[k].copy(), frame.acc[k].copy())
+                continue
+            if fault.kind == "nan":
+                gyro[k] = acc[k] = np.nan
+            else:
+                valid[k] = False
+                if fault.kind == "silent" and k in self._held:
+                    gyro[k], acc[k] = self._held[k]
+        return Frame(frame.t, frame.q, frame.qd, frame.qdd, gyro, acc, valid)
+
+
+@dataclass
+class LoopReport:
+    """How a run went: periods run, deadline misses (a period finished after t_k + T in real
+    time), the loop's time budget (compute per period: mean, 99th percentile, max [s]),
+    frames estimated, per joint the periods its correction was frozen, and the estimator's
+    diagnostics at the end."""
+
+    period_s: float
+    periods: int = 0
+    deadline_misses: int = 0
+    frames: int = 0
+    budget_mean_s: float = 0.0
+    budget_p99_s: float = 0.0
+    budget_max_s: float = 0.0
+    worst_lateness_s: float = 0.0
+    freeze_count: np.ndarray | None = None
+    estimator_diagnostics: dict = field(default_factory=dict)
+
+    def summary(self) -> str:
+        return (f"{self.periods} periods of {self.period_s * 1e3:g} ms, {self.frames} frames; "
+                f"deadline misses {self.deadline_misses}; compute per period mean "
+                f"{self.budget_mean_s * 1e6:.0f} us, p99 {self.budget_p99_s * 1e6:.0f} us, max "
+                f"{self.budget_max_s * 1e6:.0f} us (budget {self.period_s * 1e6:.0f} us); worst "
+                f"lateness {self.worst_lateness_s * 1e3:.2f} ms; frozen periods per joint "
+                f"{None if self.freeze_count is None else self.freeze_count.tolist()}")
+
+
+@dataclass
+class LoopTrace:
+    """In-memory streams of a run (for tests and figures without a recorder): per period the
+    command time, desired and commanded joint angles, correction, frozen flags; the tracker."""
+
+    t_s: list = field(default_factory=list)
+    q_desired_rad: list = field(default_factory=list)
+    q_command_rad: list = field(default_factory=list)
+    correction_rad: list = field(default_factory=list)
+    frozen: list = field(default_factory=list)
+    tracker_t_s: list = field(default_factory=list)
+    tracker_m: list = field(default_factory=list)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.array(v) for k, v in self.__dict__.items()}
+
+
+def make_controller(robot: RobotModel, estimator: Estimator,
+                    params: CompensationParams | None) -> CompensationController:
+    """A controller for ``robot`` that checks the estimator's static low-pass (if it has one)
+    against the first resonance of the robot model's mechanics (``ResonanceWarning``)."""
+    cutoff = getattr(estimator.params, "cutoff_hz", None)
+    stages = getattr(estimator.params, "lowpass_stages", 1)
+    damping = robot.mechanics.extra.get("damping_ratio") if robot.mechanics is not None else None
+    resonance = lowest_resonance_hz(robot) if cutoff is not None else None
+    return CompensationController(robot.n_links, params, cutoff, resonance, damping, stages)
+
+
+def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, duration_s: float, *,
+             compensate: bool = True, params: CompensationParams | None = None,
+             control_rate_hz: float = 1000.0, realtime: bool = False,
+             recorder: Recorder | None = None, trace: LoopTrace | None = None,
+             progress: Callable[[float, LoopReport], None] | None = None,
+             stop: Callable[[], bool] = lambda: False) -> LoopReport:
+    """Run the closed loop for ``duration_s`` (see module docstring); returns the report.
+
+    ``compensate=False`` runs the same loop without correction (the baseline). ``progress`` is
+    called about once per second of loop time.
+    """
+    if not (control_rate_hz > 0 and math.isfinite(control_rate_hz)):
+        raise ValueError(f"control_rate_hz: expected a positive rate, got {control_rate_hz!r}")
+    period = 1.0 / control_rate_hz
+    robot = source.robot
+    controller = make_controller(robot, estimator, params)
     if compensate:
         controller.enable(0.0)
-    steps = int(round(duration_s / plant.dt))
-    t = np.arange(steps) * plant.dt
-    q_des, qd_des, qdd_des = moves(t)
-    q_enc = plant.motor_angles
-    command = controller.update(0.0, q_des[0], None)
-    trk_t, trk, cmd, dq, frozen = [], [], [], [], []
-    for k in range(steps):
-        s = plant.step(command.q_ref, qd_des[k], qdd_des[k])
-        if s.encoders_rad is not None:
-            q_enc = s.encoders_rad
-        if s.tracker_m is not None:
-            trk_t.append(s.t_s)
-            trk.append(s.tracker_m)
-        estimate = None
-        if s.gyro_rad_s is not None:
-            frame = Frame(s.t_imu_s, q_enc, qd_des[k], qdd_des[k], s.gyro_rad_s, s.acc_m_s2,
-                          s.imu_status == 0)
-            estimate = estimator.update(frame)
-        command = controller.update(s.t_s, q_des[min(k + 1, steps - 1)], estimate)
-        cmd.append(command.q_ref)
-        dq.append(command.correction)
-        frozen.append(command.frozen)
-    return LoopResult(np.array(trk_t), np.array(trk), t + plant.dt, q_des, np.array(cmd),
-                      np.array(dq), np.array(frozen))
+    periods = int(round(duration_s / period))
+    t_cmd = (np.arange(periods) + 1) * period
+    q_des, qd_des, qdd_des = moves(t_cmd)
+    report = LoopReport(period)
+    budgets = np.zeros(periods)
+    latest: Estimate | None = None
+    source.send(0.0, *(x[0] for x in moves(np.zeros(1))))
+    if realtime:
+        gc.freeze()  # what exists now is never collected again: no long gen-2 pauses mid-run
+    source.start()
+    t0 = time.monotonic()
+    try:
+        for k in range(periods):
+            if stop():
+                break
+            t_k = k * period
+            if realtime:
+                wait = t0 + t_k - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+            block = source.poll(t_k)
+            tic = time.perf_counter()
+            for frame in block.frames:
+                latest = estimator.update(frame)
+            command = controller.update(t_cmd[k], q_des[k], latest)
+            source.send(t_cmd[k], command.q_ref, qd_des[k], qdd_des[k])
+            if recorder is not None:
+                _record(recorder, block, t_cmd[k], q_des[k], qd_des[k], qdd_des[k], command.q_ref,
+                        latest if block.frames else None)
+                recorder.tick(t_k)
+            if trace is not None:
+                _trace(trace, block, command, q_des[k])
+            budgets[k] = time.perf_counter() - tic
+            report.frames += len(block.frames)
+            report.periods = k + 1
+            lateness = time.monotonic() - (t0 + t_k + period)
+            if realtime:
+                report.deadline_misses += lateness > 0
+                report.worst_lateness_s = max(report.worst_lateness_s, lateness)
+            if progress is not None and k % int(round(control_rate_hz)) == 0:
+                progress(t_k, report)
+    finally:
+        source.close()
+        if recorder is not None:
+            recorder.close()
+        if realtime:
+            gc.unfreeze()
+    used = budgets[:report.periods]
+    if used.size:
+        report.budget_mean_s = float(used.mean())
+        report.budget_p99_s = float(np.percentile(used, 99))
+        report.budget_max_s = float(used.max())
+    report.freeze_count = controller.freeze_count.copy()
+    report.estimator_diagnostics = estimator.diagnostics
+    return report
+
+
+def _record(recorder: Recorder, block: SourceBlock, t_cmd: float, q: np.ndarray, qd: np.ndarray,
+            qdd: np.ndarray, q_ref: np.ndarray, estimate: Estimate | None) -> None:
+    for k, rows in enumerate(block.imu):
+        for t, gyro, acc, status in rows:
+            recorder.write(f"imu{k + 1}", t, gyro, acc, int(status))
+    for t, q_enc in block.encoders:
+        recorder.write("encoders", t, q_enc)
+    for t, p in block.tracker:
+        recorder.write("tracker", t, p)
+    for row in block.truth:
+        recorder.write("truth", *row)
+    recorder.write("reference", t_cmd, q, qd, qdd)
+    recorder.write("commands", t_cmd, q_ref)
+    if estimate is not None:
+        std = () if estimate.deflection_std is None else (estimate.deflection_std,)
+        recorder.write("estimates", estimate.t, estimate.deflection, *std)
+
+
+def _trace(trace: LoopTrace, block: SourceBlock, command, q_desired: np.ndarray) -> None:
+    trace.t_s.append(command.t)
+    trace.q_desired_rad.append(q_desired)
+    trace.q_command_rad.append(command.q_ref)
+    trace.correction_rad.append(command.correction)
+    trace.frozen.append(command.frozen)
+    for t, p in block.tracker:
+        trace.tracker_t_s.append(t)
+        trace.tracker_m.append(p)

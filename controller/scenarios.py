@@ -91,17 +91,25 @@ SCENARIOS: dict[str, Scenario] = {
 }
 
 
-def simulate(name: str, seed: int = 1, payload_kg: float | None = None,
-             config: PlantConfig | None = None) -> Recording:
-    """Run scenario ``name`` on the flexible plant (default rig, or ``config``)."""
+def plant_config(name: str, payload_kg: float | None = None,
+                 config: PlantConfig | None = None) -> PlantConfig:
+    """The plant of scenario ``name``: the default rig (or ``config``) with the scenario's payload
+    (or ``payload_kg``)."""
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; available: {sorted(SCENARIOS)}")
-    scenario = SCENARIOS[name]
-    payload = scenario.payload_kg if payload_kg is None else payload_kg
+    payload = SCENARIOS[name].payload_kg if payload_kg is None else payload_kg
     if payload < 0:
         raise ValueError(f"payload: expected >= 0 kg, got {payload}")
     config = config or PlantConfig()
-    config = replace(config, mechanics=config.mechanics.with_payload(payload))
+    return replace(config, mechanics=config.mechanics.with_payload(payload))
+
+
+def simulate(name: str, seed: int = 1, payload_kg: float | None = None,
+             config: PlantConfig | None = None) -> Recording:
+    """Run scenario ``name`` on the flexible plant (default rig, or ``config``)."""
+    config = plant_config(name, payload_kg, config)
+    payload = config.mechanics.payload_kg
+    scenario = SCENARIOS[name]
     moves = scenario.moves(seed)
     duration = scenario.duration_s or moves.end_s + 12.0
     description = (f"{name}: {scenario.description}; flexible plant, default rig, payload "
@@ -110,4 +118,4 @@ def simulate(name: str, seed: int = 1, payload_kg: float | None = None,
 
 
 __all__ = ["PAPER_Q0_DEG", "PAPER_QF_DEG", "SCENARIOS", "Scenario", "paper_move", "paper_mechanics",
-           "random_moves", "rigid_paper_sim", "simulate"]
+           "plant_config", "random_moves", "rigid_paper_sim", "simulate"]

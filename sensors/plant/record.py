@@ -9,7 +9,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from estimation.filters import deflection
-from sensors.plant.plant import FlexiblePlant, PlantConfig
+from sensors.plant.plant import FlexiblePlant, PlantConfig, PlantSample
 from sensors.recording import (
     IMU_STORAGE_DECIMALS,
     TRACKER_STORAGE_DECIMALS,
@@ -43,6 +43,25 @@ def static_deflection_truth(plant: FlexiblePlant, t_s: np.ndarray, q_motor_rad: 
         theta, y = plant.static_inclinations(q_motor_rad[k], y)
         values.append(deflection(theta, q_motor_rad[k]))
     return CubicSpline(t_s[knots], np.array(values), axis=0)(t_s)
+
+
+class TruthSampler:
+    """Simulated truth rows at ``rate_hz``: noise-free inclinations at the IMUs, their eq-(4)
+    deflection, and the static deflection at the current motor angles (static equilibrium,
+    warm-started from the previous solve)."""
+
+    def __init__(self, plant: FlexiblePlant, rate_hz: float = 50.0) -> None:
+        self.plant = plant
+        self.every = max(1, int(round(1.0 / (rate_hz * plant.dt))))
+        self._y = None
+
+    def sample(self, s: PlantSample) -> tuple | None:
+        if self.plant.steps % self.every:
+            return None
+        motor = s.true_motor_rad
+        static, self._y = self.plant.static_inclinations(motor, self._y)
+        return (s.t_imu_s, s.true_inclination_rad, deflection(s.true_inclination_rad, motor),
+                deflection(static, motor))
 
 
 def record(config: PlantConfig, trajectory: Trajectory, duration_s: float, seed: int,

@@ -1,36 +1,132 @@
-"""Closed loop on the simulated plant (the building block of the live loop)."""
+"""The live loop on the simulated plant: closed-loop accuracy against the tracker, estimator
+faults, the recorder under kill -9."""
 
-import math
+import os
+import signal
+import subprocess
+import sys
+import warnings
 
 import numpy as np
+import pytest
 
 from controller.compensation import CompensationParams
-from controller.loop import run_closed_loop
-from controller.scenarios import SCENARIOS
+from controller.loop import FaultySource, ImuFault, LoopTrace, SimSource, run_loop
+from controller.scenarios import JOINT_LIMITS_DEG, SCENARIOS, plant_config
 from estimation import create
 from estimation.kinematics import target_position
-from sensors.plant.plant import FlexiblePlant, PlantConfig
+from sensors.plant.plant import FlexiblePlant
+from sensors.recording import TruncatedRowWarning, load
+
+LOOP_PARAMS = {"complementary": {"lowpass_stages": 2}}
+"""Per estimator, its settings for closed loop: two 0.1 Hz sections keep the complementary
+chain's low-pass from feeding the 2.1 Hz first mode back (one section rings the arm up)."""
 
 
-def settled_reflector_error(compensate: bool) -> tuple[float, float]:
-    moves = SCENARIOS["paper-sim-1s"].moves(1)
-    plant = FlexiblePlant(PlantConfig(), moves(np.zeros(1))[0][0], np.random.default_rng(3))
-    # a 0.02 Hz static low-pass: at 0.1 Hz the first-order filter still passes 5 % of the
-    # ~2 Hz first mode, more than its 2 x 1.5 % damping, and the loop rings up
-    estimator = create("complementary", plant.robot, cutoff_hz=0.02)
-    params = CompensationParams(max_rate_rad_s=math.radians(2.0))
-    result = run_closed_loop(plant, moves, 15.0, estimator, compensate=compensate, params=params)
-    q = np.stack([np.interp(result.tracker_t_s, result.t_s, result.q_desired_rad[:, j])
+def closed_loop(scenario: str, estimator: str, compensate: bool, duration_s: float | None = None,
+                faults=()):
+    sc = SCENARIOS[scenario]
+    moves = sc.moves(1)
+    plant = FlexiblePlant(plant_config(scenario), moves(np.zeros(1))[0][0], np.random.default_rng(3))
+    source = SimSource(plant)
+    if faults:
+        source = FaultySource(source, list(faults))
+    est = create(estimator, source.robot, **LOOP_PARAMS.get(estimator, {}))
+    trace = LoopTrace()
+    report = run_loop(source, est, moves, duration_s or sc.duration_s, compensate=compensate,
+                      trace=trace)
+    return report, trace.arrays(), plant.robot, moves
+
+
+def settled_reflector_rms(trace, robot, moves) -> float:
+    """RMS of tracker - FK(q_desired) >= 10 s after the move [m]."""
+    q = np.stack([np.interp(trace["tracker_t_s"], trace["t_s"], trace["q_desired_rad"][:, j])
                   for j in range(3)], axis=1)
-    error = np.linalg.norm(result.tracker_m - target_position(plant.robot, q), axis=1)
-    settled = result.tracker_t_s >= moves.end_s + 10.0
-    steps = np.abs(np.diff(result.q_command_rad - result.q_desired_rad, axis=0)).max()
-    return float(np.sqrt(np.mean(error[settled] ** 2))), float(steps)
+    error = np.linalg.norm(trace["tracker_m"] - target_position(robot, q), axis=1)
+    settled = trace["tracker_t_s"] >= moves.end_s + 10.0
+    return float(np.sqrt(np.mean(error[settled] ** 2)))
 
 
-def test_compensation_removes_most_of_the_sag_in_closed_loop():
-    without, _ = settled_reflector_error(False)
-    with_compensation, max_step = settled_reflector_error(True)
-    assert without > 0.03  # the rig sags by tens of millimetres at the reflector
-    assert with_compensation < 0.2 * without
-    assert max_step <= math.radians(2.0) * 0.5e-3 + 1e-12  # slew limit per 0.5 ms step
+@pytest.fixture(scope="module")
+def uncompensated():
+    _, trace, robot, moves = closed_loop("paper-exp-5s", "complementary", False)
+    return settled_reflector_rms(trace, robot, moves)
+
+
+@pytest.mark.parametrize("estimator", ["complementary"])
+def test_compensation_removes_90_percent_of_the_sag(estimator, uncompensated):
+    report, trace, robot, moves = closed_loop("paper-exp-5s", estimator, True)
+    compensated = settled_reflector_rms(trace, robot, moves)
+    assert uncompensated > 0.03  # the rig sags by tens of millimetres at the reflector
+    assert compensated <= 0.1 * uncompensated
+    params = CompensationParams()
+    steps = np.abs(np.diff(trace["correction_rad"], axis=0)).max()
+    assert steps <= params.max_rate_rad_s * report.period_s + 1e-12
+    limits = np.radians(JOINT_LIMITS_DEG)
+    q_cmd = trace["q_command_rad"]
+    assert np.all((q_cmd >= limits[:, 0]) & (q_cmd <= limits[:, 1]))
+    assert report.periods == int(round(SCENARIOS["paper-exp-5s"].duration_s / report.period_s))
+
+
+def test_estimator_faults_freeze_that_joint_and_the_loop_keeps_running():
+    faults = [ImuFault(2, 3.0, 3.5, "nan"), ImuFault(3, 4.0, 4.5, "invalid"),
+              ImuFault(1, 5.0, 5.5, "silent")]
+    report, trace, _, _ = closed_loop("paper-sim-1s", "complementary", True, 6.5, faults)
+    t, frozen, correction = trace["t_s"], trace["frozen"], trace["correction_rad"]
+    assert report.periods == 6500
+    for fault in faults:
+        k = fault.link - 1
+        inside = (t > fault.start_s + 0.002) & (t < fault.stop_s)
+        assert frozen[inside, k].all(), fault
+        others = np.delete(frozen[inside], k, axis=1)
+        assert not others.any(), fault  # only the faulty joint freezes
+        held = correction[inside, k]
+        assert np.ptp(held) <= CompensationParams().max_rate_rad_s * 1e-3 * inside.sum() + 1e-12
+        after = (t > fault.stop_s + 0.002) & (t < fault.stop_s + 0.4)
+        assert not frozen[after, k].any(), fault
+    assert report.freeze_count.tolist() == frozen.sum(axis=0).tolist()
+    assert np.all(np.isfinite(correction))
+
+
+def test_recorder_survives_kill_9(tmp_path):
+    folder = tmp_path / "run"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "flexsag", "run", "--plant", "sim", "--fast", "--estimator",
+         "complementary", "--duration", "60", "--record", str(folder), "--block", "0.1"],
+        stdout=subprocess.PIPE, text=True)
+    reached = 0.0
+    for line in process.stdout:
+        if line.startswith("t ="):
+            reached = float(line.split()[2])
+            if reached >= 3.0:
+                break
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    process.stdout.close()
+    assert reached >= 3.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", TruncatedRowWarning)  # a row cut mid-write is allowed
+        rec = load(folder)
+    # all but the last block: everything up to the progress line (printed after that period's
+    # block) is on disk; the run continued a little before the kill
+    block = 0.1
+    for stream in (rec.encoders, rec.reference, rec.commands, rec.tracker, rec.estimates, *rec.imus):
+        assert stream.t_s[-1] >= reached - block - 2e-3
+        assert stream.t_s[0] < 0.01
+    assert rec.extra["loop"]["estimator"] == "complementary"
+    frames = rec.frame_batch()
+    assert len(frames) > 0.9 * reached * 2000
+
+
+def test_controller_warns_when_one_lowpass_section_would_ring_the_arm_up():
+    from controller.compensation import ResonanceWarning
+    from controller.loop import make_controller
+
+    plant = FlexiblePlant(plant_config("paper-sim-1s"), np.radians([90, -90, -45]),
+                          np.random.default_rng(0))
+    robot = SimSource(plant).robot
+    with pytest.warns(ResonanceWarning, match="twice its damping"):
+        make_controller(robot, create("complementary", robot), None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        make_controller(robot, create("complementary", robot, lowpass_stages=2), None)

@@ -1,0 +1,128 @@
+"""Hardware-in-the-loop source for the live loop: the plant in its own process, the IMUs as
+STIM300 datagrams on pseudo-terminals read by the real driver, encoders and commands over a
+127.0.0.1 socket (``sensors.plant.hil``) — the code path of the hardware, minus the hardware."""
+
+from __future__ import annotations
+
+import collections
+import os
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+
+from controller.loop import SourceBlock
+from controller.trajectory import MoveSequence
+from sensors.plant.hil import PlantLink, start_process
+from sensors.plant.plant import PlantConfig
+from sensors.stim300.driver import Stim300Serial
+from sensors.stim300.live import LiveImuSource
+
+
+class HilSource:
+    """``LoopSource`` over the HIL plant process; loop time 0 is when ``start`` is called.
+
+    ``moves`` is the desired trajectory: its rates feed the frames' ``qd``/``qdd`` (as the
+    reference of a live source on hardware).
+    """
+
+    streams = ("tracker", "truth")
+
+    def __init__(self, config: PlantConfig, q0_rad: np.ndarray, seed: int, duration_s: float,
+                 moves: MoveSequence, baudrate: int = 1843200) -> None:
+        from dataclasses import replace
+
+        self.robot = replace(config.robot, mechanics=config.mechanics.to_recording())
+        self.moves = moves
+        n = self.robot.n_links
+        self.process, ports, tcp_port = start_process(config, q0_rad, seed, duration_s)
+        self.ports = ports
+        self._affinity = _separate_cores(self.process.pid)
+        self.link = PlantLink(tcp_port, n)
+        self.drivers = [Stim300Serial(p, baudrate=baudrate) for p in ports]
+        self._raw = [collections.deque() for _ in range(n)]
+        self.imu = LiveImuSource(self.drivers, self.link, reference=self._reference,
+                                 imu_period_s=1.0 / self.robot.imus[0].rate_hz,
+                                 tap=lambda k, s: self._raw[k].append(s), threaded=False)
+        self.epoch = 0.0
+        self._ref_rate_hz = 1000.0
+        grid = np.arange(int((duration_s + 1.0) * self._ref_rate_hz) + 1) / self._ref_rate_hz
+        self._ref = moves(grid)
+
+    def _reference(self, t_host_s: float):
+        """The desired (q, qd, qdd) at a host time, from the trajectory sampled at 1 kHz."""
+        k = min(max(int(round((t_host_s - self.epoch) * self._ref_rate_hz)), 0), self._ref[0].shape[0] - 1)
+        return self._ref[0][k], self._ref[1][k], self._ref[2][k]
+
+    def start(self) -> None:
+        for d in self.drivers:
+            d.open()
+        self.epoch = self.imu.epoch_s = time.monotonic()
+        self.imu.start()
+
+    def poll(self, t_s: float) -> SourceBlock:
+        e = self.epoch
+        block = SourceBlock(imu=[[] for _ in self._raw])
+        block.frames = self.imu.poll()
+        for k, raw in enumerate(self._raw):
+            while raw:
+                s = raw.popleft()
+                if s.acc_m_s2 is not None:
+                    block.imu[k].append((s.t_s - e, s.gyro_rad_s, s.acc_m_s2, int(s.status)))
+        while self.link.encoder_log:
+            t, q = self.link.encoder_log.popleft()
+            block.encoders.append((t - e, q))
+        block.tracker = [(t - e, p) for t, p in self.link.tracker()]
+        block.truth = [(t - e, *rest) for t, *rest in self.link.truth()]
+        return block
+
+    def send(self, t_s: float, q_ref: np.ndarray, qd_ref: np.ndarray, qdd_ref: np.ndarray) -> None:
+        if self.epoch:
+            self.link.send_command(self.epoch + t_s, q_ref, qd_ref, qdd_ref)
+
+    def close(self) -> None:
+        self.imu.stop()
+        self.link.close()
+        for d in self.drivers:
+            d.close()
+        try:
+            self.process.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
+        self.process.stdout.close()
+        if self._affinity is not None:
+            _set_process_affinity(self._affinity)
+
+    @property
+    def imu_stats(self) -> dict:
+        """Per IMU: frames without a matching sample, driver statistics."""
+        return {"missing": self.imu.missing.tolist(), "drivers": [d.stats for d in self.drivers]}
+
+
+def _separate_cores(plant_pid: int) -> set[int] | None:
+    """Give the plant process a core of its own and keep this process off it (machines with
+    >= 2 usable cores); returns this process's previous affinity to restore. The plant stands
+    in for hardware that never waits for the controller: sharing a core, the two Python
+    processes slowed each other and the emulated STIM300s fell behind real time."""
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    cores = sorted(os.sched_getaffinity(0))
+    if len(cores) < 2:
+        return None
+    previous = set(cores)
+    os.sched_setaffinity(plant_pid, {cores[-1]})
+    _set_process_affinity(set(cores[:-1]))
+    return previous
+
+
+def _set_process_affinity(cores: set[int]) -> None:
+    """Affinity of every thread of this process (``sched_setaffinity(0)`` moves only the
+    calling one; e.g. a BLAS thread pool started earlier would stay on the plant's core)."""
+    tasks = Path("/proc/self/task")
+    for tid in ([int(t.name) for t in tasks.iterdir()] if tasks.is_dir() else [0]):
+        try:
+            os.sched_setaffinity(tid, cores)
+        except OSError:
+            pass  # the thread ended meanwhile

@@ -1,0 +1,104 @@
+"""``flexsag run``: the live loop (source -> estimator -> controller -> drives) with a recorder."""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import signal
+import threading
+from pathlib import Path
+
+import numpy as np
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from controller.scenarios import SCENARIOS
+    from estimation import available
+
+    p = sub.add_parser("run", help="run the closed loop on the simulated plant (in process or as "
+                                   "hardware-in-the-loop) and record every stream")
+    p.add_argument("--plant", choices=("sim", "hil"), default="sim",
+                   help="sim: plant in this process; hil: plant in its own process, IMUs as STIM300 "
+                        "datagrams on pseudo-terminals, encoders/commands over a 127.0.0.1 socket")
+    p.add_argument("--estimator", required=True, choices=sorted(available()))
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="estimator parameter (repeatable), e.g. --param lowpass_stages=2")
+    p.add_argument("--scenario", default="paper-exp-5s", choices=sorted(SCENARIOS),
+                   help="desired trajectory and payload (default paper-exp-5s)")
+    p.add_argument("--duration", type=float, help="seconds to run (default: the scenario's)")
+    p.add_argument("--no-compensation", action="store_true",
+                   help="the same loop without correction (baseline)")
+    p.add_argument("--record", type=Path, required=True, help="recording folder to write")
+    p.add_argument("--fast", action="store_true", help="as fast as possible (sim only), not real time")
+    p.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz] (default 1000)")
+    p.add_argument("--block", type=float, default=0.1,
+                   help="recorder block [s]: the most a crash can lose (default 0.1)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--payload", type=float, help="payload [kg] (default: the scenario's)")
+    p.set_defaults(func=run)
+
+
+def parse_params(items: list[str]) -> dict:
+    """``NAME=VALUE`` pairs; values are Python literals (numbers, tuples, True/False, None)."""
+    params = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or not name:
+            raise ValueError(f"--param {item!r}: expected NAME=VALUE")
+        try:
+            params[name] = ast.literal_eval(text)
+        except (ValueError, SyntaxError) as exc:
+            raise ValueError(f"--param {name}: {text!r} is not a number, tuple or True/False") from exc
+    return params
+
+
+def run(args: argparse.Namespace) -> int:
+    from controller.hil import HilSource
+    from controller.loop import SimSource, run_loop
+    from controller.scenarios import SCENARIOS, plant_config
+    from estimation import create
+    from sensors.plant.plant import FlexiblePlant
+    from sensors.recorder import Recorder
+
+    if args.fast and args.plant == "hil":
+        raise ValueError("--fast: hardware-in-the-loop runs in real time only")
+    scenario = SCENARIOS[args.scenario]
+    moves = scenario.moves(args.seed)
+    duration = args.duration or scenario.duration_s or moves.end_s + 12.0
+    config = plant_config(args.scenario, args.payload)
+    q0 = moves(np.zeros(1))[0][0]
+    if args.plant == "sim":
+        source = SimSource(FlexiblePlant(config, q0, np.random.default_rng(args.seed)))
+    else:
+        source = HilSource(config, q0, args.seed, duration, moves)
+    estimator = create(args.estimator, source.robot, **parse_params(args.param))
+    compensate = not args.no_compensation
+    description = (f"flexsag run --plant {args.plant}: {args.scenario} closed loop, estimator "
+                   f"{args.estimator} {estimator.params}, compensation {'on' if compensate else 'off'}, "
+                   f"payload {config.mechanics.payload_kg:g} kg, seed {args.seed}")
+    recorder = Recorder(args.record, source.robot,
+                        (*source.streams, "reference", "commands", "estimates"),
+                        estimate_std=estimator.provides_std, block_s=args.block,
+                        source="simulated", description=description,
+                        encoder_rate_hz=config.encoder.rate_hz,
+                        tracker_rate_hz=config.tracker.rate_hz,
+                        extra={"loop": {"estimator": args.estimator, "compensation": compensate,
+                                        "control_rate_hz": args.rate, "plant": args.plant,
+                                        "scenario": args.scenario, "realtime": not args.fast}})
+    stopping = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stopping.set())
+
+    def progress(t: float, report) -> None:
+        print(f"t = {t:6.1f} s  frames {report.frames}  deadline misses {report.deadline_misses}",
+              flush=True)
+
+    report = run_loop(source, estimator, moves, duration, compensate=compensate,
+                      control_rate_hz=args.rate, realtime=not args.fast, recorder=recorder,
+                      progress=progress, stop=stopping.is_set)
+    print(f"{args.record}: {report.summary()}")
+    print(f"estimator diagnostics: {report.estimator_diagnostics}")
+    return 0 if not stopping.is_set() else 130
+
+
+__all__ = ["add_parser", "parse_params", "run"]

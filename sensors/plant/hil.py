@@ -1,0 +1,237 @@
+"""Hardware-in-the-loop plant: the simulated rig in its own process, seen as hardware.
+
+``serve`` (the child process) runs the plant paced by three STIM300 emulators on
+pseudo-terminals (``sensors.stim300.emulator``: real datagrams at the real rate) and a TCP
+socket bound to 127.0.0.1 only, which carries the encoder samples (and, from the simulation
+only, tracker and truth rows) to the controller and the joint commands back. ``PlantLink`` is
+the controller side of that socket: an ``EncoderSource`` for ``LiveImuSource``.
+
+Messages are little-endian: one type byte, then float64s: ``E`` t q(n); ``T`` t p(3);
+``G`` t inclination(n) deflection(n) static_deflection(n); ``C`` t q(n) qd(n) qdd(n) (to the
+plant; the drives interpolate along it, ``JointCommand``); ``Q`` (quit). Time stamps are the
+host's ``time.monotonic()`` [s], the clock the STIM300 driver stamps with.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import os
+import pickle
+import select
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from sensors.plant.drives import JointCommand
+from sensors.plant.plant import FlexiblePlant, PlantConfig, PlantSample
+from sensors.plant.record import TruthSampler
+from sensors.stim300.emulator import Emulator, EmulatorGroup, PlantFeed
+
+HOST = "127.0.0.1"
+
+
+def message_floats(kind: bytes, n: int) -> int:
+    """Number of float64 values after the type byte of a message."""
+    sizes = {b"E": 1 + n, b"T": 4, b"G": 1 + 3 * n, b"C": 1 + 3 * n, b"Q": 0}
+    if kind not in sizes:
+        raise ValueError(f"HIL link: unknown message type {kind!r}")
+    return sizes[kind]
+
+
+def pack(kind: bytes, *values) -> bytes:
+    flat = np.concatenate([np.atleast_1d(np.asarray(v, dtype="<f8")) for v in values]) if values \
+        else np.zeros(0, "<f8")
+    return kind + flat.tobytes()
+
+
+class MessageReader:
+    """Splits a byte stream into (type, float64 array) messages."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self._buffer = bytearray()
+
+    def feed(self, data: bytes) -> list[tuple[bytes, np.ndarray]]:
+        self._buffer += data
+        out = []
+        while self._buffer:
+            kind = bytes(self._buffer[:1])
+            size = 1 + 8 * message_floats(kind, self.n)
+            if len(self._buffer) < size:
+                break
+            out.append((kind, np.frombuffer(bytes(self._buffer[1:size]), "<f8")))
+            del self._buffer[:size]
+        return out
+
+
+def serve(config: PlantConfig, q0_rad: np.ndarray, seed: int, duration_s: float, report) -> None:
+    """Child process: build plant, emulators and socket, ``report(ports, tcp_port)``, wait for
+    a client and run until ``Q``, a closed socket or ``duration_s``."""
+    n = config.robot.n_links
+    plant = FlexiblePlant(config, q0_rad, np.random.default_rng(seed))
+    command = JointCommand(-np.inf, np.asarray(q0_rad, float), np.zeros(n), np.zeros(n))
+    truth = TruthSampler(plant)
+    listener = socket.create_server((HOST, 0))
+    sock: socket.socket | None = None
+    epoch = 0.0
+
+    def forward(s: PlantSample) -> None:
+        t = epoch + s.t_s
+        parts = []
+        if s.encoders_rad is not None:
+            parts.append(pack(b"E", t, s.encoders_rad))
+        if s.tracker_m is not None:
+            parts.append(pack(b"T", t, s.tracker_m))
+        if (row := truth.sample(s)) is not None:
+            parts.append(pack(b"G", epoch + row[0], *row[1:]))
+        if parts:
+            try:
+                sock.sendall(b"".join(parts))
+            except OSError:
+                emulators.stop_soon()  # the controller went away
+
+    reader = MessageReader(n)
+
+    def receive() -> bool:
+        """Apply the newest command; False on ``Q`` or a closed socket (the pacing thread polls
+        the socket itself: a second thread waking per command would compete for the GIL)."""
+        nonlocal command
+        try:
+            data = sock.recv(65536, socket.MSG_DONTWAIT)
+        except BlockingIOError:
+            return True
+        except OSError:
+            return False
+        if not data:
+            return False
+        for kind, values in reader.feed(data):
+            if kind == b"Q":
+                return False
+            if kind == b"C":
+                command = JointCommand(values[0] - epoch, values[1:n + 1], values[n + 1:2 * n + 1],
+                                       values[2 * n + 1:])
+        return True
+
+    feed = PlantFeed(plant, lambda t: command.at(t), duration_s=duration_s + 1.0, on_sample=forward)
+    rate = config.imu_errors.output_rate_hz
+    emulators = EmulatorGroup([Emulator(stream, rate_hz=rate) for stream in feed.streams()], rate,
+                              on_tick=receive)
+    report(emulators.open(), listener.getsockname()[1])
+    listener.settimeout(30.0)
+    sock, _ = listener.accept()
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    try:
+        epoch = time.monotonic()
+        emulators.start()
+        emulators.wait()
+    finally:
+        emulators.stop()
+        sock.close()
+        listener.close()
+        lag = time.monotonic() - epoch - plant.t
+        print(f"HIL plant: {plant.t:.3f} s simulated, {lag * 1e3:.0f} ms behind the wall clock at the "
+              f"end, at worst {emulators.worst_backlog} datagrams behind; STIM300 emulators: "
+              f"{[e.stats for e in emulators.emulators]}", file=sys.stderr)
+
+
+class PlantLink:
+    """Controller side of the HIL socket, polled from the loop's thread (no reader thread: it
+    would compete with the loop for the interpreter lock). ``read()`` returns the encoder
+    samples since the last call (``EncoderSource``); ``tracker()`` and ``truth()`` the rows of
+    those streams."""
+
+    def __init__(self, port: int, n: int) -> None:
+        self.n = n
+        self.sock = socket.create_connection((HOST, port), timeout=10.0)
+        self.sock.settimeout(None)  # blocking sends; receives use MSG_DONTWAIT
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._reader = MessageReader(n)
+        self._queues = {b"E": collections.deque(), b"T": collections.deque(), b"G": collections.deque()}
+        self.encoder_log: collections.deque = collections.deque()
+        """Every encoder sample read, for the recorder to drain."""
+        self.closed_by_plant = False
+
+    def _receive(self) -> None:
+        while not self.closed_by_plant:
+            try:
+                data = self.sock.recv(65536, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                return
+            except OSError:
+                data = b""
+            if not data:
+                self.closed_by_plant = True
+                return
+            for kind, values in self._reader.feed(data):
+                self._queues[kind].append(values)
+
+    def read(self) -> list[tuple[float, np.ndarray]]:
+        self._receive()
+        out = [(float(v[0]), v[1:]) for v in _drain(self._queues[b"E"])]
+        self.encoder_log.extend(out)
+        return out
+
+    def tracker(self) -> list[tuple[float, np.ndarray]]:
+        self._receive()
+        return [(float(v[0]), v[1:]) for v in _drain(self._queues[b"T"])]
+
+    def truth(self) -> list[tuple]:
+        self._receive()
+        n = self.n
+        return [(float(v[0]), v[1:n + 1], v[n + 1:2 * n + 1], v[2 * n + 1:])
+                for v in _drain(self._queues[b"G"])]
+
+    def send_command(self, t_s: float, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
+        if not self.closed_by_plant:
+            self.sock.sendall(pack(b"C", t_s, q, qd, qdd))
+
+    def close(self) -> None:
+        try:
+            self.sock.sendall(pack(b"Q"))
+        except OSError:
+            pass
+        self.sock.close()
+
+
+def _drain(queue: collections.deque) -> list:
+    out = []
+    while queue:
+        out.append(queue.popleft())
+    return out
+
+
+def start_process(config: PlantConfig, q0_rad: np.ndarray, seed: int, duration_s: float,
+                  timeout_s: float = 60.0) -> tuple[subprocess.Popen, list[str], int]:
+    """Start ``python -m sensors.plant.hil`` (the plant on its own); returns the process, the
+    STIM300 device paths and the TCP port. The arguments travel pickled over its stdin."""
+    # the plant's matrices are 12 x 12: a BLAS thread pool would only compete for the cores
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    process = subprocess.Popen([sys.executable, "-m", "sensors.plant.hil"], stdin=subprocess.PIPE,
+                               stdout=subprocess.PIPE, env=env)
+    process.stdin.write(pickle.dumps((config, np.asarray(q0_rad, float), seed, duration_s)))
+    process.stdin.close()
+    ready, _, _ = select.select([process.stdout], [], [], timeout_s)
+    line = process.stdout.readline() if ready else b""
+    if not line:
+        process.kill()
+        raise RuntimeError(f"HIL plant process did not report its ports within {timeout_s:g} s "
+                           f"(exit code {process.poll()})")
+    info = json.loads(line)
+    return process, info["ports"], info["tcp_port"]
+
+
+def _main() -> None:
+    config, q0, seed, duration = pickle.loads(sys.stdin.buffer.read())
+
+    def report(ports: list[str], tcp_port: int) -> None:
+        print(json.dumps({"ports": ports, "tcp_port": tcp_port}), flush=True)
+
+    serve(config, q0, seed, duration, report)
+
+
+if __name__ == "__main__":
+    _main()
