@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flexsag import __version__, stim300_cli
+from flexsag import __version__, run_cli, stim300_cli
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -53,6 +53,28 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plot(args: argparse.Namespace) -> int:
+    from benchmarks.figures import CLOSED_LOOP_FIGURES, closed_loop_figure
+    from sensors.recording import load
+
+    if args.figure == "all":
+        numbers = list(CLOSED_LOOP_FIGURES)
+    else:
+        try:
+            numbers = [int(x) for x in args.figure.split(",")]
+        except ValueError as exc:
+            raise ValueError(f"--figure {args.figure!r}: expected numbers like 20,21 or 'all'") from exc
+    compensated = load(args.recording)
+    baseline = load(args.baseline) if args.baseline else None
+    for number in numbers:
+        if number in (22, 23, 24) and baseline is None and args.figure == "all":
+            print(f"figure {number}: skipped (needs --baseline)")
+            continue
+        path = closed_loop_figure(number, compensated, baseline, args.out / f"fig{number}.png")
+        print(path)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="flexsag",
@@ -81,6 +103,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compress", action="store_true", help="write .csv.gz files")
     p.set_defaults(func=_simulate)
 
+    run_cli.add_parser(sub)
+
+    p = sub.add_parser("plot", help="the paper's closed-loop figures 20-25 from flexsag run recordings")
+    p.add_argument("recording", type=Path, help="the run with compensation")
+    p.add_argument("--baseline", type=Path, help="the same run without compensation (figs 22-24)")
+    p.add_argument("--figure", default="all", help="figure numbers, e.g. 21 or 22,23, or 'all'")
+    p.add_argument("--out", type=Path, default=Path("figures"), help="folder for figNN.png")
+    p.set_defaults(func=_plot)
     stim300_cli.add_parser(sub)
     return parser
 

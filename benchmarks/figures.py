@@ -1,0 +1,127 @@
+"""Figures of the paper reproduced from recordings (matplotlib, PNG, headless).
+
+Closed loop (``flexsag run`` with and without compensation), the paper's experiment section:
+
+- 20: joint trajectories, desired (``reference.csv``) and commanded (``commands.csv``) [deg]
+- 21: estimated static link deflections (``estimates.csv``, after the low-pass), with the
+  simulated truth when recorded [deg]
+- 22, 23: reflector x and y by the tracker with and without compensation, and forward
+  kinematics of the desired trajectory [m]
+- 24, 25: reflector error, tracker minus FK(q_desired), without and with compensation [mm]
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from estimation.kinematics import target_position  # noqa: E402
+from sensors.recording import Recording  # noqa: E402
+
+CLOSED_LOOP_FIGURES = (20, 21, 22, 23, 24, 25)
+NEEDS_BASELINE = (22, 23, 24)
+"""Figures that also need the run without compensation."""
+
+
+def _require(rec: Recording, stream: str, figure: int) -> None:
+    if getattr(rec, stream) is None:
+        where = rec.path or "the recording"
+        raise ValueError(f"figure {figure}: {where} has no {stream} stream (record it with "
+                         "flexsag run)")
+
+
+def reflector_error(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
+    """Tracker minus FK of the desired joint angles at the tracker stamps: (t (T,), (T, 3)) [m]."""
+    _require(rec, "tracker", 24)
+    _require(rec, "reference", 24)
+    t = rec.tracker.t_s
+    q = np.stack([np.interp(t, rec.reference.t_s, rec.reference.q_rad[:, j])
+                  for j in range(rec.robot.n_links)], axis=1)
+    return t, rec.tracker.base_p_target_m - target_position(rec.robot, q)
+
+
+def _joints(ax, rec: Recording) -> None:
+    _require(rec, "reference", 20)
+    _require(rec, "commands", 20)
+    for j in range(rec.robot.n_links):
+        line, = ax.plot(rec.reference.t_s, np.degrees(rec.reference.q_rad[:, j]),
+                        label=f"q{j + 1} desired")
+        ax.plot(rec.commands.t_s, np.degrees(rec.commands.q_rad[:, j]), "--", color=line.get_color(),
+                label=f"q{j + 1} commanded")
+    ax.set_ylabel("joint angle [deg]")
+
+
+def _deflections(ax, rec: Recording) -> None:
+    _require(rec, "estimates", 21)
+    est = rec.estimates
+    for j in range(rec.robot.n_links):
+        line, = ax.plot(est.t_s, np.degrees(est.deflection_rad[:, j]), label=f"link {j + 1} estimate")
+        if est.deflection_std_rad is not None:
+            band = 2 * np.degrees(est.deflection_std_rad[:, j])
+            mid = np.degrees(est.deflection_rad[:, j])
+            ax.fill_between(est.t_s, mid - band, mid + band, color=line.get_color(), alpha=0.2)
+        if rec.truth is not None:
+            ax.plot(rec.truth.t_s, np.degrees(rec.truth.static_deflection_rad[:, j]), ":",
+                    color=line.get_color(), label=f"link {j + 1} truth (static)")
+    ax.set_ylabel("static deflection [deg]")
+
+
+def _reflector_axis(axis: int) -> Callable:
+    def draw(ax, rec: Recording, baseline: Recording) -> None:
+        for r, label in ((baseline, "tracker, no compensation"), (rec, "tracker, compensated")):
+            _require(r, "tracker", 22 + axis)
+            ax.plot(r.tracker.t_s, r.tracker.base_p_target_m[:, axis], label=label)
+        t = rec.tracker.t_s
+        fk = target_position(rec.robot, np.stack(
+            [np.interp(t, rec.reference.t_s, rec.reference.q_rad[:, j])
+             for j in range(rec.robot.n_links)], axis=1))
+        ax.plot(t, fk[:, axis], "k--", label="FK of the desired trajectory")
+        ax.set_ylabel(f"reflector {'xy'[axis]} [m]")
+    return draw
+
+
+def _error(ax, rec: Recording) -> None:
+    t, e = reflector_error(rec)
+    for axis in range(2):
+        ax.plot(t, 1e3 * e[:, axis], label=f"{'xy'[axis]} error")
+    ax.plot(t, 1e3 * np.linalg.norm(e, axis=1), "k", label="|error|")
+    ax.set_ylabel("tracker - FK(q desired) [mm]")
+
+
+_TITLES = {20: "Fig. 20: joint trajectories", 21: "Fig. 21: link deflections after the low-pass",
+           22: "Fig. 22: reflector x", 23: "Fig. 23: reflector y",
+           24: "Fig. 24: reflector error without compensation",
+           25: "Fig. 25: reflector error with compensation"}
+
+
+def closed_loop_figure(number: int, compensated: Recording, baseline: Recording | None,
+                       path: str | Path) -> Path:
+    """Draw paper figure ``number`` (20-25) and write it as PNG to ``path``."""
+    if number not in CLOSED_LOOP_FIGURES:
+        raise ValueError(f"figure {number}: expected one of {CLOSED_LOOP_FIGURES}")
+    if number in NEEDS_BASELINE and baseline is None:
+        raise ValueError(f"figure {number}: needs --baseline, the run without compensation")
+    fig, ax = plt.subplots(figsize=(8, 4.5), layout="constrained")
+    if number == 20:
+        _joints(ax, compensated)
+    elif number == 21:
+        _deflections(ax, compensated)
+    elif number in (22, 23):
+        _reflector_axis(number - 22)(ax, compensated, baseline)
+    else:
+        _error(ax, baseline if number == 24 else compensated)
+    ax.set_xlabel("time [s]")
+    ax.set_title(_TITLES[number])
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize="small", ncol=2)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
