@@ -13,7 +13,7 @@ import pytest
 from controller.compensation import CompensationParams
 from controller.loop import FaultySource, ImuFault, LoopTrace, SimSource, run_loop
 from controller.scenarios import JOINT_LIMITS_DEG, SCENARIOS, plant_config
-from estimation import create
+from estimation import available, create
 from estimation.kinematics import target_position
 from sensors.plant.plant import FlexiblePlant
 from sensors.recording import TruncatedRowWarning, load
@@ -53,7 +53,7 @@ def uncompensated():
     return settled_reflector_rms(trace, robot, moves)
 
 
-@pytest.mark.parametrize("estimator", ["complementary"])
+@pytest.mark.parametrize("estimator", sorted(available()))
 def test_compensation_removes_90_percent_of_the_sag(estimator, uncompensated):
     report, trace, robot, moves = closed_loop("paper-exp-5s", estimator, True)
     compensated = settled_reflector_rms(trace, robot, moves)
