@@ -1,4 +1,9 @@
-"""Figures of the paper reproduced from recordings (matplotlib, PNG, headless).
+"""Figures of the paper reproduced from recordings, and estimator comparisons (matplotlib, PNG,
+headless).
+
+Comparison (``flexsag bench --report``): per recording, every estimator's static deflection
+against the truth with +-2 sigma bands where the estimator gives one, and the reflector
+prediction error over time.
 
 Closed loop (``flexsag run`` with and without compensation), the paper's experiment section:
 
@@ -125,3 +130,54 @@ def closed_loop_figure(number: int, compensated: Recording, baseline: Recording 
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def comparison_figures(recording: Recording, frames, results: dict, folder: str | Path) -> list[Path]:
+    """Deflection-vs-truth and reflector-error figures of one recording for every estimator in
+    ``results`` (label -> Estimates); returns the PNG paths."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    name = Path(recording.path).name if recording.path else "recording"
+    n = recording.robot.n_links
+    paths = []
+    fig, axes = plt.subplots(n, 1, figsize=(9, 2.4 * n), sharex=True, layout="constrained")
+    for k, ax in enumerate(np.atleast_1d(axes)):
+        if recording.truth is not None:
+            ax.plot(recording.truth.t_s, np.degrees(recording.truth.static_deflection_rad[:, k]),
+                    "k", lw=2, label="truth (static)")
+        for label, est in results.items():
+            line, = ax.plot(est.t, np.degrees(est.deflection[:, k]), lw=1, label=label)
+            if est.deflection_std is not None:
+                mid, band = np.degrees(est.deflection[:, k]), 2 * np.degrees(est.deflection_std[:, k])
+                ax.fill_between(est.t, mid - band, mid + band, color=line.get_color(), alpha=0.15)
+        ax.set_ylabel(f"link {k + 1} [deg]")
+        ax.grid(True, alpha=0.3)
+    axes = np.atleast_1d(axes)
+    axes[0].set_title(f"{name}: static deflection (+-2 sigma where given)")
+    axes[0].legend(fontsize="x-small", ncol=3)
+    axes[-1].set_xlabel("time [s]")
+    paths.append(folder / f"{name}-deflection.png")
+    fig.savefig(paths[-1], dpi=100)
+    plt.close(fig)
+    if recording.tracker is not None and recording.robot.target is not None:
+        fig, ax = plt.subplots(figsize=(9, 3.5), layout="constrained")
+        t = recording.tracker.t_s
+        inside = (t >= frames.t[0]) & (t <= frames.t[-1])
+        t, measured = t[inside], recording.tracker.base_p_target_m[inside]
+        q = np.stack([np.interp(t, frames.t, frames.q[:, j]) for j in range(n)], axis=1)
+        rigid = np.linalg.norm(target_position(recording.robot, q) - measured, axis=1)
+        ax.plot(t, 1e3 * rigid, "k", label="rigid FK(q)")
+        for label, est in results.items():
+            dq = np.stack([np.interp(t, est.t, est.deflection[:, j]) for j in range(n)], axis=1)
+            err = np.linalg.norm(target_position(recording.robot, q + dq) - measured, axis=1)
+            ax.plot(t, 1e3 * err, lw=1, label=label)
+        ax.set_title(f"{name}: reflector prediction error |FK(q + dq_hat) - tracker|")
+        ax.set_ylabel("[mm]")
+        ax.set_xlabel("time [s]")
+        ax.set_yscale("log")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="x-small", ncol=3)
+        paths.append(folder / f"{name}-reflector.png")
+        fig.savefig(paths[-1], dpi=100)
+        plt.close(fig)
+    return paths

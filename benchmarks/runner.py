@@ -1,28 +1,51 @@
-"""``flexsag bench``: every estimator on every recording, with the DESIGN.md metrics and speed."""
+"""``flexsag bench``: every estimator and peer on every recording, with the DESIGN.md metrics,
+speed, and optionally a Markdown report with figures.
+
+Recordings run in parallel processes (``jobs``); within one recording the labels run one after
+another in the same process, so the speed columns of one recording compare like with like (the
+throughput of a process also depends on what the other processes do at the same time).
+"""
 
 from __future__ import annotations
 
 import json
+import os
 import platform
 import time
-from dataclasses import asdict
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, is_dataclass
 from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 import estimation
 from benchmarks import metrics
+from benchmarks.peers import VqfPeer, compensated_acc, vqf_quaternions
+from estimation.robot import RobotModel
 from sensors.recording import Recording, load
 
-ESTIMATORS: dict[str, tuple[str, dict[str, Any]]] = {
-    "complementary": ("complementary", {}),
-    "complementary-uncompensated": ("complementary", {"compensate": False}),
+
+def _estimator(name: str, **params: Any) -> Callable[[RobotModel], Any]:
+    return lambda robot: estimation.create(name, robot, **params)
+
+
+ESTIMATORS: dict[str, tuple[str, Callable[[RobotModel], Any]]] = {
+    **{name: ("estimator", _estimator(name)) for name in sorted(estimation.available())},
+    "complementary-uncompensated": ("baseline", _estimator("complementary", compensate=False)),
+    "accelerometer-only": ("baseline", _estimator("complementary", tau_s=0.0)),
+    "vqf-online": ("peer", lambda robot: VqfPeer(robot, online=True)),
+    "vqf-offline": ("peer", lambda robot: VqfPeer(robot, online=False)),
 }
-"""Benchmark labels -> (estimator name, params)."""
+"""Benchmark labels -> (kind, factory(robot)). Every registered estimator is included; the
+baselines and peers are the issue's comparison set."""
 
 DEFAULT_DATASETS = Path(__file__).resolve().parent.parent / "datasets"
+STREAMING_FRAMES = 2000
+"""Frames timed through ``update`` for the streaming speed."""
 
 
 def discover(paths: list[Path]) -> list[Path]:
@@ -38,21 +61,49 @@ def discover(paths: list[Path]) -> list[Path]:
     return found
 
 
-def evaluate(recording: Recording, label: str) -> dict[str, Any]:
-    """Run one benchmark estimator on one recording; metrics in SI units (rad, m)."""
-    name, params = ESTIMATORS[label]
-    est = estimation.create(name, recording.robot, **params)
-    frames = recording.frame_batch()
+def _params(est: Any) -> dict[str, Any]:
+    return asdict(est.params) if is_dataclass(est.params) else dict(est.params)
+
+
+def streaming_us_per_frame(make: Callable[[], Any], frames) -> float | None:
+    """Mean ``update`` time over the first ``STREAMING_FRAMES`` frames [us]; None for batch-only."""
+    est = make()
+    if not hasattr(est, "update"):
+        return None
+    count = min(STREAMING_FRAMES, len(frames))
+    batch = frames.slice(0, count)
+    start = time.perf_counter()
+    for frame in batch:
+        est.update(frame)
+    return (time.perf_counter() - start) / count * 1e6
+
+
+def vqf_link_samples_per_s(recording: Recording, frames) -> float:
+    """Throughput of ``VQF.updateBatch`` over every IMU of the recording [samples/s]."""
+    ts = float(np.median(np.diff(frames.t)))
+    acc = compensated_acc(recording.robot, frames)
+    start = time.perf_counter()
+    for k in range(recording.robot.n_links):
+        vqf_quaternions(frames.gyro[:, k], acc[:, k], ts, online=True)
+    return recording.robot.n_links * len(frames) / (time.perf_counter() - start)
+
+
+def evaluate(recording: Recording, label: str, frames=None) -> tuple[dict[str, Any], Any]:
+    """Run one label on one recording; the row (SI units: rad, m) and the estimates."""
+    kind, factory = ESTIMATORS[label]
+    frames = frames if frames is not None else recording.frame_batch()
+    est = factory(recording.robot)
     start = time.perf_counter()
     estimates = est.run(frames)
     elapsed = time.perf_counter() - start
     win = metrics.windows(frames.t, frames.qd)
+    rate = recording.robot.imus[0].rate_hz
     row: dict[str, Any] = {
-        "recording": str(recording.path), "estimator": label, "name": name,
-        "params": asdict(est.params), "frames": len(frames),
+        "recording": str(recording.path), "estimator": label, "kind": kind,
+        "params": _params(est), "frames": len(frames),
         "batch_frames_per_s": len(frames) / elapsed if elapsed > 0 else float("inf"),
-        "settled_s": float(np.sum(win.settled) / recording.robot.imus[0].rate_hz),
-        "motion_s": float(np.sum(win.motion) / recording.robot.imus[0].rate_hz),
+        "streaming_us_per_frame": streaming_us_per_frame(lambda: factory(recording.robot), frames),
+        "settled_s": float(np.sum(win.settled) / rate), "motion_s": float(np.sum(win.motion) / rate),
     }
     if (truth := recording.truth) is not None:
         row["deflection_rms_rad"] = {
@@ -65,14 +116,37 @@ def evaluate(recording: Recording, label: str) -> dict[str, Any]:
         row["reflector"] = metrics.reflector_errors(
             recording.robot, frames, estimates, recording.tracker.t_s,
             recording.tracker.base_p_target_m, win)
-    return row
+    return row, estimates
+
+
+def bench_recording(folder: Path, labels: list[str], report_dir: Path | None = None) -> list[dict]:
+    """Every label on one recording (one process); with ``report_dir``, its figures too."""
+    recording = load(folder)
+    frames = recording.frame_batch()
+    rows, results = [], {}
+    for label in labels:
+        row, estimates = evaluate(recording, label, frames)
+        rows.append(row)
+        results[label] = estimates
+    vqf_rate = vqf_link_samples_per_s(recording, frames)
+    for row in rows:
+        link_rate = row["batch_frames_per_s"] * recording.robot.n_links
+        row["speed_vs_vqf_update_batch"] = {"vqf_link_samples_per_s": vqf_rate,
+                                            "link_samples_per_s": link_rate,
+                                            "ratio": link_rate / vqf_rate}
+    if report_dir is not None:
+        from benchmarks.figures import comparison_figures
+
+        paths = comparison_figures(recording, frames, results, report_dir / "figures")
+        rows[0]["figures"] = [str(p.relative_to(report_dir)) for p in paths]
+    return rows
 
 
 def environment() -> dict[str, Any]:
     """Version and machine, for the JSON."""
     return {"flexsag": version("flexsag"), "python": platform.python_version(),
-            "numpy": np.__version__, "machine": platform.machine(),
-            "processor": platform.processor(), "system": platform.platform()}
+            "numpy": np.__version__, "vqf": version("vqf"), "machine": platform.machine(),
+            "processor": platform.processor(), "cpus": os.cpu_count(), "system": platform.platform()}
 
 
 def _mdeg(values: Any) -> str:
@@ -83,38 +157,84 @@ def _mm(value: float | None) -> str:
     return "n/a" if value is None or not np.isfinite(value) else f"{value * 1e3:.2f}"
 
 
+def _rate(r: dict[str, Any]) -> str:
+    us = r.get("streaming_us_per_frame")
+    stream = "batch only" if us is None else f"{us:.0f} us"
+    return f"{r['batch_frames_per_s'] / 1e6:.2f} M / {stream}"
+
+
+HEADER = ("recording", "estimator", "defl settled mdeg", "defl motion mdeg", "incl motion mdeg",
+          "refl settled mm", "refl motion mm", "rigid settled mm", "batch frames/s / update",
+          "x vqf")
+
+
+def _cells(r: dict[str, Any]) -> tuple[str, ...]:
+    d = r.get("deflection_rms_rad", {})
+    i = r.get("inclination_rms_rad", {})
+    f = r.get("reflector", {})
+    nan3 = [float("nan")] * 3
+    return (Path(r["recording"]).name, r["estimator"], _mdeg(d.get("settled", nan3)),
+            _mdeg(d.get("motion", nan3)), _mdeg(i.get("motion", nan3)),
+            _mm(f.get("compensated_settled_rms_m")), _mm(f.get("compensated_motion_rms_m")),
+            _mm(f.get("rigid_settled_rms_m")), _rate(r),
+            f"{r['speed_vs_vqf_update_batch']['ratio']:.1f}")
+
+
 def table(rows: list[dict[str, Any]]) -> str:
     """The readable summary: deflection errors in mdeg per link, reflector errors in mm."""
-    header = ("recording", "estimator", "defl settled mdeg", "defl motion mdeg",
-              "incl motion mdeg", "refl settled mm", "refl motion mm", "rigid settled mm",
-              "frames/s")
-    lines = []
-    for r in rows:
-        d = r.get("deflection_rms_rad", {})
-        i = r.get("inclination_rms_rad", {})
-        f = r.get("reflector", {})
-        nan3 = [float("nan")] * 3
-        lines.append((Path(r["recording"]).name, r["estimator"], _mdeg(d.get("settled", nan3)),
-                      _mdeg(d.get("motion", nan3)), _mdeg(i.get("motion", nan3)),
-                      _mm(f.get("compensated_settled_rms_m")), _mm(f.get("compensated_motion_rms_m")),
-                      _mm(f.get("rigid_settled_rms_m")), f"{r['batch_frames_per_s'] / 1e6:.2f} M"))
-    widths = [max(len(h), *(len(line[k]) for line in lines)) for k, h in enumerate(header)]
+    lines = [_cells(r) for r in rows]
+    widths = [max(len(h), *(len(line[k]) for line in lines)) for k, h in enumerate(HEADER)]
     fmt = "  ".join(f"{{:<{w}}}" for w in widths)
-    return "\n".join([fmt.format(*header), fmt.format(*("-" * w for w in widths))]
+    return "\n".join([fmt.format(*HEADER), fmt.format(*("-" * w for w in widths))]
                      + [fmt.format(*line) for line in lines])
 
 
-def bench(paths: list[Path], labels: list[str], json_path: Path | None = None) -> list[dict]:
-    """Run ``labels`` on every recording under ``paths``; print the table, write the JSON."""
+def markdown(rows: list[dict[str, Any]], env: dict[str, Any]) -> str:
+    """The report: what ran where, the table, and each recording's figures."""
+    out = ["# flexsag bench report", "",
+           "Deflection errors: RMS per link against `truth.csv` `static_deflection` (mdeg, links "
+           "1/2/3); settled = at rest >= 10 s after the last move. Reflector: FK(q + dq_hat) minus "
+           "the tracker (mm); rigid: FK(q). Speed: batch frames/s and streaming `update` per frame; "
+           "`x vqf`: link-samples/s over VQF `updateBatch` on the same data, same process.", "",
+           "Machine: " + ", ".join(f"{k} {v}" for k, v in env.items()), "",
+           "| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
+    out += ["| " + " | ".join(_cells(r)) + " |" for r in rows]
+    for r in rows:
+        for path in r.get("figures") or []:
+            out += ["", f"![{Path(path).stem}]({path})"]
+    return "\n".join(out) + "\n"
+
+
+def bench(paths: list[Path], labels: list[str], json_path: Path | None = None,
+          jobs: int | None = None, report_dir: Path | None = None,
+          progress: bool = True) -> list[dict]:
+    """Run ``labels`` on every recording under ``paths`` in ``jobs`` processes; print the table,
+    write the JSON and the report."""
     unknown = sorted(set(labels) - set(ESTIMATORS))
     if unknown:
         raise ValueError(f"unknown estimator(s) {unknown}; available: {sorted(ESTIMATORS)}")
-    rows = []
-    for folder in discover(paths):
-        recording = load(folder)
-        rows.extend(evaluate(recording, label) for label in labels)
+    folders = discover(paths)
+    jobs = max(1, min(jobs or os.cpu_count() or 1, len(folders) or 1))
+    by_folder: dict[Path, list[dict]] = {}
+    bar = tqdm(total=len(folders), desc="flexsag bench", unit="recording", disable=not progress)
+    if jobs == 1:
+        for folder in folders:
+            by_folder[folder] = bench_recording(folder, labels, report_dir)
+            bar.update()
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = {pool.submit(bench_recording, f, labels, report_dir): f for f in folders}
+            for future in as_completed(futures):
+                by_folder[futures[future]] = future.result()
+                bar.update()
+    bar.close()
+    rows = [row for folder in folders for row in by_folder[folder]]
     print(table(rows))
+    env = environment()
     if json_path is not None:
-        json_path.write_text(json.dumps({"environment": environment(), "results": rows},
-                                        indent=2, default=float) + "\n")
+        json_path.write_text(json.dumps({"environment": env, "results": rows}, indent=2,
+                                        default=float) + "\n")
+    if report_dir is not None:
+        report_dir.mkdir(parents=True, exist_ok=True)
+        (report_dir / "report.md").write_text(markdown(rows, env))
     return rows

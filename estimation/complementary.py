@@ -27,7 +27,7 @@ class ComplementaryParams:
 
     tau_s: float | tuple[float, ...] = 1.0
     """Complementary-filter time constant tau [s], one value or one per link; eq (6) uses
-    alpha = tau / (tau + T_s)."""
+    alpha = tau / (tau + T_s). 0 gives the accelerometer-only inclination (no gyro)."""
     compensate: bool = True
     """Subtract the joint-induced acceleration of eqs (7)-(11) (gravity off) before eq (5)."""
     cutoff_hz: float = filters.DEFAULT_CUTOFF_HZ
@@ -77,8 +77,8 @@ class ComplementaryEstimator(Estimator):
         super().__init__(robot, params)
         n = robot.n_links
         tau = np.broadcast_to(np.asarray(params.tau_s, dtype=float), (n,)).copy()
-        if tau.shape != (n,) or not np.all(tau > 0) or not np.all(np.isfinite(tau)):
-            raise ValueError(f"tau_s: expected a positive time constant or {n} of them, "
+        if tau.shape != (n,) or not np.all(tau >= 0) or not np.all(np.isfinite(tau)):
+            raise ValueError(f"tau_s: expected a time constant >= 0 or {n} of them, "
                              f"got {params.tau_s!r}")
         ts = params.sample_period_s or 1.0 / robot.imus[0].rate_hz
         if not (ts > 0 and math.isfinite(ts)):

@@ -39,7 +39,8 @@ def _bench(args: argparse.Namespace) -> int:
 
     paths = args.paths or [DEFAULT_DATASETS]
     labels = args.estimators.split(",") if args.estimators else list(ESTIMATORS)
-    bench(paths, labels, args.json)
+    bench(paths, labels, args.json, jobs=args.jobs, report_dir=args.report,
+          progress=not args.no_progress)
     return 0
 
 
@@ -91,6 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="recording folders or folders of recordings (default: datasets/)")
     p.add_argument("--estimators", help="comma-separated benchmark labels (default: all)")
     p.add_argument("--json", type=Path, help="also write the results as JSON here")
+    p.add_argument("--jobs", type=int, help="processes across recordings (default: all cores)")
+    p.add_argument("--report", type=Path, metavar="DIR", help="write DIR/report.md with figures")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_bench)
 
     from controller.scenarios import SCENARIOS
