@@ -5,6 +5,17 @@ Comparison (``flexsag bench --report``): per recording, every estimator's static
 against the truth with +-2 sigma bands where the estimator gives one, and the reflector
 prediction error over time.
 
+From one recording (simulation section, on ``rigid-sim-1s``; joint-3 experiment, on
+``joint3-2s``):
+
+- 8, 9, 10: joint positions, rates, accelerations of the reference [deg, deg/s, deg/s^2]
+- 11, 12, 13: accelerometer readings of IMU 1, 2, 3 (in-plane, link frame) with gravity [m/s^2]
+- 14, 15, 16: the same computed by eqs (7)-(11) without gravity (the joint-induced part)
+- 17, 18, 19: inclination from eq (5) without and with compensation, and from the joint
+  positions [deg]
+- 26: joint-3 trajectory; 27: link-3 accelerometer measured vs computed by eqs (7)-(11);
+  28: computed without gravity; 29, 30: link-3 deflection without / with compensation [deg]
+
 Closed loop (``flexsag run`` with and without compensation), the paper's experiment section:
 
 - 20: joint trajectories, desired (``reference.csv``) and commanded (``commands.csv``) [deg]
@@ -181,3 +192,93 @@ def comparison_figures(recording: Recording, frames, results: dict, folder: str 
         fig.savefig(paths[-1], dpi=100)
         plt.close(fig)
     return paths
+
+
+RECORDING_FIGURES = (8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 26, 27, 28, 29, 30)
+
+
+def _in_plane(rec: Recording, frames, gravity: bool | None) -> np.ndarray:
+    """In-plane specific force per link (T, n) complex: measured (None) or eqs 7-11."""
+    from estimation.kinematics import link_in_plane, link_specific_force
+
+    if gravity is None:
+        return link_in_plane(rec.robot, frames.acc)
+    return link_specific_force(rec.robot, frames.q, frames.qd, frames.qdd, gravity=gravity)
+
+
+def _inclinations(rec: Recording, frames, kind: str) -> np.ndarray:
+    from estimation.inclination import inclination
+    from estimation.kinematics import link_angles
+
+    if kind == "joints":
+        return link_angles(frames.q)
+    f = _in_plane(rec, frames, None)
+    if kind == "compensated":
+        f = f - _in_plane(rec, frames, False)
+    return np.unwrap(inclination(f.real, f.imag), axis=0)
+
+
+def recording_figure(number: int, rec: Recording, path: str | Path) -> Path:
+    """Draw paper figure ``number`` (8-19, 26-30) from one recording as PNG at ``path``."""
+    if number not in RECORDING_FIGURES:
+        raise ValueError(f"figure {number}: expected one of {RECORDING_FIGURES}")
+    frames = rec.frame_batch()
+    t = frames.t
+    fig, ax = plt.subplots(figsize=(8, 4.5), layout="constrained")
+    if number in (8, 9, 10, 26):
+        values, unit = {8: (frames.q, "deg"), 9: (frames.qd, "deg/s"), 10: (frames.qdd, "deg/s^2"),
+                        26: (frames.q, "deg")}[number]
+        joints = [2] if number == 26 else range(rec.robot.n_links)
+        for j in joints:
+            ax.plot(t, np.degrees(values[:, j]), label=f"joint {j + 1}")
+        ax.set_ylabel(f"[{unit}]")
+        title = {8: "joint positions", 9: "joint rates", 10: "joint accelerations",
+                 26: "joint 3 trajectory"}[number]
+    elif number in (11, 12, 13, 14, 15, 16):
+        k = (number - 11) % 3
+        f = _in_plane(rec, frames, None if number <= 13 else False)
+        ax.plot(t, f[:, k].real, label="along the link (IMU y)")
+        ax.plot(t, f[:, k].imag, label="across the link (IMU z)")
+        ax.set_ylabel("[m/s^2]")
+        title = f"IMU {k + 1} accelerometer " + ("with gravity" if number <= 13
+                                                  else "without gravity (eqs 7-11)")
+    elif number in (17, 18, 19):
+        kind = {17: "uncompensated", 18: "compensated", 19: "joints"}[number]
+        theta = _inclinations(rec, frames, kind)
+        for k in range(rec.robot.n_links):
+            ax.plot(t, np.degrees(theta[:, k]), label=f"link {k + 1}")
+        ax.set_ylabel("inclination [deg]")
+        title = {17: "inclination without compensation (eq 5)",
+                 18: "inclination with compensation (eqs 5, 7-11)",
+                 19: "inclination from the joint positions"}[number]
+    elif number in (27, 28):
+        f_model = _in_plane(rec, frames, number == 27)
+        if number == 27:
+            f = _in_plane(rec, frames, None)
+            ax.plot(t, f[:, 2].real, lw=0.8, label="measured, along")
+            ax.plot(t, f[:, 2].imag, lw=0.8, label="measured, across")
+        ax.plot(t, f_model[:, 2].real, "--", label="computed, along")
+        ax.plot(t, f_model[:, 2].imag, "--", label="computed, across")
+        ax.set_ylabel("[m/s^2]")
+        title = ("link 3 accelerometer, measured and computed (eqs 7-11)" if number == 27
+                 else "link 3 joint-induced acceleration (eqs 7-11, no gravity)")
+    else:
+        import estimation
+
+        est = estimation.create("complementary", rec.robot, compensate=number == 30).run(frames)
+        ax.plot(t, np.degrees(est.deflection[:, 2]), label="estimate")
+        if rec.truth is not None:
+            ax.plot(rec.truth.t_s, np.degrees(rec.truth.static_deflection_rad[:, 2]), "k:",
+                    label="truth (static)")
+        ax.set_ylabel("link 3 deflection [deg]")
+        title = "link 3 deflection " + ("with" if number == 30 else "without") + \
+            " joint-induced acceleration compensation"
+    ax.set_xlabel("time [s]")
+    ax.set_title(f"Fig. {number}: {title}")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize="small")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

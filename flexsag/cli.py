@@ -55,24 +55,33 @@ def _simulate(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
-    from benchmarks.figures import CLOSED_LOOP_FIGURES, closed_loop_figure
+    from benchmarks.figures import (
+        CLOSED_LOOP_FIGURES,
+        NEEDS_BASELINE,
+        RECORDING_FIGURES,
+        closed_loop_figure,
+        recording_figure,
+    )
     from sensors.recording import load
 
+    rec = load(args.recording)
+    closed_loop = rec.commands is not None
     if args.figure == "all":
-        numbers = list(CLOSED_LOOP_FIGURES)
+        numbers = list(CLOSED_LOOP_FIGURES if closed_loop else RECORDING_FIGURES)
     else:
         try:
             numbers = [int(x) for x in args.figure.split(",")]
         except ValueError as exc:
             raise ValueError(f"--figure {args.figure!r}: expected numbers like 20,21 or 'all'") from exc
-    compensated = load(args.recording)
     baseline = load(args.baseline) if args.baseline else None
     for number in numbers:
-        if number in (22, 23, 24) and baseline is None and args.figure == "all":
+        out = args.out / f"fig{number}.png"
+        if number in RECORDING_FIGURES:
+            print(recording_figure(number, rec, out))
+        elif number in NEEDS_BASELINE and baseline is None and args.figure == "all":
             print(f"figure {number}: skipped (needs --baseline)")
-            continue
-        path = closed_loop_figure(number, compensated, baseline, args.out / f"fig{number}.png")
-        print(path)
+        else:
+            print(closed_loop_figure(number, rec, baseline, out))
     return 0
 
 
@@ -109,8 +118,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     run_cli.add_parser(sub)
 
-    p = sub.add_parser("plot", help="the paper's closed-loop figures 20-25 from flexsag run recordings")
-    p.add_argument("recording", type=Path, help="the run with compensation")
+    p = sub.add_parser("plot", help="the paper's figures: 8-19 and 26-30 from a recording, 20-25 "
+                                    "from a flexsag run pair")
+    p.add_argument("recording", type=Path, help="a recording (for 20-25: the run with compensation)")
     p.add_argument("--baseline", type=Path, help="the same run without compensation (figs 22-24)")
     p.add_argument("--figure", default="all", help="figure numbers, e.g. 21 or 22,23, or 'all'")
     p.add_argument("--out", type=Path, default=Path("figures"), help="folder for figNN.png")

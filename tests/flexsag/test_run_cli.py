@@ -38,3 +38,16 @@ def test_run_and_plot_reject_bad_arguments(tmp_path, capsys):
     assert "unknown parameter" in capsys.readouterr().err
     assert main(["plot", str(tmp_path / "nothing"), "--figure", "22"]) == 2
     assert "recording.json" in capsys.readouterr().err
+
+
+def test_plot_draws_the_simulation_and_joint3_figures_from_one_recording(tmp_path):
+    from pathlib import Path
+
+    from benchmarks.figures import RECORDING_FIGURES
+
+    datasets = Path(__file__).resolve().parents[2] / "datasets"
+    assert main(["plot", str(datasets / "rigid-sim-1s"), "--out", str(tmp_path)]) == 0
+    for n in RECORDING_FIGURES:
+        assert (tmp_path / f"fig{n}.png").read_bytes()[:4] == b"\x89PNG"
+    assert main(["plot", str(datasets / "rigid-sim-1s"), "--figure", "7",
+                 "--out", str(tmp_path)]) == 2
