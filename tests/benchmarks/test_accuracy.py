@@ -1,0 +1,50 @@
+"""Accuracy suite: every registered estimator on every shipped flexible-plant recording, against
+the simulated laser tracker and the truth, below thresholds measured with margin.
+
+Thresholds: the values ``flexsag bench`` measured on 2026-12-12 (in the comments, settled static
+deflection RMS per link in mdeg and settled reflector prediction RMS in mm) times about 1.4,
+rounded up. The datasets are seeded, so a failure means the code changed what it computes.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks.runner import evaluate
+from sensors.recording import load
+
+pytestmark = pytest.mark.accuracy
+DATASETS = Path(__file__).resolve().parents[2] / "datasets"
+
+THRESHOLDS = {
+    # (estimator, recording): (settled deflection mdeg per link, settled reflector mm)
+    ("complementary", "paper-exp-5s"): ((13.0, 9.0, 9.0), 7.0),  # 8.9/6.2/6.4, 4.80
+    ("complementary", "paper-sim-1s"): ((3.0, 60.0, 39.0), 5.6),  # 1.6/42.7/27.7, 3.95
+    ("complementary", "paper-sim-1s-payload-10kg"): ((29.0, 70.0, 39.0), 8.4),  # 20.7/49.4/27.4, 5.97
+    ("complementary", "joint3-2s"): ((8.0, 9.0, 10.0), 7.0),  # 5.7/6.3/6.9, 4.92
+    ("complementary", "fast-joint3"): ((22.0, 441.0, 1043.0), 47.0),  # 15.2/314.8/744.6, 33.18
+    ("complementary", "random-slow"): ((30.0, 23.0, 12.0), 4.0),  # 21.2/16.0/8.0, 2.83
+}
+
+
+@pytest.mark.parametrize("estimator, recording", sorted(THRESHOLDS))
+def test_settled_errors_below_measured_thresholds(estimator, recording):
+    rec = load(DATASETS / recording)
+    row, _ = evaluate(rec, estimator)
+    deflection_mdeg = np.degrees(row["deflection_rms_rad"]["settled"]) * 1e3
+    reflector_mm = row["reflector"]["compensated_settled_rms_m"] * 1e3
+    limit_deflection, limit_reflector = THRESHOLDS[estimator, recording]
+    assert np.all(deflection_mdeg <= limit_deflection), deflection_mdeg
+    assert reflector_mm <= limit_reflector, reflector_mm
+    # compensation is the point: the estimate beats the rigid model by far at rest
+    assert reflector_mm < 0.35 * row["reflector"]["rigid_settled_rms_m"] * 1e3
+
+
+def test_every_registered_estimator_has_thresholds():
+    import estimation
+
+    flexible = sorted(p.name for p in DATASETS.iterdir() if (p / "recording.json").is_file()
+                      and load(p).source == "simulated" and load(p).extra.get("plant"))
+    for name in estimation.available():
+        assert sorted(r for e, r in THRESHOLDS if e == name) == flexible, name
