@@ -183,6 +183,10 @@ class Stim300Serial:
         if not wait and not waiting:
             return []
         data = port.read(max(1, waiting))
+        # drain what is queued (a tty returns at most ~4 KB per read): the newest datagram, the
+        # one whose end t_read marks, is only in hand once nothing more is waiting
+        while data and (more := port.in_waiting):
+            data += port.read(more)
         t_read = self.clock()
         if not data:
             return []

@@ -39,8 +39,8 @@ from sensors.stim300.init import Configuration
 GYRO_SATURATION_RAD_S = np.radians(480.0)
 """The gyro output saturates at +-480 deg/s with the overload bit set."""
 INCL_OVERLOAD_M_S2 = 1.87 * 9.80665
-BACKLOG_BYTES = 32768
-"""Bytes an emulator holds back while the pseudo-terminal is full (~0.4 s of 0x93 at 2 kHz)."""
+BACKLOG_BYTES = 262144
+"""Bytes an emulator holds back while the pseudo-terminal is full (~3.4 s of 0x93 at 2 kHz)."""
 """Inclinometer overload flag threshold (+-1.87 g)."""
 _AXES = (Status.X, Status.Y, Status.Z)
 
