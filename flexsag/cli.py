@@ -25,7 +25,7 @@ def _info(args: argparse.Namespace) -> int:
         print(f"  {imu.name}: link {imu.link}, {imu.model} {imu.rate_hz:g} Hz, "
               f"{stream.t_s.size} samples, {flagged} flagged, at {imu.position_m.tolist()} m")
     print(f"  encoders: {rec.encoders.t_s.size} samples")
-    for name in ("reference", "tracker", "truth"):
+    for name in ("reference", "tracker", "truth", "commands", "estimates"):
         stream = getattr(rec, name)
         print(f"  {name}: " + ("absent" if stream is None else f"{stream.t_s.size} samples"))
     if robot.mechanics is not None:

@@ -51,3 +51,15 @@ def test_plot_draws_the_simulation_and_joint3_figures_from_one_recording(tmp_pat
         assert (tmp_path / f"fig{n}.png").read_bytes()[:4] == b"\x89PNG"
     assert main(["plot", str(datasets / "rigid-sim-1s"), "--figure", "7",
                  "--out", str(tmp_path)]) == 2
+
+
+def test_run_hil_from_the_command_line(tmp_path, capsys):
+    folder = tmp_path / "hil"
+    assert main(["run", "--plant", "hil", "--estimator", "complementary", "--param",
+                 "lowpass_stages=2", "--duration", "2", "--record", str(folder)]) == 0
+    out = capsys.readouterr().out
+    assert "2000 periods of 1 ms" in out and "deadline misses" in out
+    rec = load(folder)
+    assert rec.extra["loop"]["plant"] == "hil" and len(rec.imus) == 3
+    assert main(["info", str(folder)]) == 0
+    assert "commands: 2000 samples" in capsys.readouterr().out
