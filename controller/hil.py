@@ -8,6 +8,7 @@ import collections
 import os
 import subprocess
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -31,8 +32,6 @@ class HilSource:
 
     def __init__(self, config: PlantConfig, q0_rad: np.ndarray, seed: int, duration_s: float,
                  moves: MoveSequence, baudrate: int = 1843200) -> None:
-        from dataclasses import replace
-
         self.robot = replace(config.robot, mechanics=config.mechanics.to_recording())
         self.moves = moves
         n = self.robot.n_links
