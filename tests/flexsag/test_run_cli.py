@@ -38,6 +38,11 @@ def test_run_and_plot_reject_bad_arguments(tmp_path, capsys):
     assert "unknown parameter" in capsys.readouterr().err
     assert main(["plot", str(tmp_path / "nothing"), "--figure", "22"]) == 2
     assert "recording.json" in capsys.readouterr().err
+    (tmp_path / "taken").mkdir()
+    (tmp_path / "taken" / "recording.json").write_text("{}")
+    assert main(["run", "--estimator", "complementary", "--fast", "--duration", "0.1",
+                 "--record", str(tmp_path / "taken")]) == 2
+    assert "already holds a recording" in capsys.readouterr().err
 
 
 def test_plot_draws_the_simulation_and_joint3_figures_from_one_recording(tmp_path):
