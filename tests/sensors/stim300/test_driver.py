@@ -81,12 +81,18 @@ def test_configuration_request_sets_format_and_range():
     np.testing.assert_allclose(samples[5].acc_m_s2, acc[first], atol=scaling.acc)
 
 
-def test_reconnects_after_the_device_disappears(tmp_path):
-    _, _, datagrams = source(6000, 2)
+def linked_emulator(tmp_path, seed):
+    """A running emulator behind a symlink (kept across reconnects) and a driver on that link."""
+    _, _, datagrams = source(6000, seed)
     link = tmp_path / "stim"
     emu = Emulator(datagrams, 2000.0, link=link)
     emu.start()
-    driver = Stim300Serial(str(link), datagram_id=0x93, request_configuration=False, retry_s=0.05)
+    return emu, Stim300Serial(str(link), datagram_id=0x93, request_configuration=False,
+                              retry_s=0.05)
+
+
+def test_reconnects_after_the_device_disappears(tmp_path):
+    emu, driver = linked_emulator(tmp_path, 2)
     got = []
     stop = threading.Event()
     reader = threading.Thread(target=lambda: got.extend(driver.samples(stop=stop.is_set)))
@@ -108,11 +114,7 @@ def test_reconnects_after_the_device_disappears(tmp_path):
 
 
 def test_poll_never_blocks_and_reopens_a_vanished_device(tmp_path):
-    _, _, datagrams = source(6000, 3)
-    link = tmp_path / "stim"
-    emu = Emulator(datagrams, 2000.0, link=link)
-    emu.start()
-    driver = Stim300Serial(str(link), datagram_id=0x93, request_configuration=False, retry_s=0.05)
+    emu, driver = linked_emulator(tmp_path, 3)
 
     def poll_for(seconds):
         got, start, times = [], time.monotonic(), []
