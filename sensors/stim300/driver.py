@@ -57,9 +57,10 @@ class CounterClock:
     """Host time stamps smoothed against the STIM300 counter.
 
     The counter is unwrapped into internal ticks (0.5 ms; wraps that the counter cannot show,
-    a multiple of 256 ticks, are resolved with the host clock: counted only when the host time
-    elapsed exceeds them less ``WRAP_SLACK_TICKS``, because host stamps are only ever late, so a
-    delay of the stream is not mistaken for 128 ms of lost samples). The estimate is
+    a multiple of 256 ticks, are resolved with the host clock where the byte stream broke:
+    counted only when the host time elapsed exceeds them less ``WRAP_SLACK_TICKS``, because host
+    stamps are only ever late, so a delay of the stream is not mistaken for 128 ms of lost
+    samples). The estimate is
     t = offset + tick * 0.5 ms, where ``offset`` follows the least-delayed host stamps:
     offset <- min(offset + drift * dt, t_host - tick * 0.5 ms). ``drift`` bounds the clock
     mismatch that can be followed (default 200 ppm). Stamps always increase by at least half
@@ -77,15 +78,19 @@ class CounterClock:
         self._t_host = 0.0
         self._t_out = 0.0
 
-    def stamp(self, counter: int, t_host_s: float) -> tuple[float, int | None]:
-        """Smoothed time [s] and ticks elapsed since the previous sample (None for the first)."""
+    def stamp(self, counter: int, t_host_s: float, contiguous: bool = False) -> tuple[float, int | None]:
+        """Smoothed time [s] and ticks elapsed since the previous sample (None for the first).
+        ``contiguous``: this datagram directly follows the previous one in the byte stream, so
+        the counter step is the whole story (a late stream, e.g. an emulator that fell behind, is
+        then never read as 128 ms of lost samples)."""
         if self._tick is None:
             self._tick, step = 0, None
             self._offset = t_host_s
         else:
             step = (counter - self._counter) % 256
-            elapsed_ticks = (t_host_s - self._t_host) / TICK_S
-            step += 256 * max(0, math.floor((elapsed_ticks - step + WRAP_SLACK_TICKS) / 256))
+            if not contiguous:
+                elapsed_ticks = (t_host_s - self._t_host) / TICK_S
+                step += 256 * max(0, math.floor((elapsed_ticks - step + WRAP_SLACK_TICKS) / 256))
             self._tick += step
             candidate = t_host_s - self._tick * TICK_S
             self._offset = min(self._offset + self.drift * (t_host_s - self._t_host), candidate)
@@ -191,7 +196,15 @@ class Stim300Serial:
         if not data:
             return []
         self._bytes_read += len(data)
-        return self._samples(self.parser.feed(data), t_read)
+        breaks = self._stream_breaks()
+        datagrams = self.parser.feed(data)
+        return self._samples(datagrams, t_read, contiguous=self._stream_breaks() == breaks)
+
+    def _stream_breaks(self) -> int:
+        """Bytes the parser discarded plus failed candidates so far: a counter wrap can hide only
+        where the byte stream broke (the device never pauses between samples)."""
+        stats = self.parser.stats
+        return stats.bytes_skipped + stats.crc_errors
 
     def samples(self, stop: Callable[[], bool] = lambda: False) -> Iterator[Sample]:
         """Samples until ``stop()``; reconnects (keeping statistics) when the device disappears.
@@ -228,12 +241,14 @@ class Stim300Serial:
             self._last_attempt = now
             return []
 
-    def _samples(self, datagrams: list[Datagram], t_read: float) -> list[Sample]:
+    def _samples(self, datagrams: list[Datagram], t_read: float,
+                 contiguous: bool = True) -> list[Sample]:
         """Samples of one read, stamped per fact sheet 6.4: the last datagram's bytes ended at
         ``t_read``; each earlier one ended the later of its wire time and its sample spacing
         (counter ticks) before the next. Spacing by wire time alone would make a batch that
         waited in the buffer (the reader was late) look younger than it is, and the clock would
-        then read a long pause as a counter wrap."""
+        then read a long pause as a counter wrap. ``contiguous``: the bytes of this read follow
+        the previous datagram without a break, so no counter wrap can hide between them."""
         if not datagrams:
             return []
         bit_s = 10.0 / self.baudrate
@@ -246,7 +261,7 @@ class Stim300Serial:
         for datagram, t_end in zip(datagrams, ends[::-1], strict=True):
             t_meas = (t_end - wire_s - TOV_TO_TRANSMISSION_S - datagram.latency_us * 1e-6
                       - self.group_delay_s)
-            t_s, step = self._clock.stamp(datagram.counter, t_meas)
+            t_s, step = self._clock.stamp(datagram.counter, t_meas, contiguous)
             gap = step is not None and step != self.parser.scaling.counter_step
             out.append(Sample(t_s, t_read, datagram.gyro_rad_s, datagram.acc_m_s2, datagram.ok and not gap,
                               datagram.counter, gap, datagram.flags, datagram))

@@ -173,6 +173,9 @@ def test_counter_clock_unwraps_and_smooths():
     clock.stamp(10, 0.0)
     t, step = clock.stamp(11, 0.1005)
     assert step == 1 and t == pytest.approx(0.0005, abs=50e-6)  # offset drifts 200 ppm at most
+    # where the byte stream did not break, even a 200 ms late datagram is the next sample
+    t, step = clock.stamp(12, 0.3005, contiguous=True)
+    assert step == 1 and t == pytest.approx(0.001, abs=0.1e-3)
 
 
 class FakeEncoders:
