@@ -25,13 +25,17 @@ class HilSource:
     """``LoopSource`` over the HIL plant process; loop time 0 is when ``start`` is called.
 
     ``moves`` is the desired trajectory: its rates feed the frames' ``qd``/``qdd`` (as the
-    reference of a live source on hardware).
+    reference of a live source on hardware). ``midpoint_passes`` of the plant (default 1, see
+    ``PlantConfig``): the plant stands in for hardware and must keep up with the wall clock;
+    measured on this 2-core machine, a two-pass step took 285-360 us of its 500 us as the
+    machine's speed varied, and behind real time the emulated devices' data arrives late.
     """
 
     streams = ("tracker", "truth")
 
     def __init__(self, config: PlantConfig, q0_rad: np.ndarray, seed: int, duration_s: float,
-                 moves: MoveSequence, baudrate: int = 1843200) -> None:
+                 moves: MoveSequence, baudrate: int = 1843200, midpoint_passes: int = 1) -> None:
+        config = replace(config, midpoint_passes=midpoint_passes)
         self.robot = replace(config.robot, mechanics=config.mechanics.to_recording())
         self.moves = moves
         n = self.robot.n_links

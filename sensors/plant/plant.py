@@ -53,6 +53,11 @@ class PlantConfig:
     """Rigid-body inverse dynamics of the reference as drive torque feed-forward."""
     feedforward_period_s: float = 2e-3
     """The feed-forward is recomputed at this period and held in between (it is smooth)."""
+    midpoint_passes: int = 2
+    """Fixed-point passes of the implicit midpoint step (``FlexibleArm.step``). 2 conserves
+    energy to 2e-5 of the kinetic peak over 10 s undamped; 1 is ~30 % cheaper, drifts 0.6 % in
+    that swing and stays within 0.12 mdeg of 2 at the IMUs on the 1 s paper move (the
+    hardware-in-the-loop plant uses it to keep up with the wall clock)."""
 
 
 def robot_stations(robot: RobotModel) -> tuple[Station, ...]:
@@ -128,7 +133,8 @@ class FlexiblePlant:
         qdd_ref = np.zeros(n) if qdd_ref is None else np.asarray(qdd_ref, dtype=float)
         q_enc = self.config.encoder.read(self.x[:n])
         torque = self.drives.update(q_ref, qd_ref, q_enc, self._feedforward(q_ref, qd_ref, qdd_ref))
-        self.x, self.v = self.arm.step(self.x, self.v, torque, self.dt)
+        self.x, self.v = self.arm.step(self.x, self.v, torque, self.dt,
+                                       passes=self.config.midpoint_passes)
         self.steps += 1
         ev, v_mid, vdot = self.arm.last_midpoint
         x_mid = self.x - 0.5 * self.dt * v_mid

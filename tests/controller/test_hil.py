@@ -28,15 +28,12 @@ def test_hil_runs_ten_seconds_in_real_time_and_reports_deadline_misses(tmp_path)
     assert 0 <= report.deadline_misses <= report.periods
     assert "deadline misses" in report.summary()
     assert report.worst_lateness_s < 1.0
-    # 2 kHz datagrams from three emulators through the pseudo-terminals. On a 2-core machine the
-    # plant process is at times slower than real time (its step takes 60-70 % of the period and
-    # the machine's speed varies); samples then arrive late, and the driver flags any it lost
-    # (benchmarks/speed_hil.py, three series of runs: median 19.9 k frames of 20 k, the worst
-    # run 10.5 k). This bound only asks that data flows at the device rate for most of the run.
-    assert report.frames > 0.25 * 20000
+    # 2 kHz datagrams from three emulators through the pseudo-terminals, the plant keeping up
+    # (benchmarks/speed_hil.py, 10 runs with the one-pass plant: 19 885 - 20 079 frames)
+    assert report.frames > 0.9 * 20000
     assert source.process.returncode is not None  # the plant process ended with the loop
     rec = load(tmp_path / "hil")
-    assert len(rec.imus) == 3 and all(imu.t_s.size > 0.25 * 20000 for imu in rec.imus)
+    assert len(rec.imus) == 3 and all(imu.t_s.size > 0.9 * 20000 for imu in rec.imus)
     assert rec.encoders.t_s.size > 0.9 * 10000
     # the arm moved as commanded over the socket (the move ends at 10 s)
     q_end = rec.encoders.q_rad[-1]
