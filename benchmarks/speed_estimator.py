@@ -1,14 +1,16 @@
-"""Speed of the complementary estimator: streaming ``update`` per 3-link frame and ``run`` frames/s.
+"""Speed of an estimator: streaming ``update`` per 3-link frame and ``run`` frames/s.
 
-    python benchmarks/speed_complementary.py [--seconds 30] [--repeats 5]
+    python benchmarks/speed_estimator.py [--estimator complementary] [--seconds 30] [--repeats 5]
 
-Targets (issue 2): streaming <= 30 us per frame; run >= 2 M frames/s with compensation on.
+Targets: complementary (issue 2) streaming <= 30 us per frame, run >= 2 M frames/s with
+compensation on; kalman (issue 4) streaming <= 100 us per frame, run >= 20 k frames/s.
 Reports the best of ``--repeats`` runs (the machine is shared; medians vary by up to ~1.7x).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import time
 
@@ -31,15 +33,21 @@ def paper_frames(seconds: float, rate_hz: float = 2000.0, seed: int = 0) -> Fram
     return FrameBatch(t, q, qd, qdd, gyro, acc, np.ones(q.shape, bool))
 
 
+TARGETS = {"complementary": (30.0, 2e6), "kalman": (100.0, 2e4)}
+"""Per estimator: streaming update [us/frame] at most, run [frames/s] at least."""
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--estimator", default="complementary", choices=estimation.available())
     parser.add_argument("--seconds", type=float, default=30.0, help="recording length [s]")
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args(argv)
     robot = estimation.paper_rig()
     batch = paper_frames(args.seconds)
     frames = list(batch.slice(0, min(len(batch), 20000)))
-    est = estimation.create("complementary", robot)
+    est = estimation.create(args.estimator, robot)
+    stream_target, run_target = TARGETS.get(args.estimator, (math.nan, math.nan))
     stream_us, run_fps = [], []
     for _ in range(args.repeats):
         est.reset()
@@ -51,11 +59,11 @@ def main(argv: list[str] | None = None) -> int:
         start = time.perf_counter()
         est.run(batch)
         run_fps.append(len(batch) / (time.perf_counter() - start))
-    print(f"complementary update: best {min(stream_us):.1f} us/frame, "
-          f"median {statistics.median(stream_us):.1f} us/frame (target <= 30)")
-    print(f"complementary run:    best {max(run_fps) / 1e6:.2f} M frames/s, "
-          f"median {statistics.median(run_fps) / 1e6:.2f} M frames/s (target >= 2), "
-          f"{len(batch)} frames")
+    print(f"{args.estimator} update: best {min(stream_us):.1f} us/frame, "
+          f"median {statistics.median(stream_us):.1f} us/frame (target <= {stream_target:g})")
+    print(f"{args.estimator} run:    best {max(run_fps) / 1e3:.1f} k frames/s, "
+          f"median {statistics.median(run_fps) / 1e3:.1f} k frames/s "
+          f"(target >= {run_target / 1e3:g} k), {len(batch)} frames")
     return 0
 
 
