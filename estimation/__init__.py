@@ -29,5 +29,17 @@ register("complementary",
          "the paper's chain: compensation (7)-(11), inclination (5), complementary filter (6), "
          "deflection (4), 0.1 Hz low-pass", _complementary)
 
+
+
+def _kalman():
+    from estimation.kalman import KalmanEstimator
+
+    return KalmanEstimator
+
+
+register("kalman",
+         "inclination EKF with online gyro bias (filterpy-checked), static deflection as a pose "
+         "model from the mechanics refined at rest, with its own 1-sigma", _kalman)
+
 __all__ = ["Estimate", "Estimates", "Estimator", "Frame", "FrameBatch", "ModelError",
            "RobotModel", "as_frame_batch", "available", "create", "paper_rig", "register"]

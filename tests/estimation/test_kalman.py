@@ -1,0 +1,226 @@
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter, rts_smoother
+
+import estimation
+from benchmarks import metrics
+from controller.scenarios import simulate
+from estimation.interface import Estimates
+from estimation.kalman import (
+    KalmanEstimator,
+    KalmanParams,
+    KalmanState,
+    rts_random_walk,
+    specific_force_jacobian,
+    specific_force_model,
+)
+from sensors.recording import load
+from tests.estimation.test_complementary import damaged
+
+DATASETS = Path(__file__).resolve().parents[2] / "datasets"
+FLEXIBLE = ["paper-exp-5s", "paper-sim-1s", "paper-sim-1s-payload-10kg", "joint3-2s",
+            "fast-joint3", "random-slow"]
+
+
+@pytest.fixture(scope="module")
+def paper_exp():
+    return load(DATASETS / "paper-exp-5s")
+
+
+def test_one_step_equals_filterpy_ekf(paper_exp):
+    """Predict with the gyro as control input, update with the 2-vector specific force: the same
+    numbers through filterpy's ExtendedKalmanFilter."""
+    est = KalmanEstimator(paper_exp.robot)
+    g, dt, omega, r = paper_exp.robot.gravity_m_s2, 5e-4, 0.03, 0.004
+    theta, bias, P = 0.4, 1e-4, np.array([[2e-4, -3e-7], [-3e-7, 1e-8]])
+    est._theta[0], est._bias[0], est._P[0] = theta, bias, [P[0, 0], P[0, 1], P[1, 1]]
+    fx, fy = g * math.sin(0.41) + 0.02, g * math.cos(0.41) - 0.01
+    est._predict(0, dt, omega, 0.0)
+    assert est._accelerometer_update(0, fx, fy, r)
+
+    p = est.params
+    ekf = ExtendedKalmanFilter(dim_x=2, dim_z=2, dim_u=1)
+    ekf.x = np.array([[theta], [bias]])
+    ekf.P = P.copy()
+    ekf.F = np.array([[1.0, -dt], [0.0, 1.0]])
+    ekf.B = np.array([[dt], [0.0]])
+    ekf.Q = np.diag([p.gyro_arw_rad_sqrt_s**2 * dt, p.gyro_bias_rw_rad_s_sqrt_s**2 * dt])
+    ekf.R = r * np.eye(2)
+    ekf.predict(u=np.array([[omega]]))
+    ekf.update(np.array([[fx], [fy]]),
+               HJacobian=lambda x: np.array([[*specific_force_jacobian(x[0, 0], g)], [0.0, 0.0]]).T,
+               Hx=lambda x: np.array([[c] for c in specific_force_model(x[0, 0], g)]))
+    np.testing.assert_allclose([est._theta[0], est._bias[0]], ekf.x.ravel(), rtol=1e-10, atol=1e-15)
+    np.testing.assert_allclose(est._P[0], [ekf.P[0, 0], ekf.P[0, 1], ekf.P[1, 1]], rtol=1e-8,
+                               atol=1e-18)
+
+
+@pytest.mark.parametrize("theta", [-2.5, -0.3, 0.0, 0.7, 3.0])
+def test_specific_force_jacobian_matches_numerical(theta):
+    g, h = 9.81, 1e-6
+    plus, minus = specific_force_model(theta + h, g), specific_force_model(theta - h, g)
+    numerical = [(a - b) / (2 * h) for a, b in zip(plus, minus, strict=True)]
+    np.testing.assert_allclose(specific_force_jacobian(theta, g), numerical, rtol=0, atol=1e-8)
+
+
+def test_run_equals_streaming_on_damaged_frames(paper_exp):
+    fb = damaged(paper_exp.frame_batch().slice(0, 12000))
+    batch = KalmanEstimator(paper_exp.robot).run(fb)
+    est = KalmanEstimator(paper_exp.robot)
+    stream = Estimates.stack([est.update(f) for f in fb])
+    for field in ("inclination", "deflection", "deflection_std"):
+        np.testing.assert_allclose(getattr(batch, field), getattr(stream, field), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(batch.valid, stream.valid)
+    assert np.isfinite(batch.deflection).all() and np.isfinite(batch.deflection_std).all()
+    assert est.diagnostics["invalid_samples"].sum() > 0
+
+
+def test_state_round_trip_continues_identically(paper_exp):
+    fb = paper_exp.frame_batch().slice(0, 8000)
+    whole = KalmanEstimator(paper_exp.robot).run(fb)
+    first = KalmanEstimator(paper_exp.robot)
+    first.run(fb.slice(0, 4321))
+    second = KalmanEstimator(paper_exp.robot)
+    second.state = first.state
+    rest = second.run(fb.slice(4321, len(fb)))
+    np.testing.assert_array_equal(rest.deflection, whole.deflection[4321:])
+    np.testing.assert_array_equal(rest.deflection_std, whole.deflection_std[4321:])
+    with pytest.raises(ValueError, match="state.coef"):
+        second.state = dataclasses.replace(first.state, coef=np.zeros((2, 6)))
+    with pytest.raises(TypeError):
+        second.state = object()
+    assert isinstance(first.state, KalmanState)
+
+
+def test_gyro_bias_recovered_within_10_percent_in_20_s_of_rest(paper_exp):
+    """A fresh estimator on the 20 s of rest after the 5 s move (ringing included); the bias the
+    simulated STIM300 already has cancels in the difference of two runs."""
+    fb = paper_exp.frame_batch()
+    rest = np.flatnonzero(metrics.windows(fb.t, fb.qd).motion)[-1] + 1
+    sub = fb.slice(rest, int(np.searchsorted(fb.t, fb.t[rest] + 20.0)))
+    axial = paper_exp.robot.link_R_imus[:, 2, :]  # the in-plane rate's axis in each IMU frame
+
+    def bias_after(injected_rad_s):
+        est = KalmanEstimator(paper_exp.robot)
+        est.run(dataclasses.replace(sub, gyro=sub.gyro + injected_rad_s[None, :, None] * axial[None]))
+        return est.diagnostics["gyro_bias_rad_s"]
+
+    injected = np.radians([30.0, -15.0, 24.0]) / 3600.0
+    recovered = (bias_after(injected) - bias_after(np.zeros(3))) / injected
+    assert np.all(np.abs(recovered - 1.0) < 0.10), recovered
+
+
+def test_accelerometer_burst_moves_settled_estimate_less_than_3_sigma(paper_exp):
+    fb = paper_exp.frame_batch()
+    k0, k1 = np.searchsorted(fb.t, [22.0, 22.2])
+    acc = fb.acc.copy()
+    acc[k0:k1] += 5.0 * 9.80665 * np.array([0.6, 0.0, 0.8])
+    base = KalmanEstimator(paper_exp.robot).run(fb)
+    est = KalmanEstimator(paper_exp.robot)
+    hit = est.run(dataclasses.replace(fb, acc=acc))
+    moved = np.abs(hit.deflection[k0:] - base.deflection[k0:]).max(axis=0)
+    assert np.all(moved < 3.0 * base.deflection_std[k0]), moved / base.deflection_std[k0]
+    assert np.all(est.diagnostics["gated_samples"] > 0)
+
+
+def test_invalid_frames_never_give_nan_and_are_counted(paper_exp):
+    fb = paper_exp.frame_batch().slice(0, 6000)
+    valid, acc = fb.valid.copy(), fb.acc.copy()
+    valid[1000:1400, 1] = False
+    acc[2000:2100, 2] = np.nan
+    est = KalmanEstimator(paper_exp.robot)
+    out = est.run(dataclasses.replace(fb, valid=valid, acc=acc))
+    assert np.isfinite(out.deflection).all() and np.isfinite(out.deflection_std).all()
+    assert not out.valid[1000:1400, 1].any() and not out.valid[2000:2100, 2].any()
+    np.testing.assert_array_equal(est.diagnostics["invalid_samples"], [0, 400, 100])
+    stale = est.update(list(fb.slice(len(fb) - 1, len(fb)))[0])
+    assert est.diagnostics["rejected_frames"] == 1 and not stale.valid.any()
+
+
+def test_params_are_checked():
+    with pytest.raises(ValueError, match="static_block_s"):
+        KalmanParams(static_block_s=0.0)
+    with pytest.raises(ValueError, match="gate_probability"):
+        KalmanParams(gate_probability=1.0)
+    with pytest.raises(ValueError, match="colored_time_s"):
+        KalmanParams(colored_time_s=-1.0)
+
+
+def test_rts_random_walk_equals_filterpy_rts_smoother():
+    """The static stage's backward pass against filterpy's (no control input in this model)."""
+    rng = np.random.default_rng(3)
+    m, steps = 4, 60
+    kf = KalmanFilter(dim_x=m, dim_z=1)
+    kf.x, kf.P, kf.F, kf.R = np.zeros((m, 1)), np.eye(m) * 0.1, np.eye(m), np.array([[0.01]])
+    means, covs, predicted, Fs, Qs = [], [], [], [], []
+    for _ in range(steps):
+        kf.Q = np.eye(m) * rng.uniform(1e-5, 1e-3)
+        kf.predict()
+        predicted.append(kf.P.copy())
+        kf.H = rng.normal(size=(1, m))
+        kf.update(np.array([[rng.normal()]]))
+        means.append(kf.x.ravel().copy())
+        covs.append(kf.P.copy())
+        Fs.append(np.eye(m))
+        Qs.append(kf.Q.copy())
+    # filterpy's smoother takes Q_{k+1} for the step k -> k+1
+    ours_x, ours_P = rts_random_walk(np.array(means), np.array(covs), np.array(predicted))
+    ref_x, ref_P, _, _ = rts_smoother(np.array(means)[..., None], np.array(covs), np.array(Fs),
+                                      np.array(Qs[1:] + [Qs[-1]]))
+    np.testing.assert_allclose(ours_x, ref_x[..., 0], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(ours_P, ref_P, rtol=1e-9, atol=1e-14)
+
+
+def test_smoothing_lowers_the_error_and_its_sigma(paper_exp):
+    fb = paper_exp.frame_batch()
+    truth = metrics.at_times(fb.t, paper_exp.truth.t_s, paper_exp.truth.static_deflection_rad)
+    forward = KalmanEstimator(paper_exp.robot).run(fb)
+    smoothed = KalmanEstimator(paper_exp.robot).run(fb, smooth=True)
+    before = fb.t < 9.0  # rest before and during the move: the smoother knows the later rest
+    rms = lambda e: np.sqrt(np.mean((e.deflection[before] - truth[before]) ** 2, axis=0))  # noqa: E731
+    assert np.all(rms(smoothed) < rms(forward)), (rms(smoothed), rms(forward))
+    # (forward holds var S over a 10 ms block, the smoother evaluates it per frame)
+    assert np.all(smoothed.deflection_std <= forward.deflection_std * (1 + 1e-3))
+    np.testing.assert_array_equal(smoothed.inclination, forward.inclination)
+
+
+def test_without_mechanics_the_estimator_learns_the_sag_at_rest(paper_exp):
+    robot = dataclasses.replace(paper_exp.robot, mechanics=None)
+    fb = paper_exp.frame_batch().slice(0, 9000)  # 4.5 s of rest
+    out = KalmanEstimator(robot).run(fb)
+    truth = metrics.at_times(fb.t, paper_exp.truth.t_s, paper_exp.truth.static_deflection_rad)
+    error = np.abs(out.deflection[-1] - truth[-1])
+    assert np.all(error < 3.0 * out.deflection_std[-1]) and np.all(error < np.radians(0.1))
+
+
+@pytest.mark.accuracy
+@pytest.mark.parametrize("name", FLEXIBLE)
+def test_motion_error_lower_than_complementary_on_every_link(name):
+    rec = load(DATASETS / name)
+    fb = rec.frame_batch()
+    win = metrics.windows(fb.t, fb.qd)
+    errors = {}
+    for estimator in ("kalman", "complementary"):
+        out = estimation.create(estimator, rec.robot).run(fb)
+        errors[estimator] = metrics.deflection_errors(out, rec.truth.t_s,
+                                                      rec.truth.static_deflection_rad, win)["motion"]
+    assert np.all(errors["kalman"] < errors["complementary"]), errors
+
+
+@pytest.mark.accuracy
+def test_deflection_std_is_consistent_over_seeds():
+    """RMS of error / sigma over the settled windows of three fresh simulated runs."""
+    z2 = []
+    for seed in (11, 12, 13):
+        rec = simulate("paper-sim-1s", seed=seed)
+        fb = rec.frame_batch()
+        settled = metrics.windows(fb.t, fb.qd).settled
+        out = KalmanEstimator(rec.robot).run(fb)
+        truth = metrics.at_times(fb.t, rec.truth.t_s, rec.truth.static_deflection_rad)
+        z2.append(((out.deflection - truth) / out.deflection_std)[settled] ** 2)
+    nees = np.sqrt(np.mean(np.concatenate(z2), axis=0))
+    assert np.all((nees > 0.5) & (nees < 2.0)), nees
