@@ -52,12 +52,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from estimation.interface import Estimate, Estimates, Estimator, Frame, as_frame_batch
-from estimation.kinematics import (
-    link_axial,
-    link_in_plane,
-    link_specific_force,
-    specific_force_recursion,
-)
+from estimation.kinematics import LinkSignals
 from estimation.robot import RobotModel
 from estimation.statics import sag_matrix
 
@@ -198,9 +193,7 @@ class KalmanEstimator(Estimator):
         self._ringing_colored = 2.0 * params.ringing_correlation_s / ts
         self._gate = float(chi2.ppf(params.gate_probability, 2))
         self._floor_var = (params.acc_bias_m_s2 / self._g) ** 2
-        self._lengths = robot.link_lengths_m.tolist()
-        self._imu_r = (robot.imu_positions_m[:, 0] + 1j * robot.imu_positions_m[:, 1]).tolist()
-        self._link_R_imu = robot.link_R_imus.tolist()
+        self._signals = LinkSignals(robot, params.compensate)
         self._coef_prior, self._coef_prior_cov = static_prior(robot, params)
         self._invalid = [0] * self.n
         self._gated = [0] * self.n
@@ -427,17 +420,8 @@ class KalmanEstimator(Estimator):
             self._rejected += 1
             return self._output(frame.t, [False] * self.n, self._static)
         q, qd, qdd = frame.q.tolist(), frame.qd.tolist(), frame.qdd.tolist()
-        joint = specific_force_recursion(self._lengths, self._imu_r, 0.0, q, qd, qdd)
-        acc, gyro = frame.acc.tolist(), frame.gyro.tolist()
-        fx, fy, omega, a_joint = [], [], [], []
-        for i in range(self.n):
-            rx, ry, rz = self._link_R_imu[i]
-            jx, jy = (joint[i].real, joint[i].imag) if self.params.compensate else (0.0, 0.0)
-            fx.append(_dot(rx, acc[i]) - jx)
-            fy.append(_dot(ry, acc[i]) - jy)
-            omega.append(_dot(rz, gyro[i]))
-            a_joint.append(abs(joint[i]))
-        return self._step(frame.t, frame.valid.tolist(), omega, fx, fy, a_joint, q, qd, qdd)
+        signals = self._signals.frame(q, qd, qdd, frame.gyro.tolist(), frame.acc.tolist())
+        return self._step(frame.t, frame.valid.tolist(), *signals, q, qd, qdd)
 
     def run(self, source: Any, smooth: bool = False) -> Estimates:
         """Forward filter over a recording or ``FrameBatch`` (equals repeated ``update``), from
@@ -446,12 +430,8 @@ class KalmanEstimator(Estimator):
         fb = as_frame_batch(source)
         if len(fb) and not fb.t[0] > self._t_prev:
             raise ValueError(f"run: first time stamp {fb.t[0]} is not after the state's {self._t_prev}")
-        with np.errstate(invalid="ignore"):
-            joint = link_specific_force(self.robot, fb.q, fb.qd, fb.qdd, gravity=False)
-            f = link_in_plane(self.robot, fb.acc) - (joint if self.params.compensate else 0.0)
-            omega = link_axial(self.robot, fb.gyro)
-        columns = [fb.valid.tolist(), omega.tolist(), f.real.tolist(), f.imag.tolist(),
-                   np.abs(joint).tolist(), fb.q.tolist(), fb.qd.tolist(), fb.qdd.tolist()]
+        columns = [fb.valid.tolist(), *(x.tolist() for x in self._signals.batch(fb)),
+                   fb.q.tolist(), fb.qd.tolist(), fb.qdd.tolist()]
         self._history, self._frames = ([], []) if smooth else (None, None)
         try:
             out = [self._step(float(fb.t[k]), *row) for k, row in enumerate(zip(*columns, strict=True))]

@@ -179,3 +179,42 @@ def _check_joint_shapes(robot: RobotModel, *arrays: np.ndarray) -> None:
             raise ValueError(
                 f"joint arrays: expected equal shapes (..., {robot.n_links}), got "
                 f"{[a.shape for a in arrays]}")
+
+
+class LinkSignals:
+    """Per link, what the estimators take from a frame: the in-plane rate omega_i [rad/s] (gyro
+    z in the link frame), the in-plane specific force (fx, fy) [m/s^2] in the link frame after
+    the joint-induced acceleration of eqs (7)-(11) (when ``compensate``), and that acceleration's
+    magnitude [m/s^2]. ``frame`` works on Python floats (one frame, streaming), ``batch`` on
+    arrays (the same numbers for a whole ``FrameBatch``)."""
+
+    def __init__(self, robot: RobotModel, compensate: bool = True) -> None:
+        self.robot = robot
+        self.compensate = compensate
+        self._lengths = robot.link_lengths_m.tolist()
+        self._imu_r = (robot.imu_positions_m[:, 0] + 1j * robot.imu_positions_m[:, 1]).tolist()
+        self._link_R_imu = robot.link_R_imus.tolist()
+
+    def frame(self, q: list[float], qd: list[float], qdd: list[float], gyro: list, acc: list):
+        """Lists (omega, fx, fy, a_joint) over links from one frame's lists."""
+        joint = specific_force_recursion(self._lengths, self._imu_r, 0.0, q, qd, qdd)
+        fx, fy, omega, a_joint = [], [], [], []
+        for i, (rx, ry, rz) in enumerate(self._link_R_imu):
+            jx, jy = (joint[i].real, joint[i].imag) if self.compensate else (0.0, 0.0)
+            fx.append(_dot3(rx, acc[i]) - jx)
+            fy.append(_dot3(ry, acc[i]) - jy)
+            omega.append(_dot3(rz, gyro[i]))
+            a_joint.append(abs(joint[i]))
+        return omega, fx, fy, a_joint
+
+    def batch(self, fb) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Arrays (T, n): omega, fx, fy, a_joint for a ``FrameBatch``."""
+        with np.errstate(invalid="ignore"):
+            joint = link_specific_force(self.robot, fb.q, fb.qd, fb.qdd, gravity=False)
+            f = link_in_plane(self.robot, fb.acc) - (joint if self.compensate else 0.0)
+            omega = link_axial(self.robot, fb.gyro)
+        return omega, f.real, f.imag, np.abs(joint)
+
+
+def _dot3(u, v) -> float:
+    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
