@@ -3,7 +3,9 @@
     python benchmarks/speed_estimator.py [--estimator complementary] [--seconds 30] [--repeats 5]
 
 Targets: complementary (issue 2) streaming <= 30 us per frame, run >= 2 M frames/s with
-compensation on; kalman (issue 4) streaming <= 100 us per frame, run >= 20 k frames/s.
+compensation on; kalman (issue 4) streaming <= 100 us per frame, run >= 20 k frames/s; smoother
+(issue 5) streaming <= 250 us per frame, the batch run over 60 s of 2 kHz data in <= 10 s
+(>= 12 k frames/s; use ``--seconds 60``).
 Reports the best of ``--repeats`` runs (the machine is shared; medians vary by up to ~1.7x).
 """
 
@@ -13,6 +15,7 @@ import argparse
 import math
 import statistics
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -20,10 +23,12 @@ import estimation
 from controller.scenarios import paper_move
 from estimation.interface import FrameBatch
 from estimation.kinematics import imu_angular_rate, imu_specific_force
+from sensors.plant.mechanics import paper_mechanics
+from sensors.recording import load
 
 
 def paper_frames(seconds: float, rate_hz: float = 2000.0, seed: int = 0) -> FrameBatch:
-    """The paper's 1 s move inside ``seconds`` of 2 kHz frames, with white sensor noise."""
+    """The paper's 1 s move inside ``seconds`` of 2 kHz frames (rigid arm), white sensor noise."""
     robot = estimation.paper_rig()
     t = np.arange(int(seconds * rate_hz)) / rate_hz
     q, qd, qdd = paper_move(t, 1.0, 1.0)
@@ -33,7 +38,7 @@ def paper_frames(seconds: float, rate_hz: float = 2000.0, seed: int = 0) -> Fram
     return FrameBatch(t, q, qd, qdd, gyro, acc, np.ones(q.shape, bool))
 
 
-TARGETS = {"complementary": (30.0, 2e6), "kalman": (100.0, 2e4)}
+TARGETS = {"complementary": (30.0, 2e6), "kalman": (100.0, 2e4), "smoother": (250.0, 1.2e4)}
 """Per estimator: streaming update [us/frame] at most, run [frames/s] at least."""
 
 
@@ -42,9 +47,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--estimator", default="complementary", choices=estimation.available())
     parser.add_argument("--seconds", type=float, default=30.0, help="recording length [s]")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--recording", type=Path, help="time a recording instead (its robot, "
+                        "all its frames) - e.g. datasets/paper-exp-5s, with ringing")
     args = parser.parse_args(argv)
-    robot = estimation.paper_rig()
-    batch = paper_frames(args.seconds)
+    if args.recording:
+        rec = load(args.recording)
+        robot, batch = rec.robot, rec.frame_batch()
+    else:
+        robot = estimation.paper_rig(paper_mechanics().to_recording())
+        batch = paper_frames(args.seconds)
     frames = list(batch.slice(0, min(len(batch), 20000)))
     est = estimation.create(args.estimator, robot)
     stream_target, run_target = TARGETS.get(args.estimator, (math.nan, math.nan))

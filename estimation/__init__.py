@@ -41,5 +41,17 @@ register("kalman",
          "inclination EKF with online gyro bias (filterpy-checked), static deflection as a pose "
          "model from the mechanics refined at rest, with its own 1-sigma", _kalman)
 
+
+def _smoother():
+    from estimation.smoother import FactorGraphSmoother
+
+    return FactorGraphSmoother
+
+
+register("smoother",
+         "GTSAM factor graph over keyframes: gyro, accelerometer (Huber), bias and deflection "
+         "random walks, the encoder chain; fixed-lag online, Levenberg-Marquardt batch (not yet "
+         "validated to drive the compensation loop)", _smoother)
+
 __all__ = ["Estimate", "Estimates", "Estimator", "Frame", "FrameBatch", "ModelError",
            "RobotModel", "as_frame_batch", "available", "create", "paper_rig", "register"]

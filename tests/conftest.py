@@ -1,5 +1,6 @@
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from sensors.recording import load
@@ -15,3 +16,26 @@ def rigid_exact():
 @pytest.fixture(scope="session")
 def rigid_noisy():
     return load(DATASETS / "rigid-sim-1s-noisy")
+
+
+@pytest.fixture(scope="session")
+def paper_exp():
+    return load(DATASETS / "paper-exp-5s")
+
+
+@pytest.fixture(scope="session")
+def fresh_paper_sims():
+    """Three fresh flexible-plant runs of the paper's 1 s move (seeds not in datasets/)."""
+    from controller.scenarios import simulate
+
+    return [simulate("paper-sim-1s", seed=seed) for seed in (11, 12, 13)]
+
+
+def settled_nees(estimates, recording) -> np.ndarray:
+    """Settled-window error / sigma of a run, (samples, n)."""
+    from benchmarks import metrics
+
+    fb = recording.frame_batch()
+    settled = metrics.windows(fb.t, fb.qd).settled
+    truth = metrics.at_times(estimates.t, recording.truth.t_s, recording.truth.static_deflection_rad)
+    return ((estimates.deflection - truth) / estimates.deflection_std)[settled]

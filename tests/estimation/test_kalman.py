@@ -8,7 +8,6 @@ from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter, rts_smoother
 
 import estimation
 from benchmarks import metrics
-from controller.scenarios import simulate
 from estimation.interface import Estimates
 from estimation.kalman import (
     KalmanEstimator,
@@ -19,16 +18,12 @@ from estimation.kalman import (
     specific_force_model,
 )
 from sensors.recording import load
+from tests.conftest import settled_nees
 from tests.estimation.test_complementary import damaged
 
 DATASETS = Path(__file__).resolve().parents[2] / "datasets"
 FLEXIBLE = ["paper-exp-5s", "paper-sim-1s", "paper-sim-1s-payload-10kg", "joint3-2s",
             "fast-joint3", "random-slow"]
-
-
-@pytest.fixture(scope="module")
-def paper_exp():
-    return load(DATASETS / "paper-exp-5s")
 
 
 def test_one_step_equals_filterpy_ekf(paper_exp):
@@ -212,15 +207,8 @@ def test_motion_error_lower_than_complementary_on_every_link(name):
 
 
 @pytest.mark.accuracy
-def test_deflection_std_is_consistent_over_seeds():
+def test_deflection_std_is_consistent_over_seeds(fresh_paper_sims):
     """RMS of error / sigma over the settled windows of three fresh simulated runs."""
-    z2 = []
-    for seed in (11, 12, 13):
-        rec = simulate("paper-sim-1s", seed=seed)
-        fb = rec.frame_batch()
-        settled = metrics.windows(fb.t, fb.qd).settled
-        out = KalmanEstimator(rec.robot).run(fb)
-        truth = metrics.at_times(fb.t, rec.truth.t_s, rec.truth.static_deflection_rad)
-        z2.append(((out.deflection - truth) / out.deflection_std)[settled] ** 2)
-    nees = np.sqrt(np.mean(np.concatenate(z2), axis=0))
+    z = np.concatenate([settled_nees(KalmanEstimator(rec.robot).run(rec), rec) for rec in fresh_paper_sims])
+    nees = np.sqrt(np.mean(z**2, axis=0))
     assert np.all((nees > 0.5) & (nees < 2.0)), nees

@@ -1,0 +1,601 @@
+"""Factor-graph smoother on GTSAM: fixed-lag online (``update``), full batch offline (``run``).
+
+Keyframes every 1 / ``keyframe_hz`` seconds. Per link i and keyframe k, four scalar variables:
+theta (absolute inclination at the IMU [rad]), b (gyro bias [rad/s]), d (static deflection
+beyond the mechanics' pose model [rad], so the link's static deflection is
+dq_i = m_i(q) + d_i with m from ``estimation.statics``, zero without mechanics) and gamma (what
+the accelerometer's inclination misses: its bias seen as an angle [rad]). Factors:
+
+- gyro between keyframes: theta_k - theta_{k-1} + b_{k-1} dt = integral of omega dt, noise ARW;
+  while the gyro is invalid the encoders' rate stands in with the coasting noise;
+- bias random walk b_k - b_{k-1} = 0 (STIM300 bias instability);
+- accelerometer: theta_k - gamma_k = z_k, the mean over the keyframe interval of the inclination
+  of the compensated specific force (eqs 7-11, 5), each sample carried to the keyframe by the
+  gyro; noise from the datasheet white noise plus the compensation error and the vibration the
+  gyro sees; a Huber kernel (``huber_k``) down-weights what is still larger (knocks, saturation);
+- accelerometer bias: gamma_k + cos(theta_k) beta_x - sin(theta_k) beta_y = 0 (to the bias
+  instability), with beta = b / g the in-plane turn-on bias, two constants per link (kept in the
+  window) with the datasheet's repeatability as prior: the bias is fixed in the IMU, its angle
+  error turns with the link; at a single pose it cannot be told from deflection, so
+  deflection_std keeps it;
+- static deflection random walk d_k - d_{k-1} = 0 (faster while the joints move);
+- chain, eq (4) at the static equilibrium plus the dynamic part as noise:
+  theta_i - theta_{i-1} - q_i - m_i(q) - d_i = 0 (theta_0 = 0), the noise from the joint
+  accelerations (inertial bending) and the bending rate (ringing), at rest only (in motion the
+  dynamic deflection dominates; the pose model m carries the static part); all three links in
+  one graph.
+
+Every factor is linear in the variables; the linear ones with several keys are
+``LinearContainerFactor(JacobianFactor)`` (no Python callback in the solver), the rest built-in
+``PriorFactorDouble`` / ``BetweenFactorDouble``; only the Huber kernel makes the problem
+nonlinear. Online, ``gtsam.IncrementalFixedLagSmoother`` (ISAM2 with wildfire threshold 0, so the
+lagged estimates equal batch) returns the newest keyframe, carried to the frame by the gyro, and
+``deflection_std`` from the marginal covariance of d. ``run`` solves the whole recording at once
+with Levenberg-Marquardt and interpolates between keyframes (acausal).
+"""
+
+from __future__ import annotations
+
+import cmath
+import copy
+import itertools
+import math
+import operator
+from dataclasses import dataclass, field
+from typing import Any
+
+import gtsam
+import numpy as np
+
+from estimation.interface import Estimate, Estimates, Estimator, Frame, as_frame_batch
+from estimation.kinematics import LinkSignals
+from estimation.robot import RobotModel
+from estimation.statics import sag_matrix
+
+_G0 = 9.80665
+# Safran STIM300 datasheet (TS1524 rev.30), 10 g accelerometers
+_GYRO_ARW = math.radians(0.15) / 60.0  # 0.15 deg/sqrt(h)
+_GYRO_BIAS_INSTABILITY = math.radians(0.3) / 3600.0  # 0.3 deg/h
+_ACC_VRW = 0.07 / 60.0  # 0.07 m/s/sqrt(h)
+_ACC_TURN_ON = 0.75e-3 / 2.0 * _G0  # +-0.75 mg switch-on repeatability, read as 2 sigma
+
+THETA, BIAS, DEFLECTION, ACC_BIAS = range(4)
+"""Variable kinds per link and keyframe."""
+
+
+
+@dataclass(frozen=True)
+class SmootherParams:
+    """Tuning of the factor-graph smoother; sensor defaults from the STIM300 datasheet."""
+
+    keyframe_hz: float = 40.0
+    """Keyframe rate [Hz] (each costs ~4 ms in the fixed-lag smoother here: 40 Hz keeps
+    ``update`` within 250 us per 2 kHz frame, 50 Hz did not)."""
+    lag_s: float = 3.0
+    """Fixed-lag window of the online smoother [s]."""
+    std_period_s: float = 0.1
+    """Online, the marginal covariance of d (about 1.5 ms per link here) is refreshed at this
+    period and held in between [s]."""
+    gyro_arw_rad_sqrt_s: float = _GYRO_ARW
+    """Gyro angle random walk [rad/sqrt(s)]."""
+    gyro_bias_rw_rad_s_sqrt_s: float = _GYRO_BIAS_INSTABILITY * math.sqrt(2.0 / 1000.0)
+    """Gyro bias random walk [rad/s/sqrt(s)] (bias instability as Gauss-Markov, T = 1000 s)."""
+    gyro_bias_initial_rad_s: float = 1e-4
+    """Prior 1-sigma of the gyro bias [rad/s]."""
+    acc_vrw_m_s_sqrt_s: float = _ACC_VRW
+    """Accelerometer velocity random walk [m/s/sqrt(s)]; per sample VRW / sqrt(T_s)."""
+    acc_bias_m_s2: float = _ACC_TURN_ON
+    """Accelerometer turn-on bias 1-sigma per in-plane axis [m/s^2]: the prior of beta, g * beta."""
+    acc_bias_instability_m_s2: float = 0.04e-3 * _G0
+    """Accelerometer bias instability [m/s^2] (0.04 mg): how far gamma may stray from the
+    turn-on bias' projection at each keyframe."""
+    compensation_error: float = 0.1
+    """Relative error of the joint-induced acceleration compensation [-]."""
+    vibration_acceleration_s: float = 2.0
+    """Accelerometer inclination error per unit bending rate [rad per rad/s]: the vibration
+    acceleration at the IMU is about omega_1 r times the bending rate (omega_1 ~ 2 pi 2 Hz,
+    r ~ 1.3 m, over g)."""
+    vibration_deflection_s: float = 0.1
+    """Dynamic deflection per unit bending rate [rad per rad/s] (1 / omega_1)."""
+    inertial_deflection_s2: float = 2e-3
+    """Dynamic deflection per unit joint acceleration (norm over the joints) [rad per rad/s^2]."""
+    dynamic_rest_rad: float = 2e-4
+    """1-sigma of the chain relation at rest, per keyframe [rad]: the dynamic deflection."""
+    huber_k: float = 2.0
+    """Huber threshold on the whitened accelerometer residual [-]; 0 turns the kernel off."""
+    coast_rad_sqrt_s: float = 0.01
+    """Inclination noise density while the gyro is invalid and the encoders carry it [rad/sqrt(s)]."""
+    static_model_error: float = 0.1
+    """Relative 1-sigma of the mechanics' sag [-] (prior of d)."""
+    static_initial_rad: float = 0.01
+    """Prior 1-sigma of d beyond the mechanics [rad] (all of it without mechanics)."""
+    static_rw_rad_sqrt_s: float = 1e-5
+    """Drift density of d at rest [rad/sqrt(s)]."""
+    static_pose_rad_sqrt_s: float = 2e-3
+    """Drift density of d per unit joint speed [rad/sqrt(s) per rad/s]: what the first-order pose
+    model leaves out changes with the pose."""
+    relinearize: bool = False
+    """Let ISAM2 relinearize. Every factor is linear but for the Huber kernel's weight, which
+    without relinearization stays the one at insertion (the innovation against the gyro's
+    prediction, like a filter's gate); on the shipped recordings both give the same errors
+    within 0.1 mdeg and relinearizing costs ~20 % more per frame."""
+    relinearize_threshold: float = 1e-4
+    """ISAM2 relinearizes variables whose estimate moved by more than this [rad, rad/s]."""
+    factorization: str = "QR"
+    """ISAM2's factorization, "QR" or "CHOLESKY" (Cholesky declares the bias chain, a random
+    walk of ~1e-8 rad/s per keyframe under a 1e-4 rad/s prior, indeterminate)."""
+    static_rest_speed_rad_s: float = 1e-3
+    """The chain factor ties theta to the static deflection only in keyframe intervals whose
+    joint speed (norm) stays below this [rad/s]; in motion the dynamic deflection dominates and
+    the pose model carries the static deflection."""
+    compensate: bool = True
+    """Subtract the joint-induced acceleration of eqs (7)-(11) from the accelerometer."""
+    sample_period_s: float | None = None
+    """Nominal IMU period for the per-sample accelerometer noise [s]; None: 1 / rate of IMU 1."""
+
+    def __post_init__(self) -> None:
+        for name, value in self.__dict__.items():
+            if isinstance(value, float) and not (value >= 0 and math.isfinite(value)):
+                raise ValueError(f"{name}: expected a finite number >= 0, got {value!r}")
+        for name in ("keyframe_hz", "lag_s", "gyro_arw_rad_sqrt_s", "gyro_bias_initial_rad_s",
+                     "acc_vrw_m_s_sqrt_s", "acc_bias_m_s2", "static_initial_rad", "dynamic_rest_rad"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: expected a positive number, got {getattr(self, name)!r}")
+
+
+@dataclass
+class Keyframe:
+    """What one keyframe interval contributes, per link (lists over links): the interval ``dt``
+    [s], the gyro integral [rad] and the coasted time [s], the aligned accelerometer inclination
+    ``z`` [rad] (None without a valid sample), the samples' variance about it [rad^2] and their
+    count, the mean joint-induced
+    acceleration^2 [m^2/s^4], the bending rate's mean square beyond the gyro noise [rad^2/s^2];
+    for the arm the encoder angles q at the keyframe, the joint speed^2 integral [rad^2/s] and
+    the largest joint speed norm^2 [rad^2/s^2] and acceleration norm^2 [rad^2/s^4] of the
+    interval."""
+
+    t: float
+    q: list[float]
+    dt: float
+    gyro: list[float]
+    coast_s: list[float]
+    z: list[float | None]
+    z_var: list[float]
+    count: list[int]
+    a_joint2: list[float]
+    bending2: list[float]
+    speed2_dt: float
+    speed2_max: float
+    accel2: float
+
+
+@dataclass
+class _Interval:
+    """Running sums of the open keyframe interval (per link lists)."""
+
+    n: int
+    t0: float
+    gyro: list[float] = field(init=False)
+    coast_s: list[float] = field(init=False)
+    force_sum: list[complex] = field(init=False)
+    force_sum2: list[float] = field(init=False)
+    count: list[int] = field(init=False)
+    a_joint2: list[float] = field(init=False)
+    bending2: list[float] = field(init=False)
+    samples: int = 0
+    speed2_dt: float = 0.0
+    speed2_max: float = 0.0
+    accel2: float = 0.0
+
+    def __post_init__(self) -> None:
+        n = self.n
+        self.gyro, self.coast_s, self.force_sum = [0.0] * n, [0.0] * n, [0j] * n
+        self.force_sum2, self.count = [0.0] * n, [0] * n
+        self.a_joint2, self.bending2 = [0.0] * n, [0.0] * n
+
+
+@dataclass(frozen=True)
+class SmootherState:
+    """Snapshot for a restart: the online smoother's window as a serialized GTSAM
+    ``GaussianFactorGraph`` (every factor, the marginal ones included, linearised at the
+    linearisation point, as Jacobian factors) with that point {key: value} and the keyframe
+    times {index: t}; the next keyframe index, the newest estimate and its 1-sigma, the open
+    keyframe interval and the last frame's time. Empty (``graph`` None) before the first frame."""
+
+    t_prev: float
+    graph: str | None
+    linearization: dict[int, float]
+    times: dict[int, float]
+    next_keyframe: int
+    estimate: tuple | None
+    std: tuple
+    std_t: float
+    interval: Any
+
+
+def key(k: int, link: int, kind: int, n: int) -> int:
+    """Integer key of variable ``kind`` of ``link`` at keyframe ``k``."""
+    return (k * n + link) * 4 + kind
+
+
+ACC_BIAS_KEYS = 1 << 48
+"""Keys from here on: the accelerometer turn-on bias beta of each link (two per link)."""
+
+
+def acc_bias_key(link: int, axis: int) -> int:
+    """Key of the turn-on bias beta of ``link`` along its link-frame ``axis`` (0: x, 1: y)."""
+    return ACC_BIAS_KEYS + 2 * link + axis
+
+
+class FactorGraphSmoother(Estimator):
+    """The factor-graph estimator (module docstring)."""
+
+    name = "smoother"
+    Params = SmootherParams
+    provides_std = True
+    closed_loop_caveat = (
+        "driving the loop on the simulated paper-exp-5s it leaves 9.2 mm of the 48.5 mm sag "
+        "(the complementary and Kalman estimators 4.2-4.8 mm): fed the frames of a loop another "
+        "estimator drives, its link-1/2 split drifts 50-90 mdeg from theirs while the drives "
+        "slew the corrections; open loop it agrees with them to 10 mdeg")
+
+    def __init__(self, robot: RobotModel, params: SmootherParams | None = None) -> None:
+        params = params or SmootherParams()
+        super().__init__(robot, params)
+        self.n = robot.n_links
+        self._g = robot.gravity_m_s2
+        ts = params.sample_period_s or 1.0 / robot.imus[0].rate_hz
+        self._acc_var = (params.acc_vrw_m_s_sqrt_s**2 / ts) / self._g**2  # per sample [rad^2]
+        self._gyro_var = params.gyro_arw_rad_sqrt_s**2 / ts  # per sample [rad^2/s^2]
+        self._signals = LinkSignals(robot, params.compensate)
+        self._model = sag_matrix(robot) if robot.mechanics is not None else None
+        self._model_rows = self._model.tolist() if self._model is not None else None
+        self.reset()
+
+    # -- model ---------------------------------------------------------------------------------
+
+    def model_deflection(self, q: np.ndarray) -> np.ndarray:
+        """m(q): the mechanics' static deflection dq (..., n) [rad] (eq 4 on ``statics``)."""
+        q = np.asarray(q, dtype=float)
+        if self._model is None:
+            return np.zeros_like(q)
+        S = np.cos(np.cumsum(q, axis=-1)) @ self._model.T
+        return np.diff(S, axis=-1, prepend=0.0)
+
+    def _model_floats(self, q: list[float]) -> list[float]:
+        """``model_deflection`` of one pose in Python floats (the streaming path)."""
+        if self._model_rows is None:
+            return [0.0] * self.n
+        cosines = [math.cos(x) for x in itertools.accumulate(q)]
+        S = [sum(map(operator.mul, row, cosines)) for row in self._model_rows]
+        return [S[0]] + [S[i] - S[i - 1] for i in range(1, self.n)]
+
+    def _prior_factors(self, kf: Keyframe, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+                       k: int) -> list[list[float]]:
+        """Priors of keyframe ``k`` (the first): theta from the accelerometer, b, d and the
+        turn-on bias beta; gamma tied to beta. Returns k's initial values."""
+        p, n = self.params, self.n
+        model = self._model_floats(kf.q)
+        first = []
+        for i in range(n):
+            theta0 = kf.z[i] if kf.z[i] is not None else sum(kf.q[:i + 1]) + sum(model[:i + 1])
+            sd = math.hypot(p.static_initial_rad, p.static_model_error * model[i])
+            priors = [(key(k, i, THETA, n), theta0, 0.1),
+                      (key(k, i, BIAS, n), 0.0, p.gyro_bias_initial_rad_s),
+                      (key(k, i, DEFLECTION, n), 0.0, sd)]
+            priors += [(acc_bias_key(i, axis), 0.0, p.acc_bias_m_s2 / self._g) for axis in (0, 1)]
+            for k_, mean, sigma in priors:
+                graph.add(gtsam.PriorFactorDouble(k_, mean, _sigma(sigma)))
+                values.insert(k_, mean)
+            values.insert(key(k, i, ACC_BIAS, n), 0.0)
+            self._tie_acc_bias(graph, k, i, theta0)
+            first.append([theta0, 0.0, 0.0, 0.0])
+        return first
+
+    def _tie_acc_bias(self, graph: gtsam.NonlinearFactorGraph, k: int, i: int, theta: float) -> None:
+        """gamma_k + cos(theta) beta_x - sin(theta) beta_y = 0: the turn-on bias (beta_x,
+        beta_y) = b / g, fixed in the IMU, seen as an inclination error at the link's angle."""
+        n = self.n
+        coefficients = {key(k, i, ACC_BIAS, n): 1.0, acc_bias_key(i, 0): math.cos(theta),
+                        acc_bias_key(i, 1): -math.sin(theta)}
+        graph.add(_linear(coefficients, 0.0, self.params.acc_bias_instability_m_s2 / self._g,
+                          dict.fromkeys(coefficients, 0.0)))
+
+    def _factors(self, kf: Keyframe, k: int, guess: list[list[float]],
+                 graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> list[list[float]]:
+        """Factors linking keyframe k-1 to keyframe k (``kf``) and k's own; initial values of k
+        from ``guess`` (per link [theta, b, d, gamma] at k-1). Returns k's initial values."""
+        p, n = self.params, self.n
+        model = self._model_floats(kf.q)
+        new = []
+        for i in range(n):
+            theta, b, d, gamma = guess[i]
+            dt = kf.dt
+            th_k = theta + kf.gyro[i] - b * dt
+            K = [key(k, i, kind, n) for kind in range(4)]
+            P = [key(k - 1, i, kind, n) for kind in range(4)]
+            var_gyro = p.gyro_arw_rad_sqrt_s**2 * (dt - kf.coast_s[i]) + p.coast_rad_sqrt_s**2 * kf.coast_s[i]
+            graph.add(_linear({P[THETA]: -1.0, K[THETA]: 1.0, P[BIAS]: dt}, kf.gyro[i],
+                              math.sqrt(max(var_gyro, 1e-18)), {P[THETA]: theta, K[THETA]: th_k, P[BIAS]: b}))
+            graph.add(gtsam.BetweenFactorDouble(P[BIAS], K[BIAS], 0.0, _sigma(
+                p.gyro_bias_rw_rad_s_sqrt_s * math.sqrt(dt))))
+            d_var = p.static_rw_rad_sqrt_s**2 * dt + p.static_pose_rad_sqrt_s**2 * kf.speed2_dt
+            graph.add(gtsam.BetweenFactorDouble(P[DEFLECTION], K[DEFLECTION], 0.0, _sigma(math.sqrt(d_var))))
+            self._tie_acc_bias(graph, k, i, th_k)
+            if kf.z[i] is not None:
+                vibration = p.vibration_acceleration_s**2 * kf.bending2[i]
+                var_z = (kf.z_var[i] / kf.count[i] + p.compensation_error**2 * kf.a_joint2[i] / self._g**2
+                         + vibration)
+                noise = _sigma(math.sqrt(var_z))
+                if p.huber_k > 0:
+                    huber = gtsam.noiseModel.mEstimator.Huber.Create(p.huber_k)
+                    noise = gtsam.noiseModel.Robust.Create(huber, noise)
+                graph.add(gtsam.BetweenFactorDouble(K[ACC_BIAS], K[THETA], kf.z[i], noise))
+            if kf.speed2_max > p.static_rest_speed_rad_s**2:
+                new.append(self._insert(values, K, th_k, b, d, gamma))
+                continue
+            var_dyn = (p.dynamic_rest_rad**2 + p.inertial_deflection_s2**2 * kf.accel2
+                       + p.vibration_deflection_s**2 * kf.bending2[i])
+            parent = {key(k, i - 1, THETA, n): -1.0} if i else {}
+            lin = {K[THETA]: th_k, K[DEFLECTION]: d}
+            if i:
+                lin[key(k, i - 1, THETA, n)] = new[i - 1][0]
+            graph.add(_linear({K[THETA]: 1.0, K[DEFLECTION]: -1.0, **parent}, kf.q[i] + model[i],
+                              math.sqrt(var_dyn), lin))
+            new.append(self._insert(values, K, th_k, b, d, gamma))
+        return new
+
+    @staticmethod
+    def _insert(values: gtsam.Values, keys: list[int], *guess: float) -> list[float]:
+        for k_, value in zip(keys, guess, strict=True):
+            values.insert(k_, value)
+        return list(guess)
+
+    # -- keyframes from frames -------------------------------------------------------------------
+
+    def _accumulate(self, t: float, dt: float, ok, omega, fx, fy, a_joint, q, qd, qdd) -> None:
+        """Add one frame to the open interval."""
+        iv = self._interval
+        iv.samples += 1
+        speed2 = sum(x * x for x in qd)
+        iv.speed2_dt += dt * speed2
+        iv.speed2_max = max(iv.speed2_max, speed2)
+        iv.accel2 = max(iv.accel2, sum(x * x for x in qdd))
+        qd_cum = 0.0
+        for i in range(self.n):
+            qd_cum += qd[i]
+            gyro_ok = ok[i] and math.isfinite(omega[i])
+            if gyro_ok:
+                iv.gyro[i] += omega[i] * dt
+                iv.bending2[i] += (omega[i] - qd_cum) ** 2
+            else:
+                iv.gyro[i] += qd_cum * dt
+                iv.coast_s[i] += dt
+            if ok[i] and math.isfinite(fx[i]) and math.isfinite(fy[i]) and (fx[i] or fy[i]):
+                # the specific force carried back to the interval start by the gyro's turn
+                # (f = i g exp(-i theta) in the link frame): a vector mean, so vibration does
+                # not rectify into the angle as a mean of atan2 would
+                f = complex(fx[i], fy[i]) * cmath.exp(1j * iv.gyro[i])
+                iv.force_sum[i] += f
+                iv.force_sum2[i] += f.real * f.real + f.imag * f.imag
+                iv.count[i] += 1
+                iv.a_joint2[i] += a_joint[i] ** 2
+
+    def _close(self, t: float, q: list[float]) -> Keyframe:
+        """The keyframe of the open interval ending at ``t``; opens the next."""
+        iv, n = self._interval, self.n
+        count, total, total2 = iv.count, iv.force_sum, iv.force_sum2
+        z = [math.atan2(total[i].real, total[i].imag) + iv.gyro[i] if count[i] else None
+             for i in range(n)]
+        # the samples' own spread per axis over g^2 (white noise and faster vibration), at least
+        # the datasheet's
+        z_var = [max(self._acc_var, (total2[i] - abs(total[i]) ** 2 / count[i])
+                     / (2.0 * (count[i] - 1)) / self._g**2) if count[i] > 1 else self._acc_var
+                 for i in range(n)]
+        dt = t - iv.t0
+        # the bending rate's mean square: the gyro beyond the joints' rates, less gyro noise
+        bending2 = [max(0.0, iv.bending2[i] / max(iv.samples, 1) - self._gyro_var) for i in range(n)]
+        a_joint2 = [iv.a_joint2[i] / iv.count[i] if iv.count[i] else 0.0 for i in range(n)]
+        kf = Keyframe(t, list(q), dt, list(iv.gyro), list(iv.coast_s), z, z_var, list(iv.count),
+                      a_joint2, bending2, iv.speed2_dt, iv.speed2_max, iv.accel2)
+        self._interval = _Interval(n, t)
+        return kf
+
+    def _frames_to_keyframes(self, t: float, ok, omega, fx, fy, a_joint, q, qd, qdd) -> Keyframe | None:
+        """Feed one frame; a finished keyframe or None."""
+        first = not math.isfinite(self._t_prev)
+        dt = 0.0 if first else t - self._t_prev
+        self._t_prev = t
+        if first:
+            self._interval = _Interval(self.n, t)
+            self._accumulate(t, 0.0, ok, omega, fx, fy, a_joint, q, qd, qdd)
+            return self._close(t, q)
+        self._accumulate(t, dt, ok, omega, fx, fy, a_joint, q, qd, qdd)
+        if t - self._interval.t0 >= 1.0 / self.params.keyframe_hz - 0.5 * dt:
+            return self._close(t, q)
+        return None
+
+    # -- state ---------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        self._t_prev = -math.inf
+        self._interval = None
+        self._k = 0  # index of the next keyframe
+        self._times: dict[int, float] = {}  # keyframe index -> time, inside the lag window
+        self._estimate: list[list[float]] | None = None
+        self._std = [math.nan] * self.n
+        self._std_t = -math.inf
+        self._smoother = None
+
+    def _new_smoother(self) -> gtsam.IncrementalFixedLagSmoother:
+        isam = gtsam.ISAM2Params()
+        isam.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(0.0))
+        isam.setFactorization(self.params.factorization)
+        isam.enableRelinearization = self.params.relinearize
+        isam.setRelinearizeThreshold(self.params.relinearize_threshold)
+        return gtsam.IncrementalFixedLagSmoother(self.params.lag_s, isam)
+
+    @property
+    def state(self) -> SmootherState:
+        graph, linearization = None, {}
+        if self._smoother is not None:
+            factors, point = self._smoother.getFactors(), self._smoother.getLinearizationPoint()
+            linear = gtsam.GaussianFactorGraph()
+            for j in range(factors.size()):
+                factor = factors.at(j)
+                if factor is not None:
+                    linear.push_back(gtsam.JacobianFactor(factor.linearize(point)))
+            graph = linear.serialize()
+            linearization = {int(k_): point.atDouble(k_) for k_ in point.keys()}
+        return SmootherState(self._t_prev, graph, linearization, dict(self._times), self._k,
+                             None if self._estimate is None else tuple(map(tuple, self._estimate)),
+                             tuple(self._std), self._std_t, copy.deepcopy(self._interval))
+
+    @state.setter
+    def state(self, value: SmootherState) -> None:
+        if not isinstance(value, SmootherState):
+            raise TypeError(f"state: expected SmootherState, got {type(value).__name__}")
+        self.reset()
+        if value.graph is not None:
+            linear = gtsam.GaussianFactorGraph()
+            linear.deserialize(value.graph)
+            point = gtsam.Values()
+            for k_, x in value.linearization.items():
+                point.insert(k_, x)
+            graph = gtsam.NonlinearFactorGraph()
+            for j in range(linear.size()):
+                factor = linear.at(j)
+                at = gtsam.Values()
+                for k_ in factor.keys():
+                    at.insert(k_, value.linearization[k_])
+                graph.add(gtsam.LinearContainerFactor(factor, at))
+            n4 = 4 * self.n
+            newest = max(value.times.values())
+            stamps = {k_: value.times[k_ // n4] if k_ < ACC_BIAS_KEYS else newest
+                      for k_ in value.linearization}
+            self._smoother = self._new_smoother()
+            self._smoother.update(graph, point, stamps)
+        self._t_prev = value.t_prev
+        self._times = dict(value.times)
+        self._k = value.next_keyframe
+        self._estimate = None if value.estimate is None else [list(e) for e in value.estimate]
+        self._std = list(value.std)
+        self._std_t = value.std_t
+        self._interval = copy.deepcopy(value.interval)
+
+    @property
+    def diagnostics(self) -> dict[str, Any]:
+        """The newest keyframe's gyro bias per link [rad/s] and the keyframe count."""
+        bias = [e[BIAS] for e in self._estimate] if self._estimate else [math.nan] * self.n
+        return {"gyro_bias_rad_s": np.array(bias), "keyframes": self._k}
+
+    # -- online ----------------------------------------------------------------------------------
+
+    def _online_keyframe(self, kf: Keyframe) -> None:
+        """Add a keyframe to the fixed-lag smoother and read back its newest estimate."""
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        k = self._k
+        if self._smoother is None:
+            self._smoother = self._new_smoother()
+            self._prior_factors(kf, graph, values, k)
+        else:
+            self._factors(kf, k, self._estimate, graph, values)
+        stamps = {int(key_): kf.t for key_ in values.keys()}
+        stamps.update({acc_bias_key(i, axis): kf.t for i in range(self.n) for axis in (0, 1)})
+        self._smoother.update(graph, values, stamps)
+        self._k += 1
+        self._times[k] = kf.t
+        self._times = {j: t for j, t in self._times.items() if t >= kf.t - self.params.lag_s - 1.0}
+        n = self.n
+        self._estimate = [[self._smoother.calculateEstimateDouble(key(k, i, kind, n)) for kind in range(4)]
+                          for i in range(n)]
+        if kf.t - self._std_t >= self.params.std_period_s:
+            self._std_t = kf.t
+            self._std = [math.sqrt(self._smoother.marginalCovariance(key(k, i, DEFLECTION, n))[0, 0])
+                         for i in range(n)]
+
+    def update(self, frame: Frame) -> Estimate:
+        """Process one frame: the newest keyframe's estimate carried to the frame by the gyro."""
+        if not frame.t > self._t_prev:
+            raise ValueError(f"update: time {frame.t} is not after {self._t_prev}")
+        q, qd, qdd = frame.q.tolist(), frame.qd.tolist(), frame.qdd.tolist()
+        signals = self._signals.frame(q, qd, qdd, frame.gyro.tolist(), frame.acc.tolist())
+        kf = self._frames_to_keyframes(frame.t, frame.valid.tolist(), *signals, q, qd, qdd)
+        if kf is not None:
+            self._online_keyframe(kf)
+        model = self._model_floats(q)
+        iv = self._interval
+        theta = [e[THETA] + iv.gyro[i] - e[BIAS] * (frame.t - iv.t0)
+                 for i, e in enumerate(self._estimate)]
+        deflection = [model[i] + e[DEFLECTION] for i, e in enumerate(self._estimate)]
+        return Estimate(frame.t, np.array(theta), np.array(deflection), np.array(self._std),
+                        np.asarray(frame.valid, bool).copy())
+
+    # -- batch -----------------------------------------------------------------------------------
+
+    def keyframes(self, source: Any) -> tuple[list[Keyframe], np.ndarray]:
+        """The keyframes of a recording (and each frame's keyframe interval index)."""
+        fb = as_frame_batch(source)
+        self.reset()
+        columns = [fb.valid.tolist(), *(x.tolist() for x in self._signals.batch(fb)),
+                   fb.q.tolist(), fb.qd.tolist(), fb.qdd.tolist()]
+        out, index = [], np.empty(len(fb), dtype=int)
+        for j, row in enumerate(zip(*columns, strict=True)):
+            kf = self._frames_to_keyframes(float(fb.t[j]), *row)
+            index[j] = len(out)
+            if kf is not None:
+                out.append(kf)
+        return out, index
+
+    def batch_graph(self, keyframes: list[Keyframe]) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+        """The whole recording's graph and its initial values (forward gyro integration)."""
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        guess = self._prior_factors(keyframes[0], graph, values, 0)
+        for k in range(1, len(keyframes)):
+            guess = self._factors(keyframes[k], k, guess, graph, values)
+        return graph, values
+
+    def run(self, source: Any) -> Estimates:
+        """Full batch solve over the recording (Levenberg-Marquardt), acausal: per frame the
+        keyframe estimates interpolated in time, the inclination carried by the gyro."""
+        fb = as_frame_batch(source)
+        if not len(fb):
+            z = np.zeros((0, self.n))
+            return Estimates(np.zeros(0), z, z.copy(), z.copy(), np.zeros((0, self.n), bool))
+        keyframes, _ = self.keyframes(fb)
+        graph, values = self.batch_graph(keyframes)
+        result = gtsam.LevenbergMarquardtOptimizer(graph, values, gtsam.LevenbergMarquardtParams()).optimize()
+        n = self.n
+        tk = np.array([kf.t for kf in keyframes])
+        est = np.array([[[result.atDouble(key(k, i, kind, n)) for kind in range(4)] for i in range(n)]
+                        for k in range(len(keyframes))])  # (K, n, 4)
+        std = self._batch_std(graph, result, len(keyframes))
+        interp = lambda a: np.stack([np.interp(fb.t, tk, a[:, i]) for i in range(n)], axis=1)  # noqa: E731
+        deflection = self.model_deflection(fb.q) + interp(est[:, :, DEFLECTION])
+        inclination = interp(est[:, :, THETA])
+        return Estimates(fb.t.copy(), inclination, deflection, interp(std), fb.valid.copy())
+
+    def _batch_std(self, graph, result, count: int) -> np.ndarray:
+        """Marginal 1-sigma of d at every keyframe (K, n)."""
+        marginals = gtsam.Marginals(graph, result)
+        n = self.n
+        return np.array([[math.sqrt(marginals.marginalCovariance(key(k, i, DEFLECTION, n))[0, 0])
+                          for i in range(n)] for k in range(count)])
+
+
+def _sigma(s: float) -> gtsam.noiseModel.Base:
+    return gtsam.noiseModel.Isotropic.Sigma(1, s)
+
+
+def _linear(coefficients: dict[int, float], rhs: float, sigma: float, at: dict[int, float]):
+    """sum_j c_j x_j = rhs with noise sigma, as a LinearContainerFactor linearised at ``at``."""
+    keys = list(coefficients)
+    residual = rhs - sum(coefficients[k_] * at[k_] for k_ in keys)
+    args = [x for k_ in keys for x in (k_, np.array([[coefficients[k_]]]))]
+    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma]))
+    jf = gtsam.JacobianFactor(*args, np.array([residual]), noise)
+    lin = gtsam.Values()
+    for k_ in keys:
+        lin.insert(k_, at[k_])
+    return gtsam.LinearContainerFactor(jf, lin)
+

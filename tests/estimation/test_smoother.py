@@ -1,0 +1,142 @@
+import dataclasses
+
+import gtsam
+import numpy as np
+import pytest
+
+from benchmarks import metrics
+from estimation.smoother import (
+    ACC_BIAS,
+    BIAS,
+    DEFLECTION,
+    THETA,
+    FactorGraphSmoother,
+    SmootherParams,
+    SmootherState,
+    key,
+)
+
+
+@pytest.fixture(scope="module")
+def segment(paper_exp):
+    """4 s of rest and the start of the 5 s move of paper-exp-5s."""
+    return paper_exp.frame_batch().slice(0, 14000)
+
+
+def test_every_factor_jacobian_matches_the_numerical_gradient(paper_exp, segment):
+    """For each factor of the batch graph (priors, gyro, bias / deflection / accelerometer-bias
+    random walks, Huber accelerometer, chain): the gradient of its error from gtsam's
+    linearisation equals central differences of the error itself."""
+    est = FactorGraphSmoother(paper_exp.robot)
+    keyframes, _ = est.keyframes(segment.slice(0, 4000))
+    graph, values = est.batch_graph(keyframes)
+    rng = np.random.default_rng(0)
+    for k_ in values.keys():  # away from the initial guess, Huber kernels active
+        values.update(k_, values.atDouble(k_) + rng.normal(0.0, 1e-3))
+    checked = set()
+    for j in range(graph.size()):
+        factor = graph.at(j)
+        jf = gtsam.JacobianFactor(factor.linearize(values))
+        A, b = jf.jacobian()
+        gradient = -A.T @ b
+        for col, k_ in enumerate(factor.keys()):
+            h = 1e-7
+            plus, minus = gtsam.Values(values), gtsam.Values(values)
+            plus.update(k_, values.atDouble(k_) + h)
+            minus.update(k_, values.atDouble(k_) - h)
+            numerical = (factor.error(plus) - factor.error(minus)) / (2 * h)
+            assert numerical == pytest.approx(gradient[col], rel=1e-4, abs=1e-6 * (1 + abs(gradient[col])))
+        checked.add(type(factor).__name__)
+    assert {"PriorFactorDouble", "BetweenFactorDouble", "LinearContainerFactor"} <= checked
+
+
+def test_fixed_lag_far_end_equals_batch_solution(paper_exp, segment):
+    """Online over 6 s (lag 2 s): the oldest keyframe still in the window against the batch
+    Levenberg-Marquardt solution of the same keyframes. Huber off: with it the online weights
+    stay those at insertion while the batch iterates them."""
+    params = SmootherParams(lag_s=2.0, huber_k=0.0)
+    online = FactorGraphSmoother(paper_exp.robot, params)
+    frames = segment.slice(0, 12000)
+    for frame in frames:
+        online.update(frame)
+    batch = FactorGraphSmoother(paper_exp.robot, params)
+    keyframes, _ = batch.keyframes(frames)
+    graph, values = batch.batch_graph(keyframes)
+    solution = gtsam.LevenbergMarquardtOptimizer(graph, values).optimize()
+    oldest = min(k for k, t in online._times.items() if t >= keyframes[-1].t - params.lag_s)
+    assert keyframes[-1].t - keyframes[oldest].t > 1.9
+    for i in range(3):
+        for kind in (THETA, BIAS, DEFLECTION, ACC_BIAS):
+            k_ = key(oldest, i, kind, 3)
+            assert online._smoother.calculateEstimateDouble(k_) == pytest.approx(
+                solution.atDouble(k_), abs=1e-6), (i, kind)
+
+
+def test_restart_from_saved_state_continues_identically(paper_exp, segment):
+    frames = list(segment.slice(0, 9000))
+    first = FactorGraphSmoother(paper_exp.robot)
+    for frame in frames[:6007]:
+        first.update(frame)
+    saved = first.state
+    assert isinstance(saved, SmootherState) and isinstance(saved.graph, str)
+    second = FactorGraphSmoother(paper_exp.robot)
+    second.state = saved
+    for frame in frames[6007:]:
+        a, b = first.update(frame), second.update(frame)
+        np.testing.assert_allclose(b.deflection, a.deflection, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(b.inclination, a.inclination, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(b.deflection_std, a.deflection_std, rtol=0, atol=1e-12)
+    with pytest.raises(TypeError):
+        second.state = object()
+
+
+def test_gyro_bias_recovered_within_10_percent_in_20_s_of_rest(paper_exp):
+    """Online, a fresh smoother on the 20 s of rest after the move; the simulated STIM300's own
+    bias cancels in the difference of two runs."""
+    fb = paper_exp.frame_batch()
+    rest = np.flatnonzero(metrics.windows(fb.t, fb.qd).motion)[-1] + 1
+    sub = fb.slice(rest, int(np.searchsorted(fb.t, fb.t[rest] + 20.0)))
+    axial = paper_exp.robot.link_R_imus[:, 2, :]
+
+    def bias_after(injected_rad_s):
+        est = FactorGraphSmoother(paper_exp.robot)
+        for frame in dataclasses.replace(sub, gyro=sub.gyro + injected_rad_s[None, :, None] * axial[None]):
+            est.update(frame)
+        return est.diagnostics["gyro_bias_rad_s"]
+
+    injected = np.radians([30.0, -15.0, 24.0]) / 3600.0
+    recovered = (bias_after(injected) - bias_after(np.zeros(3))) / injected
+    assert np.all(np.abs(recovered - 1.0) < 0.10), recovered
+
+
+def test_batch_run_outputs(paper_exp):
+    out = FactorGraphSmoother(paper_exp.robot).run(paper_exp)
+    fb = paper_exp.frame_batch()
+    assert out.deflection.shape == (len(fb), 3) and np.isfinite(out.deflection).all()
+    assert np.all(out.deflection_std > 0)
+    truth = metrics.at_times(fb.t, paper_exp.truth.t_s, paper_exp.truth.static_deflection_rad)
+    settled = metrics.windows(fb.t, fb.qd).settled
+    assert np.all(metrics.rms(out.deflection - truth, settled) < np.radians(0.02))
+
+
+def test_invalid_and_nan_samples_never_give_nan(paper_exp, segment):
+    fb = segment.slice(0, 3000)
+    valid, acc, gyro = fb.valid.copy(), fb.acc.copy(), fb.gyro.copy()
+    valid[500:900, 1] = False
+    acc[1200:1300, 2] = np.nan
+    gyro[1500:1550, 0] = np.inf
+    damaged = dataclasses.replace(fb, valid=valid, acc=acc, gyro=gyro)
+    est = FactorGraphSmoother(paper_exp.robot)
+    online = [est.update(frame) for frame in damaged]
+    assert all(np.isfinite(e.deflection).all() and np.isfinite(e.inclination).all() for e in online)
+    batch = FactorGraphSmoother(paper_exp.robot).run(damaged)
+    assert np.isfinite(batch.deflection).all() and np.isfinite(batch.deflection_std).all()
+    with pytest.raises(ValueError, match="not after"):
+        est.update(list(fb.slice(0, 1))[0])
+
+
+def test_params_are_checked():
+    with pytest.raises(ValueError, match="keyframe_hz"):
+        SmootherParams(keyframe_hz=0.0)
+    with pytest.raises(ValueError, match="lag_s"):
+        SmootherParams(lag_s=-1.0)
