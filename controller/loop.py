@@ -243,10 +243,6 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
     """
     if not (control_rate_hz > 0 and math.isfinite(control_rate_hz)):
         raise ValueError(f"control_rate_hz: expected a positive rate, got {control_rate_hz!r}")
-    if compensate and estimator.closed_loop_caveat is not None:
-        raise ValueError(f"estimator {estimator.name!r} is not validated for closed-loop "
-                         f"compensation: {estimator.closed_loop_caveat} (run it without "
-                         f"compensation to monitor and record)")
     period = 1.0 / control_rate_hz
     robot = source.robot
     controller = make_controller(robot, estimator, params)

@@ -50,8 +50,7 @@ def _smoother():
 
 register("smoother",
          "GTSAM factor graph over keyframes: gyro, accelerometer (Huber), bias and deflection "
-         "random walks, the encoder chain; fixed-lag online, Levenberg-Marquardt batch (not yet "
-         "validated to drive the compensation loop)", _smoother)
+         "random walks, the encoder chain; fixed-lag online, Levenberg-Marquardt batch", _smoother)
 
 __all__ = ["Estimate", "Estimates", "Estimator", "Frame", "FrameBatch", "ModelError",
            "RobotModel", "as_frame_batch", "available", "create", "paper_rig", "register"]

@@ -160,9 +160,6 @@ class Estimator(ABC):
     Params: ClassVar[type]
     provides_std: ClassVar[bool] = False
     """Whether ``Estimate.deflection_std`` is filled (else None)."""
-    closed_loop_caveat: ClassVar[str | None] = None
-    """None when the estimator is validated to drive the compensation loop; otherwise why not
-    (the live loop then refuses to compensate with it, and it still monitors and records)."""
 
     def __init__(self, robot: RobotModel, params: Any) -> None:
         self.robot = robot

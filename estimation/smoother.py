@@ -95,6 +95,11 @@ class SmootherParams:
     """Accelerometer inclination error per unit bending rate [rad per rad/s]: the vibration
     acceleration at the IMU is about omega_1 r times the bending rate (omega_1 ~ 2 pi 2 Hz,
     r ~ 1.3 m, over g)."""
+    disturbance_time_s: float = 0.5
+    """Averaging time of the accelerometer's measured disturbance power [s]."""
+    disturbance_correlation_s: float = 0.5
+    """Correlation time of that disturbance [s]: a keyframe's accelerometer factor weighs
+    2 tau / dt times less than the disturbance's variance alone says."""
     vibration_deflection_s: float = 0.1
     """Dynamic deflection per unit bending rate [rad per rad/s] (1 / omega_1)."""
     inertial_deflection_s2: float = 2e-3
@@ -164,6 +169,7 @@ class Keyframe:
     count: list[int]
     a_joint2: list[float]
     bending2: list[float]
+    disturbance: list[float]
     speed2_dt: float
     speed2_max: float
     accel2: float
@@ -200,7 +206,8 @@ class SmootherState:
     ``GaussianFactorGraph`` (every factor, the marginal ones included, linearised at the
     linearisation point, as Jacobian factors) with that point {key: value} and the keyframe
     times {index: t}; the next keyframe index, the newest estimate and its 1-sigma, the open
-    keyframe interval and the last frame's time. Empty (``graph`` None) before the first frame."""
+    keyframe interval, the last frame's time, and the accelerometer disturbance tracker. Empty
+    (``graph`` None) before the first frame."""
 
     t_prev: float
     graph: str | None
@@ -211,6 +218,8 @@ class SmootherState:
     std: tuple
     std_t: float
     interval: Any
+    z_prev: tuple
+    disturbance: tuple
 
 
 def key(k: int, link: int, kind: int, n: int) -> int:
@@ -233,11 +242,7 @@ class FactorGraphSmoother(Estimator):
     name = "smoother"
     Params = SmootherParams
     provides_std = True
-    closed_loop_caveat = (
-        "driving the loop on the simulated paper-exp-5s it leaves 9.2 mm of the 48.5 mm sag "
-        "(the complementary and Kalman estimators 4.2-4.8 mm): fed the frames of a loop another "
-        "estimator drives, its link-1/2 split drifts 50-90 mdeg from theirs while the drives "
-        "slew the corrections; open loop it agrees with them to 10 mdeg")
+
 
     def __init__(self, robot: RobotModel, params: SmootherParams | None = None) -> None:
         params = params or SmootherParams()
@@ -325,7 +330,7 @@ class FactorGraphSmoother(Estimator):
             if kf.z[i] is not None:
                 vibration = p.vibration_acceleration_s**2 * kf.bending2[i]
                 var_z = (kf.z_var[i] / kf.count[i] + p.compensation_error**2 * kf.a_joint2[i] / self._g**2
-                         + vibration)
+                         + vibration + 2.0 * p.disturbance_correlation_s / dt * kf.disturbance[i])
                 noise = _sigma(math.sqrt(var_z))
                 if p.huber_k > 0:
                     huber = gtsam.noiseModel.mEstimator.Huber.Create(p.huber_k)
@@ -396,10 +401,27 @@ class FactorGraphSmoother(Estimator):
         # the bending rate's mean square: the gyro beyond the joints' rates, less gyro noise
         bending2 = [max(0.0, iv.bending2[i] / max(iv.samples, 1) - self._gyro_var) for i in range(n)]
         a_joint2 = [iv.a_joint2[i] / iv.count[i] if iv.count[i] else 0.0 for i in range(n)]
+        disturbance = self._track_disturbance(dt, z, z_var, count, iv.gyro)
         kf = Keyframe(t, list(q), dt, list(iv.gyro), list(iv.coast_s), z, z_var, list(iv.count),
-                      a_joint2, bending2, iv.speed2_dt, iv.speed2_max, iv.accel2)
+                      a_joint2, bending2, disturbance, iv.speed2_dt, iv.speed2_max, iv.accel2)
         self._interval = _Interval(n, t)
         return kf
+
+    def _track_disturbance(self, dt: float, z, z_var, count, gyro) -> list[float]:
+        """The accelerometer's disturbance power per link [rad^2]: how much the keyframe's
+        inclination changed beyond the gyro's turn and beyond its own white noise (half the
+        excess square per keyframe, averaged over ``disturbance_time_s``), what vibration and
+        unmodelled accelerations slower than a keyframe put into it."""
+        w = min(1.0, dt / self.params.disturbance_time_s) if dt > 0 else 0.0
+        for i in range(self.n):
+            previous = self._z_prev[i]
+            if z[i] is not None and previous is not None:
+                change = math.remainder(z[i] - previous - gyro[i], 2.0 * math.pi)
+                excess = max(0.0, 0.5 * change * change - z_var[i] / count[i])
+                self._disturbance[i] += w * (excess - self._disturbance[i])
+            if z[i] is not None:
+                self._z_prev[i] = z[i]
+        return list(self._disturbance)
 
     def _frames_to_keyframes(self, t: float, ok, omega, fx, fy, a_joint, q, qd, qdd) -> Keyframe | None:
         """Feed one frame; a finished keyframe or None."""
@@ -425,6 +447,8 @@ class FactorGraphSmoother(Estimator):
         self._estimate: list[list[float]] | None = None
         self._std = [math.nan] * self.n
         self._std_t = -math.inf
+        self._z_prev: list[float | None] = [None] * self.n
+        self._disturbance = [0.0] * self.n
         self._smoother = None
 
     def _new_smoother(self) -> gtsam.IncrementalFixedLagSmoother:
@@ -449,7 +473,8 @@ class FactorGraphSmoother(Estimator):
             linearization = {int(k_): point.atDouble(k_) for k_ in point.keys()}
         return SmootherState(self._t_prev, graph, linearization, dict(self._times), self._k,
                              None if self._estimate is None else tuple(map(tuple, self._estimate)),
-                             tuple(self._std), self._std_t, copy.deepcopy(self._interval))
+                             tuple(self._std), self._std_t, copy.deepcopy(self._interval),
+                             tuple(self._z_prev), tuple(self._disturbance))
 
     @state.setter
     def state(self, value: SmootherState) -> None:
@@ -482,6 +507,8 @@ class FactorGraphSmoother(Estimator):
         self._std = list(value.std)
         self._std_t = value.std_t
         self._interval = copy.deepcopy(value.interval)
+        self._z_prev = list(value.z_prev)
+        self._disturbance = list(value.disturbance)
 
     @property
     def diagnostics(self) -> dict[str, Any]:

@@ -13,7 +13,7 @@ import pytest
 from controller.compensation import CompensationParams
 from controller.loop import FaultySource, ImuFault, LoopTrace, SimSource, run_loop
 from controller.scenarios import JOINT_LIMITS_DEG, SCENARIOS, plant_config
-from estimation import available, create, paper_rig
+from estimation import available, create
 from estimation.kinematics import target_position
 from sensors.plant.plant import FlexiblePlant
 from sensors.recording import TruncatedRowWarning, load
@@ -53,12 +53,7 @@ def uncompensated():
     return settled_reflector_rms(trace, robot, moves)
 
 
-def validated(name: str) -> bool:
-    """Whether the estimator declares itself fit to drive the loop (``closed_loop_caveat``)."""
-    return create(name, paper_rig()).closed_loop_caveat is None
-
-
-@pytest.mark.parametrize("estimator", sorted(e for e in available() if validated(e)))
+@pytest.mark.parametrize("estimator", sorted(available()))
 def test_compensation_removes_90_percent_of_the_sag(estimator, uncompensated):
     report, trace, robot, moves = closed_loop("paper-exp-5s", estimator, True)
     compensated = settled_reflector_rms(trace, robot, moves)
@@ -71,14 +66,6 @@ def test_compensation_removes_90_percent_of_the_sag(estimator, uncompensated):
     q_cmd = trace["q_command_rad"]
     assert np.all((q_cmd >= limits[:, 0]) & (q_cmd <= limits[:, 1]))
     assert report.periods == int(round(SCENARIOS["paper-exp-5s"].duration_s / report.period_s))
-
-
-@pytest.mark.parametrize("estimator", sorted(e for e in available() if not validated(e)))
-def test_the_loop_refuses_to_compensate_with_an_unvalidated_estimator(estimator):
-    with pytest.raises(ValueError, match="not validated for closed-loop compensation"):
-        closed_loop("paper-exp-5s", estimator, True, duration_s=0.01)
-    report, _, _, _ = closed_loop("paper-exp-5s", estimator, False, duration_s=0.2)
-    assert report.periods == 200
 
 
 def test_estimator_faults_freeze_that_joint_and_the_loop_keeps_running():
