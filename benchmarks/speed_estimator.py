@@ -47,6 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--estimator", default="complementary", choices=estimation.available())
     parser.add_argument("--seconds", type=float, default=30.0, help="recording length [s]")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--stream-seconds", type=float, default=10.0,
+                        help="length of the streamed part [s] (the smoother's cost grows until "
+                        "its lag window is full)")
     parser.add_argument("--recording", type=Path, help="time a recording instead (its robot, "
                         "all its frames) - e.g. datasets/paper-exp-5s, with ringing")
     args = parser.parse_args(argv)
@@ -56,7 +59,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         robot = estimation.paper_rig(paper_mechanics().to_recording())
         batch = paper_frames(args.seconds)
-    frames = list(batch.slice(0, min(len(batch), 20000)))
+    stream = int(np.searchsorted(batch.t, batch.t[0] + args.stream_seconds))
+    frames = list(batch.slice(0, max(1, stream)))
     est = estimation.create(args.estimator, robot)
     stream_target, run_target = TARGETS.get(args.estimator, (math.nan, math.nan))
     stream_us, run_fps = [], []
