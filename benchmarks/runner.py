@@ -82,10 +82,39 @@ def vqf_link_samples_per_s(recording: Recording, frames) -> float:
     """Throughput of ``VQF.updateBatch`` over every IMU of the recording [samples/s]."""
     ts = float(np.median(np.diff(frames.t)))
     acc = compensated_acc(recording.robot, frames)
-    start = time.perf_counter()
-    for k in range(recording.robot.n_links):
-        vqf_quaternions(frames.gyro[:, k], acc[:, k], ts, online=True)
-    return recording.robot.n_links * len(frames) / (time.perf_counter() - start)
+    elapsed = best_time(lambda: [vqf_quaternions(frames.gyro[:, k], acc[:, k], ts, online=True)
+                                 for k in range(recording.robot.n_links)])
+    return recording.robot.n_links * len(frames) / elapsed
+
+
+QUICK_S = 0.5
+"""Runs faster than this are repeated and the best of ``REPEATS`` is taken (the first call in a
+process pays for warm-up, not for the method)."""
+REPEATS = 3
+
+
+def best_time(call) -> float:
+    """Wall time of ``call()`` [s]: its best of ``REPEATS`` when one call is quicker than
+    ``QUICK_S``."""
+    times = []
+    while len(times) < (REPEATS if not times or times[0] < QUICK_S else 1):
+        start = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def timed_run(est, frames) -> tuple[Any, float]:
+    """``est.run(frames)`` from a reset state, and its ``best_time``."""
+    out = []
+
+    def call():
+        if hasattr(est, "reset"):
+            est.reset()
+        out.append(est.run(frames))
+
+    elapsed = best_time(call)
+    return out[-1], elapsed
 
 
 def evaluate(recording: Recording, label: str, frames=None) -> tuple[dict[str, Any], Any]:
@@ -93,9 +122,7 @@ def evaluate(recording: Recording, label: str, frames=None) -> tuple[dict[str, A
     kind, factory = ESTIMATORS[label]
     frames = frames if frames is not None else recording.frame_batch()
     est = factory(recording.robot)
-    start = time.perf_counter()
-    estimates = est.run(frames)
-    elapsed = time.perf_counter() - start
+    estimates, elapsed = timed_run(est, frames)
     win = metrics.windows(frames.t, frames.qd)
     rate = recording.robot.imus[0].rate_hz
     row: dict[str, Any] = {
