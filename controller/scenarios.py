@@ -117,5 +117,26 @@ def simulate(name: str, seed: int = 1, payload_kg: float | None = None,
     return record(config, moves, duration, seed, description)
 
 
-__all__ = ["PAPER_Q0_DEG", "PAPER_QF_DEG", "SCENARIOS", "Scenario", "paper_move", "paper_mechanics",
-           "plant_config", "random_moves", "rigid_paper_sim", "simulate"]
+SHIPPED_SIMULATIONS: dict[str, tuple[str, int, float | None]] = {
+    "paper-sim-1s": ("paper-sim-1s", 1, None),
+    "paper-exp-5s": ("paper-exp-5s", 1, None),
+    "joint3-2s": ("joint3-2s", 1, None),
+    "fast-joint3": ("fast-joint3", 1, None),
+    "random-slow": ("random-slow", 1, None),
+    "paper-sim-1s-payload-10kg": ("paper-sim-1s", 2, 10.0),
+}
+"""The shipped flexible-plant recordings (``datasets/``): folder -> (scenario, seed, payload
+[kg], None for the scenario's own)."""
+
+
+def simulate_shipped(folder: str, config: PlantConfig | None = None) -> Recording:
+    """The shipped recording ``folder`` simulated again (on ``config`` if given)."""
+    if folder not in SHIPPED_SIMULATIONS:
+        raise ValueError(f"unknown shipped recording {folder!r}; known: {sorted(SHIPPED_SIMULATIONS)}")
+    name, seed, payload = SHIPPED_SIMULATIONS[folder]
+    return simulate(name, seed=seed, payload_kg=payload, config=config)
+
+
+__all__ = ["PAPER_Q0_DEG", "PAPER_QF_DEG", "SCENARIOS", "SHIPPED_SIMULATIONS", "Scenario", "paper_move",
+           "paper_mechanics", "plant_config", "random_moves", "rigid_paper_sim", "simulate",
+           "simulate_shipped"]

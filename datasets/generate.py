@@ -11,9 +11,10 @@ import filecmp
 import sys
 import tempfile
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
-from controller.scenarios import rigid_paper_sim, simulate
+from controller.scenarios import SHIPPED_SIMULATIONS, rigid_paper_sim, simulate_shipped
 from sensors.recording import Recording, save
 
 HERE = Path(__file__).resolve().parent
@@ -21,12 +22,7 @@ HERE = Path(__file__).resolve().parent
 DATASETS: dict[str, Callable[[], Recording]] = {
     "rigid-sim-1s": lambda: rigid_paper_sim(noisy=False),
     "rigid-sim-1s-noisy": lambda: rigid_paper_sim(noisy=True, seed=1),
-    "paper-sim-1s": lambda: simulate("paper-sim-1s", seed=1),
-    "paper-exp-5s": lambda: simulate("paper-exp-5s", seed=1),
-    "joint3-2s": lambda: simulate("joint3-2s", seed=1),
-    "fast-joint3": lambda: simulate("fast-joint3", seed=1),
-    "random-slow": lambda: simulate("random-slow", seed=1),
-    "paper-sim-1s-payload-10kg": lambda: simulate("paper-sim-1s", seed=2, payload_kg=10.0),
+    **{folder: partial(simulate_shipped, folder) for folder in SHIPPED_SIMULATIONS},
 }
 """Folder name -> recording. Regenerate only when the plant or a sensor model really changes:
 every regenerated dataset stays in the repository's history."""

@@ -31,6 +31,10 @@ class Stim300Errors:
     white_noise: bool = True
     bias_instability: bool = True
     turn_on_bias: bool = True
+    accelerometer_bias: bool = True
+    """False zeroes the accelerometers' turn-on and instability biases after they are drawn, so
+    a seeded run differs from the biased one in nothing else (same white noise, gyro biases,
+    tracker noise): it isolates what the accelerometer bias costs an estimator."""
     quantization: bool = True
     saturation: bool = True
     gyro_bias_correlation_s: float = 1000.0
@@ -73,6 +77,8 @@ class Stim300Array:
             self.turn_on_bias = rng.normal(0.0, 1.0, (n, 6)) * sigma
         if errors.bias_instability:
             self.bias = rng.normal(0.0, 1.0, (n, 6)) * gm_sigma
+        if not errors.accelerometer_bias:
+            self.turn_on_bias[:, 3:] = self.bias[:, 3:] = self._gm_drive[3:] = 0.0
         self._lsb = np.array([spec.gyro_lsb_rad_s] * 3 + [spec.acc_lsb_m_s2] * 3)
         self._limit = np.array([spec.gyro_saturation_rad_s] * 3 + [spec.acc_overload_m_s2] * 3)
 

@@ -58,3 +58,17 @@ def test_encoder_and_tracker():
     points = np.array([tracker.read(target, rng) for _ in range(4000)])
     distance = np.linalg.norm(target - tracker.base_p_tracker_m)
     assert points.std(axis=0).mean() == pytest.approx(at960_sigma_m(distance), rel=0.05)
+
+
+def test_accelerometer_bias_off_changes_nothing_else():
+    errors = Stim300Errors(quantization=False, saturation=False)
+    unbiased = Stim300Errors(quantization=False, saturation=False, accelerometer_bias=False)
+    on, off = (Stim300Array(3, e, np.random.default_rng(7)) for e in (errors, unbiased))
+    assert np.all(off.turn_on_bias[:, 3:] == 0) and np.all(off.bias[:, 3:] == 0)
+    for _ in range(50):
+        expected = on.turn_on_bias[:, 3:] + on.bias[:, 3:]
+        gyro_on, acc_on, _ = on.sample(np.zeros((3, 3)), np.tile([0, 0, 9.81], (3, 1)))
+        gyro_off, acc_off, _ = off.sample(np.zeros((3, 3)), np.tile([0, 0, 9.81], (3, 1)))
+        assert np.array_equal(gyro_on, gyro_off)
+        np.testing.assert_allclose(acc_on - acc_off, expected, atol=1e-12)
+    assert np.any(on.bias[:, 3:] != 0) and np.all(off.bias[:, 3:] == 0)

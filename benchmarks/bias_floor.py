@@ -1,0 +1,115 @@
+"""What the accelerometer bias costs the estimators on the shipped flexible-plant recordings.
+
+    python benchmarks/bias_floor.py [NAME ...] [--estimators LIST] [--jobs N]
+
+Each shipped recording is simulated again from its scenario and seed with the accelerometer
+biases zeroed after they are drawn (``Stim300Errors(accelerometer_bias=False)``): its twin has
+the same motion, white noise, gyro biases and tracker noise, and differs only in the
+accelerometer readings by the biases. From the pair:
+
+* the *floor* per link: the static-deflection error that the biases alone cause, the eq-(5)
+  inclination of the shipped reading minus that of the twin's, through eq (4). No estimator
+  that takes inclination at rest from the accelerometers can remove it (a bias and a sag of the
+  same pose are indistinguishable); an estimator at the floor is exact but for it;
+* each estimator's settled static-deflection RMS per link on the shipped recording and on its
+  twin (what is left without accelerometer bias: white noise, ringing, the estimator itself);
+* the issues' at-rest checks (the Kalman and smoother issues: within 5 % of the complementary
+  chain on every link; fast-joint3 at most 2x paper-exp-5s) evaluated for the floor itself.
+
+Simulating the six recordings takes about 2 minutes of CPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+import estimation
+from benchmarks import metrics
+from controller.scenarios import SHIPPED_SIMULATIONS, simulate_shipped
+from estimation.inclination import inclination
+from estimation.kinematics import link_in_plane
+from sensors.models import Stim300Errors
+from sensors.plant.plant import PlantConfig
+from sensors.recording import Recording, load
+
+DATASETS = Path(__file__).resolve().parent.parent / "datasets"
+MDEG_PER_RAD = np.degrees(1.0) * 1e3
+
+
+def unbiased_twin(folder: str) -> Recording:
+    """The shipped recording ``folder`` simulated again without accelerometer bias."""
+    return simulate_shipped(folder, PlantConfig(imu_errors=Stim300Errors(accelerometer_bias=False)))
+
+
+def floor_deflection(shipped: Recording, twin: Recording) -> np.ndarray:
+    """Static-deflection error (T, n) [rad] that the accelerometer biases cause at the frames of
+    ``shipped``: eq (5) on each recording's in-plane specific force, differenced, through eq (4)
+    (a bias on IMU i shifts inclination i and so the deflections of links i and i + 1)."""
+    fb, fb_twin = shipped.frame_batch(), twin.frame_batch()
+    if not np.array_equal(fb.t, fb_twin.t) or not np.array_equal(fb.gyro, fb_twin.gyro):
+        raise ValueError(f"{shipped.path}: the twin differs in more than the accelerometers")
+    f, f_twin = link_in_plane(shipped.robot, fb.acc), link_in_plane(twin.robot, fb_twin.acc)
+    theta_offset = inclination(f.real, f.imag) - inclination(f_twin.real, f_twin.imag)
+    return np.diff(theta_offset, axis=1, prepend=0.0)
+
+
+def settled_rms(recording: Recording, error_rad: np.ndarray) -> np.ndarray:
+    """RMS over the settled window of a per-frame error (T, n) -> (n,) [rad]."""
+    fb = recording.frame_batch()
+    return metrics.rms(error_rad, metrics.windows(fb.t, fb.qd).settled)
+
+
+def estimator_settled_rms(recording: Recording, name: str) -> np.ndarray:
+    """Settled static-deflection RMS per link [rad] of estimator ``name``'s batch run."""
+    estimates = estimation.create(name, recording.robot).run(recording)
+    truth = recording.truth
+    err = estimates.deflection - metrics.at_times(estimates.t, truth.t_s, truth.static_deflection_rad)
+    return settled_rms(recording, err)
+
+
+def measure(folder: str, estimators: list[str]) -> dict[str, np.ndarray]:
+    """Floor and settled RMS of each estimator on the shipped recording and its twin [rad]."""
+    shipped, twin = load(DATASETS / folder), unbiased_twin(folder)
+    out = {"floor": settled_rms(shipped, floor_deflection(shipped, twin))}
+    for name in estimators:
+        out[name] = estimator_settled_rms(shipped, name)
+        out[name + " unbiased"] = estimator_settled_rms(twin, name)
+    return out
+
+
+def _fmt(values_rad: np.ndarray) -> str:
+    return "/".join(f"{v:6.1f}" for v in np.asarray(values_rad) * MDEG_PER_RAD)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("names", nargs="*", default=list(SHIPPED_SIMULATIONS))
+    parser.add_argument("--estimators", default=",".join(sorted(estimation.available())))
+    parser.add_argument("--jobs", type=int, default=2)
+    args = parser.parse_args(argv)
+    estimators = [e for e in args.estimators.split(",") if e]
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        results = dict(zip(args.names, pool.map(measure, args.names, [estimators] * len(args.names)),
+                           strict=True))
+    labels = ["floor"] + [f"{e}{s}" for e in estimators for s in ("", " unbiased")]
+    print("settled static-deflection RMS per link [mdeg]")
+    print(f"{'recording':27s} " + " ".join(f"{label:>24s}" for label in labels))
+    for folder, row in results.items():
+        print(f"{folder:27s} " + " ".join(f"{_fmt(row[label]):>24s}" for label in labels))
+    print("\nat-rest checks for an estimator at the floor (exact but for the accelerometer bias):")
+    if "complementary" in estimators:
+        for folder, row in results.items():
+            ok = row["floor"] <= 1.05 * row["complementary"]
+            print(f"  {folder:27s} floor <= 1.05 x complementary per link: {ok.tolist()}")
+    if {"fast-joint3", "paper-exp-5s"} <= results.keys():
+        ratio = results["fast-joint3"]["floor"] / results["paper-exp-5s"]["floor"]
+        print(f"  fast-joint3 / paper-exp-5s floor per link: {np.round(ratio, 2).tolist()} (check: <= 2)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
