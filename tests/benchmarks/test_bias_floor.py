@@ -1,0 +1,37 @@
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from benchmarks.bias_floor import floor_deflection
+from estimation.kinematics import link_in_plane
+
+BIAS_IMU_M_S2 = np.array([[3e-3, -2e-3, 1e-3], [-4e-3, 1e-3, 0.0], [1e-3, 4e-3, -2e-3]])  # ~0.4 mg
+
+
+def _with_acc_bias(recording, bias_imu_m_s2):
+    imus = tuple(replace(imu, acc_m_s2=imu.acc_m_s2 + b) for imu, b in zip(recording.imus, bias_imu_m_s2,
+                                                                             strict=True))
+    return replace(recording, imus=imus)
+
+
+def test_floor_is_the_first_order_inclination_shift_through_eq4(rigid_exact):
+    shipped = _with_acc_bias(rigid_exact, BIAS_IMU_M_S2)
+    floor = floor_deflection(shipped, rigid_exact)
+    fb = rigid_exact.frame_batch()
+    f = link_in_plane(rigid_exact.robot, fb.acc)  # the unbiased in-plane specific force
+    b = link_in_plane(rigid_exact.robot, np.broadcast_to(BIAS_IMU_M_S2, fb.acc.shape))
+    # theta = atan2(f_x, f_y): d theta = (b_x f_y - b_y f_x) / |f|^2 to first order
+    theta_shift = (b.real * f.imag - b.imag * f.real) / np.abs(f) ** 2
+    expected = np.diff(theta_shift, axis=1, prepend=0.0)
+    assert np.abs(expected).max() > 2e-4  # the bias matters: ~0.01 deg
+    second_order = (np.abs(b) / np.abs(f)) ** 2  # per IMU; eq (4) adds the parent's
+    bound = second_order + np.concatenate([np.zeros((len(f), 1)), second_order[:, :-1]], axis=1)
+    assert np.all(np.abs(floor - expected) <= bound)
+    assert bound.max() < 0.01 * np.abs(expected).max()
+
+
+def test_twin_must_differ_only_in_the_accelerometers(rigid_exact):
+    imus = tuple(replace(imu, gyro_rad_s=imu.gyro_rad_s + 1e-6) for imu in rigid_exact.imus)
+    with pytest.raises(ValueError, match="more than the accelerometers"):
+        floor_deflection(replace(rigid_exact, imus=imus), rigid_exact)
