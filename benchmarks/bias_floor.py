@@ -1,6 +1,6 @@
 """What the accelerometer bias costs the estimators on the shipped flexible-plant recordings.
 
-    python benchmarks/bias_floor.py [NAME ...] [--estimators LIST] [--jobs N]
+    python benchmarks/bias_floor.py [NAME ...] [--estimators LIST] [--jobs N] [--seed N]
 
 Each shipped recording is simulated again from its scenario and seed with the accelerometer
 biases zeroed after they are drawn (``Stim300Errors(accelerometer_bias=False)``): its twin has
@@ -16,7 +16,9 @@ accelerometer readings by the biases. From the pair:
 * the issues' at-rest checks (the Kalman and smoother issues: within 5 % of the complementary
   chain on every link; fast-joint3 at most 2x paper-exp-5s) evaluated for the floor itself.
 
-Simulating the six recordings takes about 2 minutes of CPU.
+``--seed N`` simulates both recordings of each pair from the named recordings' scenarios with
+seed N instead of loading the shipped ones: the same comparison on data no estimator was tuned
+on. Simulating the six pairs' twins takes about 2 minutes of CPU (twice that with ``--seed``).
 """
 
 from __future__ import annotations
@@ -40,9 +42,10 @@ DATASETS = Path(__file__).resolve().parent.parent / "datasets"
 MDEG_PER_RAD = np.degrees(1.0) * 1e3
 
 
-def unbiased_twin(folder: str) -> Recording:
-    """The shipped recording ``folder`` simulated again without accelerometer bias."""
-    return simulate_shipped(folder, PlantConfig(imu_errors=Stim300Errors(accelerometer_bias=False)))
+def unbiased_twin(folder: str, seed: int | None = None) -> Recording:
+    """The shipped recording ``folder`` simulated again without accelerometer bias (with its own
+    seed, or ``seed``)."""
+    return simulate_shipped(folder, PlantConfig(imu_errors=Stim300Errors(accelerometer_bias=False)), seed)
 
 
 def floor_deflection(shipped: Recording, twin: Recording) -> np.ndarray:
@@ -71,9 +74,11 @@ def estimator_settled_rms(recording: Recording, name: str) -> np.ndarray:
     return settled_rms(recording, err)
 
 
-def measure(folder: str, estimators: list[str]) -> dict[str, np.ndarray]:
-    """Floor and settled RMS of each estimator on the shipped recording and its twin [rad]."""
-    shipped, twin = load(DATASETS / folder), unbiased_twin(folder)
+def measure(folder: str, estimators: list[str], seed: int | None = None) -> dict[str, np.ndarray]:
+    """Floor and settled RMS of each estimator on the shipped recording (or, with ``seed``, its
+    scenario simulated with that seed) and its twin [rad]."""
+    shipped = load(DATASETS / folder) if seed is None else simulate_shipped(folder, seed=seed)
+    twin = unbiased_twin(folder, seed)
     out = {"floor": settled_rms(shipped, floor_deflection(shipped, twin))}
     for name in estimators:
         out[name] = estimator_settled_rms(shipped, name)
@@ -90,11 +95,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("names", nargs="*", default=list(SHIPPED_SIMULATIONS))
     parser.add_argument("--estimators", default=",".join(sorted(estimation.available())))
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=None,
+                        help="simulate the scenarios with this seed instead of loading the shipped data")
     args = parser.parse_args(argv)
     estimators = [e for e in args.estimators.split(",") if e]
+    unknown = sorted(set(args.names) - set(SHIPPED_SIMULATIONS))
+    if unknown:
+        parser.error(f"unknown recording(s) {unknown}; known: {sorted(SHIPPED_SIMULATIONS)}")
+    count = len(args.names)
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        results = dict(zip(args.names, pool.map(measure, args.names, [estimators] * len(args.names)),
-                           strict=True))
+        rows = pool.map(measure, args.names, [estimators] * count, [args.seed] * count)
+        results = dict(zip(args.names, rows, strict=True))
+    if args.seed is not None:
+        print(f"scenarios of the shipped recordings simulated with seed {args.seed}")
     labels = ["floor"] + [f"{e}{s}" for e in estimators for s in ("", " unbiased")]
     print("settled static-deflection RMS per link [mdeg]")
     print(f"{'recording':27s} " + " ".join(f"{label:>24s}" for label in labels))

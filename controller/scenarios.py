@@ -129,12 +129,12 @@ SHIPPED_SIMULATIONS: dict[str, tuple[str, int, float | None]] = {
 [kg], None for the scenario's own)."""
 
 
-def simulate_shipped(folder: str, config: PlantConfig | None = None) -> Recording:
-    """The shipped recording ``folder`` simulated again (on ``config`` if given)."""
+def simulate_shipped(folder: str, config: PlantConfig | None = None, seed: int | None = None) -> Recording:
+    """The shipped recording ``folder`` simulated again (on ``config``, with ``seed`` if given)."""
     if folder not in SHIPPED_SIMULATIONS:
         raise ValueError(f"unknown shipped recording {folder!r}; known: {sorted(SHIPPED_SIMULATIONS)}")
-    name, seed, payload = SHIPPED_SIMULATIONS[folder]
-    return simulate(name, seed=seed, payload_kg=payload, config=config)
+    name, shipped_seed, payload = SHIPPED_SIMULATIONS[folder]
+    return simulate(name, seed=shipped_seed if seed is None else seed, payload_kg=payload, config=config)
 
 
 __all__ = ["PAPER_Q0_DEG", "PAPER_QF_DEG", "SCENARIOS", "SHIPPED_SIMULATIONS", "Scenario", "paper_move",
