@@ -62,6 +62,9 @@ _GYRO_ARW = math.radians(0.15) / 60.0  # 0.15 deg/sqrt(h)
 _GYRO_BIAS_INSTABILITY = math.radians(0.3) / 3600.0  # 0.3 deg/h
 _ACC_VRW = 0.07 / 60.0  # 0.07 m/s/sqrt(h)
 _ACC_TURN_ON = 0.75e-3 / 2.0 * _G0  # +-0.75 mg switch-on repeatability, read as 2 sigma
+DOWNWEIGHTED = 100.0
+"""An accelerometer sample whose noise variance is this many times the white noise' (weight
+below 1 %) counts as down-weighted in the diagnostics."""
 
 
 @dataclass(frozen=True)
@@ -197,6 +200,7 @@ class KalmanEstimator(Estimator):
         self._coef_prior, self._coef_prior_cov = static_prior(robot, params)
         self._invalid = [0] * self.n
         self._gated = [0] * self.n
+        self._downweighted = [0] * self.n
         self._rejected = 0
         self._history = self._frames = None  # per-block and per-frame records while smoothing
         self.reset()
@@ -243,9 +247,12 @@ class KalmanEstimator(Estimator):
     @property
     def diagnostics(self) -> dict[str, Any]:
         """Read-only counters per link: ``invalid_samples`` (status, NaN, zero force: the
-        accelerometer not used), ``gated_samples`` (innovation outside the chi-square gate);
+        accelerometer not used), ``gated_samples`` (innovation outside the chi-square gate),
+        ``downweighted_samples`` (used, but with the measured disturbance at least
+        ``DOWNWEIGHTED`` times the white noise: a knock's samples after the first, ringing);
         ``rejected_frames`` (non-increasing time); and the current ``gyro_bias_rad_s``."""
         return {"invalid_samples": np.array(self._invalid), "gated_samples": np.array(self._gated),
+                "downweighted_samples": np.array(self._downweighted),
                 "rejected_frames": self._rejected, "gyro_bias_rad_s": np.array(self._bias)}
 
     # -- one link, one frame -----------------------------------------------------------------
@@ -340,6 +347,7 @@ class KalmanEstimator(Estimator):
             self._track_disturbance(i, dt, fx, fy)
             used = self._accelerometer_update(i, fx, fy, r)
             self._gated[i] += not used
+            self._downweighted[i] += used and r >= DOWNWEIGHTED * self._acc_var
             residual = self._theta[i] - q_cum - _dot(self._coef[i], phi)
             ringing2 = self._track_ringing(i, dt, residual)
             if at_rest:

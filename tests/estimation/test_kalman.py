@@ -119,7 +119,14 @@ def test_accelerometer_burst_moves_settled_estimate_less_than_3_sigma(paper_exp)
     hit = est.run(dataclasses.replace(fb, acc=acc))
     moved = np.abs(hit.deflection[k0:] - base.deflection[k0:]).max(axis=0)
     assert np.all(moved < 3.0 * base.deflection_std[k0]), moved / base.deflection_std[k0]
+    # the first burst sample is gated; the measured disturbance then takes the weight of the rest
+    burst = k1 - k0
+    counted = est.diagnostics["gated_samples"] + est.diagnostics["downweighted_samples"]
+    reference = KalmanEstimator(paper_exp.robot)
+    reference.run(fb)
+    added = counted - reference.diagnostics["gated_samples"] - reference.diagnostics["downweighted_samples"]
     assert np.all(est.diagnostics["gated_samples"] > 0)
+    assert np.all(added >= burst), (added, burst)
 
 
 def test_invalid_frames_never_give_nan_and_are_counted(paper_exp):
