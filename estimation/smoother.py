@@ -206,10 +206,11 @@ class SmootherState:
     ``GaussianFactorGraph`` (every factor, the marginal ones included, linearised at the
     linearisation point, as Jacobian factors) with that point {key: value} and the keyframe
     times {index: t}; the next keyframe index, the newest estimate and its 1-sigma, the open
-    keyframe interval, the last frame's time, and the accelerometer disturbance tracker. Empty
-    (``graph`` None) before the first frame."""
+    keyframe interval, the last frame's time and joint angles, and the accelerometer
+    disturbance tracker. Empty (``graph`` None) before the first frame."""
 
     t_prev: float
+    q_prev: tuple
     graph: str | None
     linearization: dict[int, float]
     times: dict[int, float]
@@ -243,7 +244,6 @@ class FactorGraphSmoother(Estimator):
     Params = SmootherParams
     provides_std = True
 
-
     def __init__(self, robot: RobotModel, params: SmootherParams | None = None) -> None:
         params = params or SmootherParams()
         super().__init__(robot, params)
@@ -255,6 +255,8 @@ class FactorGraphSmoother(Estimator):
         self._signals = LinkSignals(robot, params.compensate)
         self._model = sag_matrix(robot) if robot.mechanics is not None else None
         self._model_rows = self._model.tolist() if self._model is not None else None
+        self._invalid = [0] * self.n
+        self._rejected = 0
         self.reset()
 
     # -- model ---------------------------------------------------------------------------------
@@ -376,7 +378,9 @@ class FactorGraphSmoother(Estimator):
             else:
                 iv.gyro[i] += qd_cum * dt
                 iv.coast_s[i] += dt
-            if ok[i] and math.isfinite(fx[i]) and math.isfinite(fy[i]) and (fx[i] or fy[i]):
+            acc_ok = ok[i] and math.isfinite(fx[i]) and math.isfinite(fy[i]) and (fx[i] or fy[i])
+            self._invalid[i] += not acc_ok
+            if acc_ok:
                 # the specific force carried back to the interval start by the gyro's turn
                 # (f = i g exp(-i theta) in the link frame): a vector mean, so vibration does
                 # not rectify into the angle as a mean of atan2 would
@@ -441,6 +445,7 @@ class FactorGraphSmoother(Estimator):
 
     def reset(self) -> None:
         self._t_prev = -math.inf
+        self._q_prev: list[float] = [0.0] * self.n
         self._interval = None
         self._k = 0  # index of the next keyframe
         self._times: dict[int, float] = {}  # keyframe index -> time, inside the lag window
@@ -471,7 +476,8 @@ class FactorGraphSmoother(Estimator):
                     linear.push_back(gtsam.JacobianFactor(factor.linearize(point)))
             graph = linear.serialize()
             linearization = {int(k_): point.atDouble(k_) for k_ in point.keys()}
-        return SmootherState(self._t_prev, graph, linearization, dict(self._times), self._k,
+        return SmootherState(self._t_prev, tuple(self._q_prev), graph, linearization, dict(self._times),
+                             self._k,
                              None if self._estimate is None else tuple(map(tuple, self._estimate)),
                              tuple(self._std), self._std_t, copy.deepcopy(self._interval),
                              tuple(self._z_prev), tuple(self._disturbance))
@@ -501,6 +507,7 @@ class FactorGraphSmoother(Estimator):
             self._smoother = self._new_smoother()
             self._smoother.update(graph, point, stamps)
         self._t_prev = value.t_prev
+        self._q_prev = list(value.q_prev)
         self._times = dict(value.times)
         self._k = value.next_keyframe
         self._estimate = None if value.estimate is None else [list(e) for e in value.estimate]
@@ -512,9 +519,12 @@ class FactorGraphSmoother(Estimator):
 
     @property
     def diagnostics(self) -> dict[str, Any]:
-        """The newest keyframe's gyro bias per link [rad/s] and the keyframe count."""
+        """Read-only: ``invalid_samples`` per link (status, NaN, zero force: the accelerometer
+        not used), ``rejected_frames`` (non-increasing time), the newest keyframe's
+        ``gyro_bias_rad_s`` per link and the keyframe count."""
         bias = [e[BIAS] for e in self._estimate] if self._estimate else [math.nan] * self.n
-        return {"gyro_bias_rad_s": np.array(bias), "keyframes": self._k}
+        return {"invalid_samples": np.array(self._invalid), "rejected_frames": self._rejected,
+                "gyro_bias_rad_s": np.array(bias), "keyframes": self._k}
 
     # -- online ----------------------------------------------------------------------------------
 
@@ -543,20 +553,34 @@ class FactorGraphSmoother(Estimator):
 
     def update(self, frame: Frame) -> Estimate:
         """Process one frame: the newest keyframe's estimate carried to the frame by the gyro."""
-        if not frame.t > self._t_prev:
-            raise ValueError(f"update: time {frame.t} is not after {self._t_prev}")
+        if not frame.t > self._t_prev:  # counted and answered with the last estimate, flagged invalid
+            self._rejected += 1
+            return self._last_estimate(frame.t)
         q, qd, qdd = frame.q.tolist(), frame.qd.tolist(), frame.qdd.tolist()
         signals = self._signals.frame(q, qd, qdd, frame.gyro.tolist(), frame.acc.tolist())
         kf = self._frames_to_keyframes(frame.t, frame.valid.tolist(), *signals, q, qd, qdd)
         if kf is not None:
             self._online_keyframe(kf)
-        model = self._model_floats(q)
+        self._q_prev = q
+        return self._newest(frame.t, np.asarray(frame.valid, bool).copy())
+
+    def _newest(self, t: float, valid: np.ndarray) -> Estimate:
+        """The newest keyframe's estimate carried to the last frame (at the last joint angles) by
+        the gyro, stamped ``t``."""
+        model = self._model_floats(self._q_prev)
         iv = self._interval
-        theta = [e[THETA] + iv.gyro[i] - e[BIAS] * (frame.t - iv.t0)
+        theta = [e[THETA] + iv.gyro[i] - e[BIAS] * (self._t_prev - iv.t0)
                  for i, e in enumerate(self._estimate)]
         deflection = [model[i] + e[DEFLECTION] for i, e in enumerate(self._estimate)]
-        return Estimate(frame.t, np.array(theta), np.array(deflection), np.array(self._std),
-                        np.asarray(frame.valid, bool).copy())
+        return Estimate(t, np.array(theta), np.array(deflection), np.array(self._std), valid)
+
+    def _last_estimate(self, t: float) -> Estimate:
+        """The answer to a rejected frame: the last estimate, all links flagged invalid (before
+        any frame: rigid links, zero deflection, unbounded 1-sigma)."""
+        invalid = np.zeros(self.n, dtype=bool)
+        if self._estimate is None:
+            return Estimate(t, np.zeros(self.n), np.zeros(self.n), np.full(self.n, math.inf), invalid)
+        return self._newest(t, invalid)
 
     # -- batch -----------------------------------------------------------------------------------
 

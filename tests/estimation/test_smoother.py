@@ -1,4 +1,5 @@
 import dataclasses
+import math
 
 import gtsam
 import numpy as np
@@ -131,8 +132,17 @@ def test_invalid_and_nan_samples_never_give_nan(paper_exp, segment):
     assert all(np.isfinite(e.deflection).all() and np.isfinite(e.inclination).all() for e in online)
     batch = FactorGraphSmoother(paper_exp.robot).run(damaged)
     assert np.isfinite(batch.deflection).all() and np.isfinite(batch.deflection_std).all()
-    with pytest.raises(ValueError, match="not after"):
-        est.update(list(fb.slice(0, 1))[0])
+    # the accelerometer samples not used are counted: 400 flagged on link 2, 100 NaN on link 3
+    np.testing.assert_array_equal(est.diagnostics["invalid_samples"], [0, 400, 100])
+    # a frame that does not advance time is counted and answered with the last estimate, invalid
+    stale = est.update(list(fb.slice(0, 1))[0])
+    assert est.diagnostics["rejected_frames"] == 1 and not stale.valid.any()
+    np.testing.assert_array_equal(stale.deflection, online[-1].deflection)
+    np.testing.assert_array_equal(stale.inclination, online[-1].inclination)
+    fresh = FactorGraphSmoother(paper_exp.robot)
+    nothing = fresh.update(dataclasses.replace(list(fb.slice(0, 1))[0], t=math.nan))
+    assert fresh.diagnostics["rejected_frames"] == 1 and not nothing.valid.any()
+    assert np.all(nothing.deflection == 0.0) and np.all(np.isinf(nothing.deflection_std))
 
 
 def test_params_are_checked():
