@@ -78,34 +78,36 @@ def streaming_us_per_frame(make: Callable[[], Any], frames) -> float | None:
     return (time.perf_counter() - start) / count * 1e6
 
 
-def vqf_link_samples_per_s(recording: Recording, frames) -> float:
-    """Throughput of ``VQF.updateBatch`` over every IMU of the recording [samples/s]."""
+def vqf_update_batch(recording: Recording, frames) -> Callable[[], Any]:
+    """A call of ``VQF.updateBatch`` over every IMU of the recording (its input prepared once)."""
     ts = float(np.median(np.diff(frames.t)))
     acc = compensated_acc(recording.robot, frames)
-    elapsed = best_time(lambda: [vqf_quaternions(frames.gyro[:, k], acc[:, k], ts, online=True)
-                                 for k in range(recording.robot.n_links)])
-    return recording.robot.n_links * len(frames) / elapsed
+    return lambda: [vqf_quaternions(frames.gyro[:, k], acc[:, k], ts, online=True)
+                    for k in range(recording.robot.n_links)]
 
 
 QUICK_S = 0.5
-"""Runs faster than this are repeated and the best of ``REPEATS`` is taken (the first call in a
-process pays for warm-up, not for the method)."""
+"""Calls whose round takes less than this are repeated and the best of ``REPEATS`` is taken (the
+first call in a process pays for warm-up, not for the method)."""
 REPEATS = 3
 
 
-def best_time(call) -> float:
-    """Wall time of ``call()`` [s]: its best of ``REPEATS`` when one call is quicker than
-    ``QUICK_S``."""
-    times = []
-    while len(times) < (REPEATS if not times or times[0] < QUICK_S else 1):
-        start = time.perf_counter()
-        call()
-        times.append(time.perf_counter() - start)
-    return min(times)
+def best_times(*calls: Callable[[], Any]) -> list[float]:
+    """Wall time [s] of each call: rounds in which the calls alternate, so that each sees the same
+    load from other processes, and the best of ``REPEATS`` rounds when one round is quicker
+    than ``QUICK_S`` (else one round)."""
+    times: list[list[float]] = [[] for _ in calls]
+    while not times[0] or (len(times[0]) < REPEATS and sum(t[0] for t in times) < QUICK_S):
+        for call, spent in zip(calls, times, strict=True):
+            start = time.perf_counter()
+            call()
+            spent.append(time.perf_counter() - start)
+    return [min(spent) for spent in times]
 
 
-def timed_run(est, frames) -> tuple[Any, float]:
-    """``est.run(frames)`` from a reset state, and its ``best_time``."""
+def timed_run(est, frames, *paired: Callable[[], Any]) -> tuple[Any, list[float]]:
+    """``est.run(frames)`` from a reset state, and ``best_times`` of it and of the ``paired``
+    calls, alternating with it."""
     out = []
 
     def call():
@@ -113,16 +115,18 @@ def timed_run(est, frames) -> tuple[Any, float]:
             est.reset()
         out.append(est.run(frames))
 
-    elapsed = best_time(call)
-    return out[-1], elapsed
+    times = best_times(call, *paired)
+    return out[-1], times
 
 
-def evaluate(recording: Recording, label: str, frames=None) -> tuple[dict[str, Any], Any]:
-    """Run one label on one recording; the row (SI units: rad, m) and the estimates."""
+def evaluate(recording: Recording, label: str, frames=None,
+             vqf: Callable[[], Any] | None = None) -> tuple[dict[str, Any], Any]:
+    """Run one label on one recording; the row (SI units: rad, m) and the estimates. With
+    ``vqf`` (``vqf_update_batch``), the row's speed against it, timed alternately with the run."""
     kind, factory = ESTIMATORS[label]
     frames = frames if frames is not None else recording.frame_batch()
     est = factory(recording.robot)
-    estimates, elapsed = timed_run(est, frames)
+    estimates, (elapsed, *vqf_elapsed) = timed_run(est, frames, *([vqf] if vqf else []))
     win = metrics.windows(frames.t, frames.qd)
     rate = recording.robot.imus[0].rate_hz
     row: dict[str, Any] = {
@@ -132,6 +136,12 @@ def evaluate(recording: Recording, label: str, frames=None) -> tuple[dict[str, A
         "streaming_us_per_frame": streaming_us_per_frame(lambda: factory(recording.robot), frames),
         "settled_s": float(np.sum(win.settled) / rate), "motion_s": float(np.sum(win.motion) / rate),
     }
+    if vqf_elapsed:
+        n = recording.robot.n_links
+        link_rate, vqf_rate = n * len(frames) / elapsed, n * len(frames) / vqf_elapsed[0]
+        row["speed_vs_vqf_update_batch"] = {"vqf_link_samples_per_s": vqf_rate,
+                                            "link_samples_per_s": link_rate,
+                                            "ratio": link_rate / vqf_rate}
     if (truth := recording.truth) is not None:
         row["deflection_rms_rad"] = {
             k: v.tolist() for k, v in metrics.deflection_errors(
@@ -151,16 +161,11 @@ def bench_recording(folder: Path, labels: list[str], report_dir: Path | None = N
     recording = load(folder)
     frames = recording.frame_batch()
     rows, results = [], {}
+    vqf = vqf_update_batch(recording, frames)
     for label in labels:
-        row, estimates = evaluate(recording, label, frames)
+        row, estimates = evaluate(recording, label, frames, vqf)
         rows.append(row)
         results[label] = estimates
-    vqf_rate = vqf_link_samples_per_s(recording, frames)
-    for row in rows:
-        link_rate = row["batch_frames_per_s"] * recording.robot.n_links
-        row["speed_vs_vqf_update_batch"] = {"vqf_link_samples_per_s": vqf_rate,
-                                            "link_samples_per_s": link_rate,
-                                            "ratio": link_rate / vqf_rate}
     if report_dir is not None:
         from benchmarks.figures import comparison_figures
 
@@ -222,7 +227,8 @@ def markdown(rows: list[dict[str, Any]], env: dict[str, Any]) -> str:
            "Deflection errors: RMS per link against `truth.csv` `static_deflection` (mdeg, links "
            "1/2/3); settled = at rest >= 10 s after the last move. Reflector: FK(q + dq_hat) minus "
            "the tracker (mm); rigid: FK(q). Speed: batch frames/s and streaming `update` per frame; "
-           "`x vqf`: link-samples/s over VQF `updateBatch` on the same data, same process.", "",
+           "`x vqf`: link-samples/s over VQF `updateBatch` on the same data, timed alternately with "
+           "the run in the same process.", "",
            "Machine: " + ", ".join(f"{k} {v}" for k, v in env.items()), "",
            "| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
     out += ["| " + " | ".join(_cells(r)) + " |" for r in rows]
