@@ -87,22 +87,25 @@ def vqf_update_batch(recording: Recording, frames) -> Callable[[], Any]:
 
 
 QUICK_S = 0.5
-"""Calls whose round takes less than this are repeated and the best of ``REPEATS`` is taken (the
-first call in a process pays for warm-up, not for the method)."""
+"""A round of calls quicker than this is repeated until ``REPEATS`` rounds and ``QUICK_S`` of
+wall time are spent, and the best of each call is taken (the first call in a process pays for
+warm-up, and a short call is at the mercy of what the other processes do at that moment)."""
 REPEATS = 3
 
 
 def best_times(*calls: Callable[[], Any]) -> list[float]:
     """Wall time [s] of each call: rounds in which the calls alternate, so that each sees the same
-    load from other processes, and the best of ``REPEATS`` rounds when one round is quicker
-    than ``QUICK_S`` (else one round)."""
+    load from other processes, repeated as ``QUICK_S`` says; the best round of each call."""
     times: list[list[float]] = [[] for _ in calls]
-    while not times[0] or (len(times[0]) < REPEATS and sum(t[0] for t in times) < QUICK_S):
-        for call, spent in zip(calls, times, strict=True):
+    spent = 0.0
+    while True:
+        for call, mine in zip(calls, times, strict=True):
             start = time.perf_counter()
             call()
-            spent.append(time.perf_counter() - start)
-    return [min(spent) for spent in times]
+            mine.append(time.perf_counter() - start)
+            spent += mine[-1]
+        if sum(mine[0] for mine in times) >= QUICK_S or (len(times[0]) >= REPEATS and spent >= QUICK_S):
+            return [min(mine) for mine in times]
 
 
 def timed_run(est, frames, *paired: Callable[[], Any]) -> tuple[Any, list[float]]:
