@@ -142,6 +142,18 @@ class Estimates:
             valid=np.array([e.valid for e in estimates]),
         )
 
+    @classmethod
+    def concatenate(cls, parts: list[Estimates]) -> Estimates:
+        """Consecutive runs' outputs as one (at least one part)."""
+        stds = [p.deflection_std for p in parts]
+        return cls(
+            t=np.concatenate([p.t for p in parts]),
+            inclination=np.concatenate([p.inclination for p in parts]),
+            deflection=np.concatenate([p.deflection for p in parts]),
+            deflection_std=None if any(s is None for s in stds) else np.concatenate(stds),
+            valid=np.concatenate([p.valid for p in parts]),
+        )
+
 
 def as_frame_batch(source: Any) -> FrameBatch:
     """A ``FrameBatch`` from a batch, or from anything with ``frame_batch()`` (a Recording)."""
