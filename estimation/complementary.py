@@ -63,8 +63,9 @@ def compensated_specific_force(robot: RobotModel, q: np.ndarray, qd: np.ndarray,
 
 
 BLOCK_FRAMES = 8192
-"""``run`` works through a recording in blocks of this many frames, so that its arrays stay in
-the CPU cache (13 % faster than one pass over the 70 k frames of paper-exp-5s here)."""
+"""``run`` works through a recording in blocks of at least this many frames (fewer than twice as
+many: a block's fixed cost stays small), so that its arrays stay in the CPU cache (13 % faster
+than one pass over the 70 k frames of paper-exp-5s here)."""
 
 
 class ComplementaryEstimator(Estimator):
@@ -205,13 +206,13 @@ class ComplementaryEstimator(Estimator):
     def run(self, source: Any) -> Estimates:
         """Vectorised causal run over a recording or ``FrameBatch``; equals repeated ``update``
         from the current state (the state is advanced to the end). Works in blocks of
-        ``BLOCK_FRAMES``, each continuing from the state the one before left."""
+        ``BLOCK_FRAMES`` to twice that, each continuing from the state the one before left."""
         fb = as_frame_batch(source)
         if len(fb) and not fb.t[0] > self._t_prev:
             raise ValueError(f"run: first time stamp {fb.t[0]} is not after the state's {self._t_prev}")
-        starts = range(0, len(fb), BLOCK_FRAMES)
-        return Estimates.concatenate([self._run_block(fb.slice(k, k + BLOCK_FRAMES)) for k in starts]
-                                     or [self._run_block(fb)])
+        edges = np.linspace(0, len(fb), max(1, len(fb) // BLOCK_FRAMES) + 1).astype(int)
+        return Estimates.concatenate([self._run_block(fb.slice(start, stop))
+                                      for start, stop in zip(edges[:-1], edges[1:], strict=True)])
 
     def _run_block(self, fb) -> Estimates:
         """``run`` over one block of frames."""

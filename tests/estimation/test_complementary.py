@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import estimation
-from estimation.complementary import ComplementaryState, compensated_specific_force
+from estimation.complementary import BLOCK_FRAMES, ComplementaryState, compensated_specific_force
 from estimation.inclination import inclination
 from estimation.interface import Estimates, FrameBatch
 from estimation.kinematics import link_angles
@@ -35,6 +35,16 @@ def test_run_equals_streaming(rigid_noisy, compensate, stages):
     np.testing.assert_allclose(batch.deflection, stream.deflection, rtol=0, atol=1e-9)
     np.testing.assert_array_equal(batch.valid, stream.valid)
     assert np.isfinite(batch.deflection).all() and np.isfinite(batch.inclination).all()
+
+
+def test_run_in_blocks_equals_streaming(paper_exp):
+    fb = damaged(paper_exp.frame_batch())
+    assert len(fb) >= 3 * BLOCK_FRAMES  # several blocks, and a block boundary in the move
+    batch = estimation.create("complementary", paper_exp.robot).run(fb)
+    stream = streaming(estimation.create("complementary", paper_exp.robot), fb)
+    np.testing.assert_allclose(batch.inclination, stream.inclination, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(batch.deflection, stream.deflection, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(batch.valid, stream.valid)
 
 
 @pytest.mark.parametrize("stages", [1, 2])
