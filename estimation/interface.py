@@ -133,25 +133,24 @@ class Estimates:
     @classmethod
     def stack(cls, estimates: list[Estimate]) -> Estimates:
         """Stack streaming outputs into arrays (the streaming reference for ``run``)."""
-        stds = [e.deflection_std for e in estimates]
-        return cls(
-            t=np.array([e.t for e in estimates]),
-            inclination=np.array([e.inclination for e in estimates]),
-            deflection=np.array([e.deflection for e in estimates]),
-            deflection_std=None if any(s is None for s in stds) else np.array(stds),
-            valid=np.array([e.valid for e in estimates]),
-        )
+        return cls._joined(estimates, np.array)
 
     @classmethod
     def concatenate(cls, parts: list[Estimates]) -> Estimates:
         """Consecutive runs' outputs as one (at least one part)."""
+        return cls._joined(parts, np.concatenate)
+
+    @classmethod
+    def _joined(cls, parts: list, join) -> Estimates:
+        """The fields of ``parts`` (each an ``Estimate`` or ``Estimates``) joined by ``join``; no
+        1-sigma when a part has none."""
         stds = [p.deflection_std for p in parts]
         return cls(
-            t=np.concatenate([p.t for p in parts]),
-            inclination=np.concatenate([p.inclination for p in parts]),
-            deflection=np.concatenate([p.deflection for p in parts]),
-            deflection_std=None if any(s is None for s in stds) else np.concatenate(stds),
-            valid=np.concatenate([p.valid for p in parts]),
+            t=join([p.t for p in parts]),
+            inclination=join([p.inclination for p in parts]),
+            deflection=join([p.deflection for p in parts]),
+            deflection_std=None if any(s is None for s in stds) else join(stds),
+            valid=join([p.valid for p in parts]),
         )
 
 
