@@ -68,10 +68,10 @@ def settled_rms(recording: Recording, error_rad: np.ndarray) -> np.ndarray:
 
 def estimator_settled_rms(recording: Recording, name: str) -> np.ndarray:
     """Settled static-deflection RMS per link [rad] of estimator ``name``'s batch run."""
-    estimates = estimation.create(name, recording.robot).run(recording)
-    truth = recording.truth
-    err = estimates.deflection - metrics.at_times(estimates.t, truth.t_s, truth.static_deflection_rad)
-    return settled_rms(recording, err)
+    fb, truth = recording.frame_batch(), recording.truth
+    estimates = estimation.create(name, recording.robot).run(fb)
+    return metrics.deflection_errors(estimates, truth.t_s, truth.static_deflection_rad,
+                                     metrics.windows(fb.t, fb.qd))["settled"]
 
 
 def measure(folder: str, estimators: list[str], seed: int | None = None) -> dict[str, np.ndarray]:

@@ -114,7 +114,8 @@ def test_accelerometer_burst_moves_settled_estimate_less_than_3_sigma(paper_exp)
     k0, k1 = np.searchsorted(fb.t, [22.0, 22.2])
     acc = fb.acc.copy()
     acc[k0:k1] += 5.0 * 9.80665 * np.array([0.6, 0.0, 0.8])
-    base = KalmanEstimator(paper_exp.robot).run(fb)
+    reference = KalmanEstimator(paper_exp.robot)
+    base = reference.run(fb)
     est = KalmanEstimator(paper_exp.robot)
     hit = est.run(dataclasses.replace(fb, acc=acc))
     moved = np.abs(hit.deflection[k0:] - base.deflection[k0:]).max(axis=0)
@@ -122,8 +123,6 @@ def test_accelerometer_burst_moves_settled_estimate_less_than_3_sigma(paper_exp)
     # the first burst sample is gated; the measured disturbance then takes the weight of the rest
     burst = k1 - k0
     counted = est.diagnostics["gated_samples"] + est.diagnostics["downweighted_samples"]
-    reference = KalmanEstimator(paper_exp.robot)
-    reference.run(fb)
     added = counted - reference.diagnostics["gated_samples"] - reference.diagnostics["downweighted_samples"]
     assert np.all(est.diagnostics["gated_samples"] > 0)
     assert np.all(added >= burst), (added, burst)
