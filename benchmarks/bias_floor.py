@@ -102,6 +102,13 @@ def main(argv: list[str] | None = None) -> int:
     unknown = sorted(set(args.names) - set(SHIPPED_SIMULATIONS))
     if unknown:
         parser.error(f"unknown recording(s) {unknown}; known: {sorted(SHIPPED_SIMULATIONS)}")
+    unknown = sorted(set(estimators) - set(estimation.available()))
+    if unknown or not estimators:
+        parser.error(f"--estimators: unknown or none {unknown}; known: {sorted(estimation.available())}")
+    if args.jobs < 1:
+        parser.error(f"--jobs: expected at least 1, got {args.jobs}")
+    if args.seed is not None and args.seed < 0:
+        parser.error(f"--seed: expected a seed >= 0, got {args.seed}")
     count = len(args.names)
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         rows = pool.map(measure, args.names, [estimators] * count, [args.seed] * count)

@@ -3,7 +3,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from benchmarks.bias_floor import floor_deflection
+from benchmarks.bias_floor import floor_deflection, main
 from estimation.kinematics import link_in_plane
 
 BIAS_IMU_M_S2 = np.array([[3e-3, -2e-3, 1e-3], [-4e-3, 1e-3, 0.0], [1e-3, 4e-3, -2e-3]])  # ~0.4 mg
@@ -35,3 +35,12 @@ def test_twin_must_differ_only_in_the_accelerometers(rigid_exact):
     imus = tuple(replace(imu, gyro_rad_s=imu.gyro_rad_s + 1e-6) for imu in rigid_exact.imus)
     with pytest.raises(ValueError, match="more than the accelerometers"):
         floor_deflection(replace(rigid_exact, imus=imus), rigid_exact)
+
+
+@pytest.mark.parametrize("argv, message", [(["no-such"], "unknown recording"),
+                                           (["--estimators", "nope"], "--estimators"),
+                                           (["--jobs", "0"], "--jobs"), (["--seed", "-1"], "--seed")])
+def test_bad_arguments_are_clear_errors(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    assert exit_.value.code == 2 and message in capsys.readouterr().err
