@@ -31,6 +31,7 @@ import numpy as np
 
 import estimation
 from benchmarks import metrics
+from benchmarks.shipped import datasets_dir
 from controller.scenarios import SHIPPED_SIMULATIONS, simulate_shipped
 from estimation.inclination import inclination
 from estimation.kinematics import link_in_plane
@@ -38,7 +39,6 @@ from sensors.models import Stim300Errors
 from sensors.plant.plant import PlantConfig
 from sensors.recording import Recording, load
 
-DATASETS = Path(__file__).resolve().parent.parent / "datasets"
 MDEG_PER_RAD = np.degrees(1.0) * 1e3
 
 
@@ -74,10 +74,11 @@ def estimator_settled_rms(recording: Recording, name: str) -> np.ndarray:
                                      metrics.windows(fb.t, fb.qd))["settled"]
 
 
-def measure(folder: str, estimators: list[str], seed: int | None = None) -> dict[str, np.ndarray]:
-    """Floor and settled RMS of each estimator on the shipped recording (or, with ``seed``, its
-    scenario simulated with that seed) and its twin [rad]."""
-    shipped = load(DATASETS / folder) if seed is None else simulate_shipped(folder, seed=seed)
+def measure(folder: str, estimators: list[str], seed: int | None = None,
+            datasets: Path | None = None) -> dict[str, np.ndarray]:
+    """Floor and settled RMS of each estimator on the shipped recording (in ``datasets``, or,
+    with ``seed``, its scenario simulated with that seed) and its twin [rad]."""
+    shipped = load(datasets_dir(datasets) / folder) if seed is None else simulate_shipped(folder, seed=seed)
     twin = unbiased_twin(folder, seed)
     out = {"floor": settled_rms(shipped, floor_deflection(shipped, twin))}
     for name in estimators:
@@ -95,6 +96,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("names", nargs="*", default=list(SHIPPED_SIMULATIONS))
     parser.add_argument("--estimators", default=",".join(sorted(estimation.available())))
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--datasets", type=Path, help="folder of the shipped recordings (default: "
+                        "$FLEXSAG_DATASETS or the checkout's datasets/)")
     parser.add_argument("--seed", type=int, default=None,
                         help="simulate the scenarios with this seed instead of loading the shipped data")
     args = parser.parse_args(argv)
@@ -110,8 +113,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.seed is not None and args.seed < 0:
         parser.error(f"--seed: expected a seed >= 0, got {args.seed}")
     count = len(args.names)
+    datasets = None if args.seed is not None else datasets_dir(args.datasets)
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        rows = pool.map(measure, args.names, [estimators] * count, [args.seed] * count)
+        rows = pool.map(measure, args.names, [estimators] * count, [args.seed] * count, [datasets] * count)
         results = dict(zip(args.names, rows, strict=True))
     if args.seed is not None:
         print(f"scenarios of the shipped recordings simulated with seed {args.seed}")

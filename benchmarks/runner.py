@@ -43,7 +43,6 @@ ESTIMATORS: dict[str, tuple[str, Callable[[RobotModel], Any]]] = {
 """Benchmark labels -> (kind, factory(robot)). Every registered estimator is included; the
 baselines and peers are the issue's comparison set."""
 
-DEFAULT_DATASETS = Path(__file__).resolve().parent.parent / "datasets"
 STREAMING_FRAMES = 2000
 """Frames timed through ``update`` for the streaming speed."""
 

@@ -35,9 +35,12 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from benchmarks.runner import DEFAULT_DATASETS, ESTIMATORS, bench
+    from benchmarks.runner import ESTIMATORS, bench
+    from benchmarks.shipped import datasets_dir
 
-    paths = args.paths or [DEFAULT_DATASETS]
+    if args.paths and args.datasets:
+        raise ValueError("give recording paths or --datasets, not both")
+    paths = args.paths or [datasets_dir(args.datasets)]
     labels = args.estimators.split(",") if args.estimators else list(ESTIMATORS)
     bench(paths, labels, args.json, jobs=args.jobs, report_dir=args.report,
           progress=not args.no_progress)
@@ -98,7 +101,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="run every estimator on recordings and report accuracy/speed")
     p.add_argument("paths", nargs="*", type=Path,
-                   help="recording folders or folders of recordings (default: datasets/)")
+                   help="recording folders or folders of recordings (default: the shipped datasets)")
+    p.add_argument("--datasets", type=Path, metavar="DIR",
+                   help="the shipped recordings' folder when no paths are given (default: "
+                        "$FLEXSAG_DATASETS, else the checkout's datasets/)")
     p.add_argument("--estimators", help="comma-separated benchmark labels (default: all)")
     p.add_argument("--json", type=Path, help="also write the results as JSON here")
     p.add_argument("--jobs", type=int, help="processes across recordings (default: all cores)")
