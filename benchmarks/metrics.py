@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimation.interface import Estimates, FrameBatch
-from estimation.kinematics import target_position
+from estimation.kinematics import deflected_target_position, target_position
 from estimation.robot import RobotModel
 
 MOTION_THRESHOLD_RAD_S = 1e-3
@@ -74,11 +74,35 @@ def inclination_errors(estimates: Estimates, truth_t_s: np.ndarray, truth_rad: n
     return {"settled": rms(err, win.settled), "motion": rms(err, win.motion)}
 
 
+REFLECTOR_MODELS = ("paper", "shape")
+"""How a per-link deflection places the reflector: ``paper``, rigid FK(q + dq) (the paper's
+compensation model); ``shape``, the sagging arm's static shape fitted to dq
+(``estimation.kinematics.deflected_target_position``)."""
+
+
+def predicted_target(robot: RobotModel, q_rad: np.ndarray, deflection_rad: np.ndarray,
+                     model: str) -> np.ndarray:
+    """Base-frame reflector (T, 3) [m] by ``model`` (``REFLECTOR_MODELS``); NaN where the
+    deflection is not finite (an invalid estimate places nothing)."""
+    if model == "paper":
+        return target_position(robot, q_rad + deflection_rad)
+    if model != "shape":
+        raise ValueError(f"model: expected one of {REFLECTOR_MODELS}, got {model!r}")
+    out = np.full(q_rad.shape[:-1] + (3,), np.nan)
+    finite = np.all(np.isfinite(deflection_rad), axis=-1)
+    out[finite] = deflected_target_position(robot, q_rad[finite], deflection_rad[finite])
+    return out
+
+
 def reflector_errors(robot: RobotModel, frames: FrameBatch, estimates: Estimates,
                      tracker_t_s: np.ndarray, base_p_target_m: np.ndarray,
-                     win: Windows) -> dict[str, float]:
-    """Reflector prediction error vs the tracker [m]: FK(q + dq_hat) - tracker, and the rigid
-    baseline FK(q) - tracker, RMS and max of the distance in each window.
+                     win: Windows, truth_t_s: np.ndarray | None = None,
+                     truth_deflection_rad: np.ndarray | None = None) -> dict[str, float]:
+    """Reflector prediction error vs the tracker [m], RMS and max of the distance in each window:
+    ``paper_*`` FK(q + dq_hat), ``shape_*`` the static shape fitted to dq_hat (both as
+    ``predicted_target``), ``rigid_*`` FK(q); with the truth's static deflection, each model's
+    *floor* ``paper_floor_*`` and ``shape_floor_*``: the same prediction from the true dq.
+    The shape model needs the robot's mechanics (without them its keys are left out).
 
     Tracker samples outside the frames' time span are ignored; encoders, estimates and windows
     are taken at each tracker stamp by interpolation (windows: nearest frame).
@@ -87,11 +111,18 @@ def reflector_errors(robot: RobotModel, frames: FrameBatch, estimates: Estimates
     t_trk = tracker_t_s[inside]
     measured = base_p_target_m[inside]
     q = at_times(t_trk, frames.t, frames.q)
-    dq = at_times(t_trk, estimates.t, estimates.deflection)
+    deflections = {"": at_times(t_trk, estimates.t, estimates.deflection)}
+    if truth_deflection_rad is not None:
+        deflections["floor_"] = at_times(t_trk, truth_t_s, truth_deflection_rad)
+    predictions = {"rigid": target_position(robot, q)}
+    models = REFLECTOR_MODELS if robot.mechanics is not None else ("paper",)
+    for model in models:
+        for suffix, dq in deflections.items():
+            predictions[f"{model}_{suffix}".rstrip("_")] = predicted_target(robot, q, dq, model)
     nearest = np.clip(np.searchsorted(frames.t, t_trk), 0, len(frames) - 1)
     out: dict[str, float] = {}
-    for label, q_model in (("compensated", q + dq), ("rigid", q)):
-        dist = np.linalg.norm(target_position(robot, q_model) - measured, axis=1)
+    for label, predicted in predictions.items():
+        dist = np.linalg.norm(predicted - measured, axis=1)
         for name, mask in (("settled", win.settled[nearest]), ("motion", win.motion[nearest])):
             out[f"{label}_{name}_rms_m"] = float(rms(dist, mask))
             out[f"{label}_{name}_max_m"] = float(dist[mask].max()) if mask.any() else float("nan")

@@ -152,9 +152,11 @@ def evaluate(recording: Recording, label: str, frames=None,
             k: v.tolist() for k, v in metrics.inclination_errors(
                 estimates, truth.t_s, truth.inclination_rad, win).items()}
     if recording.tracker is not None and recording.robot.target is not None:
+        truth = recording.truth
         row["reflector"] = metrics.reflector_errors(
             recording.robot, frames, estimates, recording.tracker.t_s,
-            recording.tracker.base_p_target_m, win)
+            recording.tracker.base_p_target_m, win, *(
+                (truth.t_s, truth.static_deflection_rad) if truth is not None else ()))
     return row, estimates
 
 
@@ -191,6 +193,11 @@ def _mm(value: float | None) -> str:
     return "n/a" if value is None or not np.isfinite(value) else f"{value * 1e3:.2f}"
 
 
+def _both(reflector: dict[str, Any], window: str) -> str:
+    """The paper model's and the shape model's RMS in one cell, mm."""
+    return "/".join(_mm(reflector.get(f"{model}_{window}_rms_m")) for model in metrics.REFLECTOR_MODELS)
+
+
 def _rate(r: dict[str, Any]) -> str:
     us = r.get("streaming_us_per_frame")
     stream = "batch only" if us is None else f"{us:.0f} us"
@@ -198,8 +205,8 @@ def _rate(r: dict[str, Any]) -> str:
 
 
 HEADER = ("recording", "estimator", "defl settled mdeg", "defl motion mdeg", "incl motion mdeg",
-          "refl settled mm", "refl motion mm", "rigid settled mm", "batch frames/s / update",
-          "x vqf")
+          "refl settled mm paper/shape", "refl motion mm paper/shape", "floor settled mm paper/shape",
+          "rigid settled mm", "batch frames/s / update", "x vqf")
 
 
 def _cells(r: dict[str, Any]) -> tuple[str, ...]:
@@ -209,7 +216,7 @@ def _cells(r: dict[str, Any]) -> tuple[str, ...]:
     nan3 = [float("nan")] * 3
     return (Path(r["recording"]).name, r["estimator"], _mdeg(d.get("settled", nan3)),
             _mdeg(d.get("motion", nan3)), _mdeg(i.get("motion", nan3)),
-            _mm(f.get("compensated_settled_rms_m")), _mm(f.get("compensated_motion_rms_m")),
+            _both(f, "settled"), _both(f, "motion"), _both(f, "floor_settled"),
             _mm(f.get("rigid_settled_rms_m")), _rate(r),
             f"{r['speed_vs_vqf_update_batch']['ratio']:.1f}")
 
@@ -227,8 +234,10 @@ def markdown(rows: list[dict[str, Any]], env: dict[str, Any]) -> str:
     """The report: what ran where, the table, and each recording's figures."""
     out = ["# flexsag bench report", "",
            "Deflection errors: RMS per link against `truth.csv` `static_deflection` (mdeg, links "
-           "1/2/3); settled = at rest >= 10 s after the last move. Reflector: FK(q + dq_hat) minus "
-           "the tracker (mm); rigid: FK(q). Speed: batch frames/s and streaming `update` per frame; "
+           "1/2/3); settled = at rest >= 10 s after the last move. Reflector: prediction minus the "
+           "tracker (mm) by the paper's model FK(q + dq_hat) / by the arm's static shape fitted to "
+           "dq_hat; floor: the same from the truth's static deflection; rigid: FK(q). Speed: batch "
+           "frames/s and streaming `update` per frame; "
            "`x vqf`: link-samples/s over VQF `updateBatch` on the same data, timed alternately with "
            "the run in the same process.", "",
            "Machine: " + ", ".join(f"{k} {v}" for k, v in env.items()), "",

@@ -1,4 +1,5 @@
-"""Planar kinematics of the paper's arm (DH table 1) and the IMU model of eqs (7)-(11).
+"""Planar kinematics of the paper's arm (DH table 1), of the sagging arm (``estimation.statics``'
+shape), and the IMU model of eqs (7)-(11).
 
 All joint axes are parallel (z), so in-plane vectors are handled as complex numbers
 ``x + 1j*y`` and a rotation by an angle phi is a multiplication by ``exp(1j*phi)``. Every function
@@ -8,10 +9,14 @@ is vectorised over leading (time) axes: joint arrays are (..., n), results (...,
 from __future__ import annotations
 
 import cmath
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from estimation.robot import RobotModel
+
+if TYPE_CHECKING:
+    from estimation.statics import StaticShape
 
 
 def _planar(p_m: np.ndarray) -> complex | np.ndarray:
@@ -40,6 +45,69 @@ def target_position(robot: RobotModel, q_rad: np.ndarray) -> np.ndarray:
     if robot.target is None:
         raise ValueError("robot model has no tracker target mount")
     return point_position(robot, q_rad, robot.target.link, robot.target.position_m)
+
+
+def rigid_frame_pose(robot: RobotModel, q_rad: np.ndarray, link: int, link_p_point_m: np.ndarray):
+    """Rigid FK of a point fixed in link frame ``link``: base-frame position (..., 3) [m], the
+    link's angle (...,) [rad] and the Jacobian (..., 3, n) of (x, y, angle) in q: for joints
+    k <= link, d p / d q_k = i (p - P_{k-1}) with P_{k-1} joint k's position, d angle / d q_k = 1."""
+    q_rad = np.asarray(q_rad, dtype=float)
+    p = point_position(robot, q_rad, link, link_p_point_m)
+    theta = link_angles(q_rad)
+    joints = cumulative_over_links(robot.link_lengths_m * np.exp(1j * theta))
+    joints = np.concatenate([np.zeros_like(joints[..., :1]), joints[..., :-1]], axis=-1)
+    lever = 1j * (_planar(p)[..., None] - joints)
+    moved = np.arange(robot.n_links) < link
+    jacobian = np.stack([np.where(moved, lever.real, 0.0), np.where(moved, lever.imag, 0.0),
+                         np.broadcast_to(moved.astype(float), lever.shape)], axis=-2)
+    return p, theta[..., link - 1], jacobian
+
+
+def deflected_root_positions(robot: RobotModel, q_rad: np.ndarray, shape: StaticShape):
+    """Root position P_j (..., n) (complex x + 1j*y [m]) and root-tangent angle phi_j (..., n)
+    [rad] of each link of the sagging arm: P_1 = 0, P_{j+1} = P_j + exp(i phi_j) (L_j + i w_j(L_j))
+    (the geometry of ``estimation.statics``)."""
+    phi = shape.root_angles_rad(q_rad)
+    L = robot.link_lengths_m
+    tips = np.exp(1j * phi) * (L + 1j * shape.displacement_m(L))
+    roots = cumulative_over_links(tips)
+    return np.concatenate([np.zeros_like(roots[..., :1]), roots[..., :-1]], axis=-1), phi
+
+
+def deflected_point_pose(robot: RobotModel, q_rad: np.ndarray, shape: StaticShape, link: int,
+                         link_p_point_m: np.ndarray):
+    """Base-frame position (..., 3) [m] and orientation angle (...,) [rad] of a point fixed in
+    link frame ``link`` (1..n) on the sagging arm of ``shape``. The point sits at station
+    s = L + p_x along the link (its beam section: displaced by w(s), turned by w'(s)) with its
+    normal offset p_y on the section: P + e^{i phi} (s + i w(s)) + e^{i (phi + w'(s))} i p_y;
+    a point beyond the tip rides rigidly on the tip section. A zero shape is rigid FK exactly."""
+    if not 1 <= link <= robot.n_links:
+        raise ValueError(f"link: expected 1..{robot.n_links}, got {link}")
+    p = np.asarray(link_p_point_m, dtype=float)
+    roots, phi = deflected_root_positions(robot, q_rad, shape)
+    j, L = link - 1, robot.link_lengths_m[link - 1]
+    station = L + p[0]
+    on_beam = min(max(station, 0.0), L)
+    x = np.where(np.arange(robot.n_links) == j, on_beam, 0.0)
+    w, slope = shape.displacement_m(x)[..., j], shape.slope_rad(x)[..., j]
+    angle = phi[..., j] + slope
+    position = (roots[..., j] + np.exp(1j * phi[..., j]) * (on_beam + 1j * w)
+                + np.exp(1j * angle) * ((station - on_beam) + 1j * p[1]))
+    return _to_xyz(position, p[2]), angle
+
+
+def deflected_target_position(robot: RobotModel, q_rad: np.ndarray, deflection_rad: np.ndarray,
+                              fit: str | None = None, order: int = 2) -> np.ndarray:
+    """The tracker target (..., 3) [m] on the sagging arm from encoder angles and a per-link
+    static deflection (eq (4), what every estimator outputs): the mechanics' static shape at q
+    made consistent with the deflection by ``estimation.statics.fit_shape``."""
+    # statics builds its shapes on rigid kinematics from here, so it is imported where it is used
+    from estimation import statics
+
+    if robot.target is None:
+        raise ValueError("robot model has no tracker target mount")
+    shape = statics.fitted_shape(robot, q_rad, deflection_rad, fit or statics.DEFAULT_FIT, order)
+    return deflected_point_pose(robot, q_rad, shape, robot.target.link, robot.target.position_m)[0]
 
 
 def imu_positions(robot: RobotModel, q_rad: np.ndarray) -> np.ndarray:

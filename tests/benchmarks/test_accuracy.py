@@ -45,7 +45,7 @@ def test_settled_errors_below_measured_thresholds(estimator, recording):
     rec = load(DATASETS / recording)
     row, _ = evaluate(rec, estimator)
     deflection_mdeg = np.degrees(row["deflection_rms_rad"]["settled"]) * 1e3
-    reflector_mm = row["reflector"]["compensated_settled_rms_m"] * 1e3
+    reflector_mm = row["reflector"]["paper_settled_rms_m"] * 1e3
     limit_deflection, limit_reflector = THRESHOLDS[estimator, recording]
     assert np.all(deflection_mdeg <= limit_deflection), deflection_mdeg
     assert reflector_mm <= limit_reflector, reflector_mm

@@ -4,7 +4,9 @@ import pytest
 from benchmarks import metrics
 from estimation import paper_rig
 from estimation.interface import Estimates, FrameBatch
-from estimation.kinematics import target_position
+from estimation.kinematics import deflected_target_position, target_position
+from estimation.statics import imu_deflection, static_shape
+from sensors.plant.mechanics import paper_mechanics
 
 
 def test_windows_known_answer():
@@ -47,7 +49,37 @@ def test_reflector_errors_exact_and_offset():
     tracker = target_position(robot, q + dq) + [0.0, 0.0005, 0.0]
     win = metrics.windows(t, frames.qd, settle_s=1.0)
     out = metrics.reflector_errors(robot, frames, est, t, tracker, win)
-    assert out["compensated_settled_rms_m"] == pytest.approx(0.0005, abs=1e-12)
-    assert out["compensated_settled_max_m"] == pytest.approx(0.0005, abs=1e-12)
+    assert out["paper_settled_rms_m"] == pytest.approx(0.0005, abs=1e-12)
+    assert out["paper_settled_max_m"] == pytest.approx(0.0005, abs=1e-12)
     assert out["rigid_settled_rms_m"] > 0.01
-    assert np.isnan(out["compensated_motion_rms_m"])
+    assert np.isnan(out["paper_motion_rms_m"])
+    assert "shape_settled_rms_m" not in out  # no mechanics, no shape model
+
+
+def test_reflector_errors_of_the_shape_model_and_the_floors():
+    """A tracker on the sagging arm of the mechanics: the shape model with the true deflection
+    predicts it exactly (its floor is zero), the paper model does not; an estimate 1 mdeg off
+    on link 1 moves the shape prediction by about the arm's reach times that."""
+    mech = paper_mechanics()
+    robot = paper_rig(mech.to_recording())
+    t = np.linspace(0, 20, 401)
+    q = np.tile(np.radians([80.0, -45.0, -90.0]), (t.size, 1))
+    true_dq = imu_deflection(robot, static_shape(robot, q, order=2))
+    frames = FrameBatch(t, q, np.zeros_like(q), np.zeros_like(q), np.zeros((t.size, 3, 3)),
+                        np.zeros((t.size, 3, 3)), np.ones_like(q, bool))
+    tracker = deflected_target_position(robot, q, true_dq)
+    est = Estimates(t, q, true_dq + [np.radians(1e-3), 0.0, 0.0], None, np.ones_like(q, bool))
+    win = metrics.windows(t, frames.qd, settle_s=1.0)
+    out = metrics.reflector_errors(robot, frames, est, t, tracker, win, t, true_dq)
+    assert out["shape_floor_settled_rms_m"] < 1e-12
+    assert out["paper_floor_settled_rms_m"] > 1e-3
+    reach = np.linalg.norm(tracker[0, :2])
+    assert out["shape_settled_rms_m"] == pytest.approx(reach * np.radians(1e-3), rel=0.3)
+
+
+def test_shape_prediction_of_an_invalid_estimate_is_nan():
+    robot = paper_rig(paper_mechanics().to_recording())
+    q = np.zeros((2, 3))
+    dq = np.array([[0.0, np.nan, 0.0], [0.001, 0.001, 0.001]])
+    out = metrics.predicted_target(robot, q, dq, "shape")
+    assert np.isnan(out[0]).all() and np.isfinite(out[1]).all()
