@@ -18,8 +18,10 @@ Two stages per link i (IMU i on link i), run for every frame:
    phi = [cos Q_1 .. cos Q_n, sin Q_1 .. sin Q_n] (Q_k = q_1 + .. + q_k). ``estimation.statics``
    gives the prior mean of a_i from the robot's mechanics (zero without them); a linear Kalman
    filter refines a_i (a slow random walk) from theta_i (stage 1) - Q_i while the joints rest,
-   block-averaged over ``static_block_s``, with the ringing as coloured noise of the power the
-   residual shows around its slow mean. In motion the dynamic deflection dominates theta_i - Q_i
+   averaged over ``static_average_s``, with the ringing as coloured noise of the power the
+   residual shows around its slow mean; a block over which the encoders moved (a compensation
+   controller slewing the joints while the reference rests) is not used. In motion the dynamic
+   deflection dominates theta_i - Q_i
    and the pose model alone carries S: it does not lag behind a move, and what is learned at one
    pose carries to the next. An accelerometer bias shifts theta_i by
    a function of cos/sin of the link's own angle, so it is absorbed in a_i and stays
@@ -125,7 +127,14 @@ class KalmanParams:
     """Joint speed (norm) below which theta - Q measures the static deflection [rad/s]; in
     motion the dynamic deflection dominates it and the pose model alone carries S."""
     static_block_s: float = 0.01
-    """Averaging block of the static stage's measurement; one update per block [s]."""
+    """Block of the static stage: its random walk and output variance advance once per block [s]."""
+    static_average_s: float = 0.5
+    """The static stage's measurement is averaged over this window, one update per window [s].
+    About one period of the loaded arm's first mode (1.5-2.3 Hz), so that the ringing averages
+    out instead of entering the pose model as a signal: in closed loop the joints ring in step
+    with the links (the compensation follows the estimate), and updated every 0.01 s the pose
+    model was fitted to that, leaving 0.6-1.6 deg of error in joint3-2s's next move (10 mdeg with
+    0.5 s and the encoder rest check of ``_close_block``)."""
     dynamic_rest_rad: float = 1e-4
     """1-sigma of what moves the link at rest beyond the accelerometer's white noise [rad]."""
     compensate: bool = True
@@ -139,7 +148,7 @@ class KalmanParams:
                 raise ValueError(f"{name}: expected a finite number >= 0, got {value!r}")
         for name in ("gyro_arw_rad_sqrt_s", "gyro_bias_initial_rad_s", "acc_vrw_m_s_sqrt_s",
                      "static_initial_rad", "ringing_mean_s", "ringing_power_s",
-                     "static_block_s"):
+                     "static_block_s", "static_average_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: expected a positive number, got {getattr(self, name)!r}")
         if not 0.0 < self.gate_probability < 1.0:
@@ -152,7 +161,8 @@ class KalmanState:
     bias, the 2x2 covariance as [P_tt, P_tb, P_bb] (n, 3), the static residual's slow mean and
     ringing power, the accelerometer disturbance power; the static coefficients (n, 2n), their
     covariance (n, 2n, 2n), the last S and var S; the open block's start time, its speed^2 dt
-    integral and per link its sums [sum w, sum w e, sum w phi] (n, 2 + 2n)."""
+    integral, the encoder angles at its start and per link its sums [sum w, sum w e, sum w phi]
+    (n, 2 + 2n)."""
 
     t_prev: float
     started: np.ndarray
@@ -168,11 +178,13 @@ class KalmanState:
     static_var: np.ndarray
     block_t0: float
     block_speed2_dt: float
+    window_t0: float
+    window_q0: np.ndarray
     block_sums: np.ndarray
 
 
 _LIST_FIELDS = ("started", "theta", "bias", "P", "ringing_mean", "ringing_power",
-                "disturbance2", "coef", "static", "static_var", "block_sums")
+                "disturbance2", "coef", "static", "static_var", "window_q0", "block_sums")
 """State fields kept as Python lists (per-frame arithmetic in floats); the rest are arrays."""
 
 
@@ -223,6 +235,8 @@ class KalmanEstimator(Estimator):
         self._static_var = [0.0] * n
         self._block_t0 = -math.inf
         self._block_speed2_dt = 0.0
+        self._window_t0 = -math.inf
+        self._window_q0 = [0.0] * n
         self._block_sums = [[0.0] * (2 + 2 * n) for _ in range(n)]
 
     @property
@@ -355,11 +369,19 @@ class KalmanEstimator(Estimator):
                 self._accumulate_static(i, residual, r_static, phi)
         return used
 
-    def _close_block(self, t: float, phi: list[float]) -> None:
-        """One static update per link from the block's sums: predict (random walk over the
-        block, faster while the joints move), then the linear Kalman update with the averaged
-        measurement; refresh the output variance at the current pose."""
+    def _close_block(self, t: float, phi: list[float], q: list[float]) -> None:
+        """Predict the static stage per link (random walk over the block, faster while the joints
+        move); once the averaging window is full, the linear Kalman update with its averaged
+        measurement; refresh the output variance at the current pose.
+
+        A window over which the encoders moved faster than ``static_rest_speed_rad_s`` is not
+        used even if the reference rested (a compensation controller slewing the joints): the
+        pose model would otherwise be fitted to pose changes of a fraction of a degree, in
+        directions that a later move of tens of degrees extrapolates many times over."""
         p = self.params
+        full = t - self._window_t0 >= p.static_average_s - 0.5 * p.static_block_s
+        moved = max(abs(a - b) for a, b in zip(q, self._window_q0, strict=True))
+        resting = moved <= p.static_rest_speed_rad_s * (t - self._window_t0)
         q_rw = (p.static_rw_rad_sqrt_s**2 * (t - self._block_t0)
                 + p.static_pose_rad_sqrt_s**2 * self._block_speed2_dt)
         phi_now = np.array(phi)
@@ -369,7 +391,11 @@ class KalmanEstimator(Estimator):
             cov[np.diag_indices_from(cov)] += q_rw
             predicted = cov.copy()
             sums = self._block_sums[i]
-            if sums[0] > 0.0:
+            if not full:
+                self._static_var[i] = float(phi_now @ cov @ phi_now)
+                blocks.append(predicted)
+                continue
+            if sums[0] > 0.0 and resting:
                 h = np.array(sums[2:]) / sums[0]
                 ph = cov @ h
                 gain = ph / (h @ ph + 1.0 / sums[0])
@@ -383,6 +409,9 @@ class KalmanEstimator(Estimator):
             self._history.append((np.array(self._coef), self._coef_cov.copy(), np.array(blocks)))
         self._block_t0 = t
         self._block_speed2_dt = 0.0
+        if full:
+            self._window_t0 = t
+            self._window_q0 = list(q)
 
     def _output(self, t: float, used: list[bool], static: list[float]) -> Estimate:
         """dq_i = S_i - S_{i-1}; variance of both S plus the accelerometer-bias floor of both."""
@@ -405,7 +434,8 @@ class KalmanEstimator(Estimator):
         Q = list(itertools.accumulate(q))
         phi = [math.cos(x) for x in Q] + [math.sin(x) for x in Q]
         if first:
-            self._block_t0 = t
+            self._block_t0 = self._window_t0 = t
+            self._window_q0 = list(q)
             self._static_var = [float(np.asarray(phi) @ c @ np.asarray(phi)) for c in self._coef_cov]
         used = []
         qd_cum = 0.0
@@ -417,7 +447,7 @@ class KalmanEstimator(Estimator):
         if self._history is not None:
             self._frames.append((len(self._history), phi))
         if t - self._block_t0 >= self.params.static_block_s:
-            self._close_block(t, phi)
+            self._close_block(t, phi, q)
         return self._output(t, used, static)
 
     # -- frames ------------------------------------------------------------------------------

@@ -24,6 +24,16 @@ def paper_exp():
 
 
 @pytest.fixture(scope="session")
+def paper_exp_unbiased():
+    """``paper-exp-5s`` simulated again with the accelerometer biases zeroed after they are drawn
+    (``benchmarks.bias_floor.unbiased_twin``): the same run but for the bias, which at one pose
+    no estimator can tell from sag, so a comparison of estimators on it measures them."""
+    from benchmarks.bias_floor import unbiased_twin
+
+    return unbiased_twin("paper-exp-5s")
+
+
+@pytest.fixture(scope="session")
 def fresh_paper_sims():
     """Three fresh flexible-plant runs of the paper's 1 s move (seeds not in datasets/)."""
     from controller.scenarios import simulate

@@ -176,15 +176,19 @@ def test_rts_random_walk_equals_filterpy_rts_smoother():
     np.testing.assert_allclose(ours_P, ref_P, rtol=1e-9, atol=1e-14)
 
 
-def test_smoothing_lowers_the_error_and_its_sigma(paper_exp):
-    fb = paper_exp.frame_batch()
-    truth = metrics.at_times(fb.t, paper_exp.truth.t_s, paper_exp.truth.static_deflection_rad)
-    forward = KalmanEstimator(paper_exp.robot).run(fb)
-    smoothed = KalmanEstimator(paper_exp.robot).run(fb, smooth=True)
+def test_smoothing_lowers_the_error_and_its_sigma(paper_exp_unbiased):
+    """On the bias-free twin of paper-exp-5s: with the accelerometer bias in, the backward pass
+    carries the later rest's bias floor back to the earlier poses, and which of the two is
+    lower on a link is the bias's projection, not the smoother's doing (issue 4's note)."""
+    rec = paper_exp_unbiased
+    fb = rec.frame_batch()
+    truth = metrics.at_times(fb.t, rec.truth.t_s, rec.truth.static_deflection_rad)
+    forward = KalmanEstimator(rec.robot).run(fb)
+    smoothed = KalmanEstimator(rec.robot).run(fb, smooth=True)
     before = fb.t < 9.0  # rest before and during the move: the smoother knows the later rest
     rms = lambda e: np.sqrt(np.mean((e.deflection[before] - truth[before]) ** 2, axis=0))  # noqa: E731
     assert np.all(rms(smoothed) < rms(forward)), (rms(smoothed), rms(forward))
-    # (forward holds var S over a 10 ms block, the smoother evaluates it per frame)
+    # (forward holds var S over a block, the smoother evaluates it per frame)
     assert np.all(smoothed.deflection_std <= forward.deflection_std * (1 + 1e-3))
     np.testing.assert_array_equal(smoothed.inclination, forward.inclination)
 
