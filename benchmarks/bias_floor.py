@@ -12,7 +12,8 @@ accelerometer readings by the biases. From the pair:
   that takes inclination at rest from the accelerometers can remove it (a bias and a sag of the
   same pose are indistinguishable); an estimator at the floor is exact but for it;
 * each estimator's settled static-deflection RMS per link on the shipped recording and on its
-  twin (what is left without accelerometer bias: white noise, ringing, the estimator itself);
+  twin (what is left without accelerometer bias: white noise, ringing, the estimator itself),
+  and its settled reflector prediction by the paper's model and by the static shape;
 * the issues' at-rest checks (the Kalman and smoother issues: within 5 % of the complementary
   chain on every link; fast-joint3 at most 2x paper-exp-5s) evaluated for the floor itself.
 
@@ -66,24 +67,31 @@ def settled_rms(recording: Recording, error_rad: np.ndarray) -> np.ndarray:
     return metrics.rms(error_rad, metrics.windows(fb.t, fb.qd).settled)
 
 
-def estimator_settled_rms(recording: Recording, name: str) -> np.ndarray:
-    """Settled static-deflection RMS per link [rad] of estimator ``name``'s batch run."""
-    fb, truth = recording.frame_batch(), recording.truth
+def estimator_settled(recording: Recording, name: str) -> tuple[np.ndarray, dict[str, float]]:
+    """Settled static-deflection RMS per link [rad] of estimator ``name``'s batch run, and its
+    settled reflector prediction RMS [m] by each model (``metrics.REFLECTOR_MODELS``)."""
+    fb, truth, tracker = recording.frame_batch(), recording.truth, recording.tracker
     estimates = estimation.create(name, recording.robot).run(fb)
-    return metrics.deflection_errors(estimates, truth.t_s, truth.static_deflection_rad,
-                                     metrics.windows(fb.t, fb.qd))["settled"]
+    win = metrics.windows(fb.t, fb.qd)
+    deflection = metrics.deflection_errors(estimates, truth.t_s, truth.static_deflection_rad, win)
+    reflector = metrics.reflector_errors(recording.robot, fb, estimates, tracker.t_s,
+                                         tracker.base_p_target_m, win)
+    return deflection["settled"], {m: reflector[f"{m}_settled_rms_m"] for m in metrics.REFLECTOR_MODELS}
 
 
 def measure(folder: str, estimators: list[str], seed: int | None = None,
             datasets: Path | None = None) -> dict[str, np.ndarray]:
     """Floor and settled RMS of each estimator on the shipped recording (in ``datasets``, or,
-    with ``seed``, its scenario simulated with that seed) and its twin [rad]."""
+    with ``seed``, its scenario simulated with that seed) and its twin: deflection per link
+    [rad] under the estimator's name, reflector [m] under ``"<name> <model>"``."""
     shipped = load(datasets_dir(datasets) / folder) if seed is None else simulate_shipped(folder, seed=seed)
     twin = unbiased_twin(folder, seed)
     out = {"floor": settled_rms(shipped, floor_deflection(shipped, twin))}
     for name in estimators:
-        out[name] = estimator_settled_rms(shipped, name)
-        out[name + " unbiased"] = estimator_settled_rms(twin, name)
+        for suffix, recording in (("", shipped), (" unbiased", twin)):
+            out[name + suffix], reflector = estimator_settled(recording, name)
+            for model, value in reflector.items():
+                out[f"{name}{suffix} {model}"] = np.array([value])
     return out
 
 
@@ -124,6 +132,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'recording':27s} " + " ".join(f"{label:>24s}" for label in labels))
     for folder, row in results.items():
         print(f"{folder:27s} " + " ".join(f"{_fmt(row[label]):>24s}" for label in labels))
+    print("\nsettled reflector prediction RMS [mm], paper model FK(q + dq) / shape model")
+    labels = labels[1:]
+    print(f"{'recording':27s} " + " ".join(f"{label:>24s}" for label in labels))
+    for folder, row in results.items():
+        cells = ["/".join(f"{row[f'{label} {m}'][0] * 1e3:.2f}" for m in metrics.REFLECTOR_MODELS)
+                 for label in labels]
+        print(f"{folder:27s} " + " ".join(f"{cell:>24s}" for cell in cells))
     print("\nat-rest checks for an estimator at the floor (exact but for the accelerometer bias):")
     if "complementary" in estimators:
         for folder, row in results.items():

@@ -24,6 +24,14 @@ Closed loop (``flexsag run`` with and without compensation), the paper's experim
 - 22, 23: reflector x and y by the tracker with and without compensation, and forward
   kinematics of the desired trajectory [m]
 - 24, 25: reflector error, tracker minus FK(q_desired), without and with compensation [mm]
+
+The paper's Fig. 25 residual explained (``RESIDUAL_FIGURE``, 31, from either kind):
+
+- open loop (a recording): the reflector prediction error over time by the paper's model,
+  FK(q + dq), and by the arm's static shape fitted to dq, from the truth's static deflection
+  and from the complementary chain's estimate [mm];
+- closed loop (a ``flexsag run``, and optionally ``--baseline`` another run, e.g. ``--compensation
+  paper``): tracker minus FK(q_desired) of each, labelled with its compensation mode [mm].
 """
 
 from __future__ import annotations
@@ -41,6 +49,7 @@ from estimation.kinematics import target_position  # noqa: E402
 from sensors.recording import Recording  # noqa: E402
 
 CLOSED_LOOP_FIGURES = (20, 21, 22, 23, 24, 25)
+RESIDUAL_FIGURE = 31
 NEEDS_BASELINE = (22, 23, 24)
 """Figures that also need the run without compensation."""
 
@@ -280,5 +289,57 @@ def recording_figure(number: int, rec: Recording, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _mode(rec: Recording) -> str:
+    loop = rec.extra.get("loop", {}) if isinstance(rec.extra, dict) else {}
+    mode = loop.get("compensation", "?")
+    return {True: "on", False: "off"}.get(mode, mode) if isinstance(mode, bool) else str(mode)
+
+
+def residual_figure(rec: Recording, baseline: Recording | None, path: str | Path) -> Path:
+    """Figure 31 (module docstring): paper model against shape model, open or closed loop."""
+    from benchmarks.metrics import REFLECTOR_MODELS, at_times, predicted_target
+    from estimation import create
+
+    _require(rec, "tracker", RESIDUAL_FIGURE)
+    fig, ax = plt.subplots(figsize=(8, 4.5), layout="constrained")
+    if rec.commands is None:
+        frames = rec.frame_batch()
+        inside = (rec.tracker.t_s >= frames.t[0]) & (rec.tracker.t_s <= frames.t[-1])
+        t, measured = rec.tracker.t_s[inside], rec.tracker.base_p_target_m[inside]
+        q = at_times(t, frames.t, frames.q)
+        sources = [("complementary estimate", create("complementary", rec.robot).run(frames))]
+        if rec.truth is not None:
+            sources.insert(0, ("true static deflection", rec.truth))
+        models = REFLECTOR_MODELS if rec.robot.mechanics is not None else ("paper",)
+        for label, source in sources:
+            stamps = getattr(source, "t_s", None)
+            stamps = source.t if stamps is None else stamps
+            values = getattr(source, "static_deflection_rad", None)
+            dq = at_times(t, stamps, source.deflection if values is None else values)
+            for model in models:
+                error = np.linalg.norm(predicted_target(rec.robot, q, dq, model) - measured, axis=1)
+                ax.plot(t, 1e3 * error, "-" if model == "shape" else "--",
+                        label=f"{model} model, {label}")
+        ax.set_ylabel("|predicted - tracker| reflector [mm]")
+        ax.set_title("Fig. 25 residual: reflector prediction by the paper model and the shape model")
+    else:
+        for r in (rec, baseline):
+            if r is None:
+                continue
+            t, e = reflector_error(r)
+            ax.plot(t, 1e3 * np.linalg.norm(e, axis=1), label=f"compensation {_mode(r)}")
+        ax.set_ylabel("|tracker - FK(q desired)| [mm]")
+        ax.set_title("Fig. 25 residual in closed loop: paper against tool (shape) compensation")
+    ax.set_yscale("log")
+    ax.set_xlabel("time [s]")
+    ax.grid(True, alpha=0.3, which="both")
+    ax.legend(fontsize="small")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

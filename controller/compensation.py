@@ -1,9 +1,24 @@
-"""The thin compensation controller of the paper (Fig. 3): q_ref = q_desired - dq_hat per joint.
+"""The thin compensation controller (the paper's Fig. 3), correcting the joint references.
 
-The static deflection estimate enters at the position level of the joint cascade. The
-correction is shaped before it reaches the drives: magnitude clamp, slew-rate limit, a smooth
-enable/disable ramp, and freeze — the last good correction is held, and flagged, while the
-estimate of a joint is invalid, not finite, or less certain than ``max_std_rad``.
+The static deflection estimate enters at the position level of the joint cascade, in one of two
+ways (``COMPENSATION_MODES``):
+
+* ``tool`` (default): the whole pose. q_ref is chosen so that the *sagging* arm at q_ref puts the
+  tracker target (position and orientation) where the rigid arm at q_desired would:
+  q_ref = q_desired - offsets(q_ref), with ``estimation.statics.equivalent_joint_offsets`` of
+  the arm's static shape fitted to the estimate, solved by fixed-point steps (the shape depends
+  on the pose; each step gains about the sag in rad). The estimate is measured at the encoder
+  angles of the frame it came from: what it adds to the mechanics' deflection there (the
+  residual, low-passed below the first mode) is added to the mechanics' deflection at q_ref.
+  Needs the robot's ``mechanics`` and tracker target; without them the controller falls back
+  to ``paper`` and says so once.
+* ``paper``: q_ref = q_desired - dq_hat per joint (rigid FK of q + dq; it leaves the chord-vs-slope
+  residual of the paper's Fig. 25).
+
+The correction is shaped before it reaches the drives: magnitude clamp, slew-rate limit, a smooth
+enable/disable ramp, and freeze — the last good estimate of a joint is held, and flagged, while
+it is invalid, not finite, or less certain than ``max_std_rad``. A static low-pass that the
+resonance check flags is refused (``ResonanceError``) unless forced.
 """
 
 from __future__ import annotations
@@ -14,14 +29,29 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from estimation import statics
+from estimation.filters import lowpass_coefficient, lowpass_step
 from estimation.interface import Estimate
 from estimation.robot import RobotModel
 from sensors.plant.arm import FlexibleArm
 from sensors.plant.mechanics import ArmMechanics
 
+COMPENSATION_MODES = ("tool", "paper")
+TOOL_UPDATE_S = 0.01
+"""The tool offsets are recomputed at this period [s] (one fixed-point step each, warm-started);
+they change with the slowly varying estimate and pose, and the slew limit smooths them."""
+
 
 class ResonanceWarning(UserWarning):
-    """The static low-pass cut-off is not below the arm's lowest resonance."""
+    """The static low-pass cut-off is not below the arm's lowest resonance (forced through)."""
+
+
+class ResonanceError(ValueError):
+    """The static low-pass would feed the arm's resonance back into the joints: refused."""
+
+
+class CompensationFallbackWarning(UserWarning):
+    """Tool compensation was asked for but the robot model cannot give the arm's shape."""
 
 
 @dataclass(frozen=True)
@@ -36,9 +66,15 @@ class CompensationParams:
     """Duration of the smooth (raised-cosine) enable and disable ramps [s]."""
     max_std_rad: float | None = math.radians(0.5)
     """Freeze a joint's correction while its estimate's 1-sigma exceeds this [rad]; None: never."""
+    residual_cutoff_hz: float = 0.1
+    """Tool mode: what the estimate adds to the mechanics' model (the residual, static by
+    definition) passes ``RESIDUAL_STAGES`` first-order low-pass sections at this cut-off [Hz]
+    before it is used, so that an estimator whose output follows the arm's ringing does not feed
+    its first mode back (measured: the smoother's residual carried 2.2 mdeg RMS at 1-4 Hz and
+    kept joint3-2s ringing at 6 mm); the model's part follows the pose without lag."""
 
     def __post_init__(self) -> None:
-        for name in ("max_correction_rad", "max_rate_rad_s", "ramp_s"):
+        for name in ("max_correction_rad", "max_rate_rad_s", "ramp_s", "residual_cutoff_hz"):
             value = getattr(self, name)
             if not (value > 0 and math.isfinite(value)):
                 raise ValueError(f"{name}: expected a positive number, got {value!r}")
@@ -58,29 +94,65 @@ class Command:
     level: float
 
 
-def check_cutoff(cutoff_hz: float, lowest_resonance_hz: float | None,
-                 damping_ratio: float | None = None, stages: int = 1) -> None:
-    """Warn (``ResonanceWarning``) when the static low-pass is not below the lowest resonance:
-    the compensation would then feed vibration back into the joints (the paper's caution).
-
-    With the mode's ``damping_ratio`` known, also warn when the low-pass (``stages`` first-order
+def resonance_problem(cutoff_hz: float, lowest_resonance_hz: float | None,
+                      damping_ratio: float | None = None, stages: int = 1) -> str | None:
+    """Why the static low-pass is not safely below the lowest resonance, or None: the cut-off is
+    not below it, or (with the mode's ``damping_ratio``) the low-pass (``stages`` first-order
     sections, gain ~ (f_c / f_1)^stages) still passes more of the resonance than twice the damping
     ratio, the mode's peak being 1 / (2 zeta): measured on the simulated rig, one 0.1 Hz section
     against a 2.1 Hz, 1.5 %-damped mode (5 % > 3 %) rings the arm up in closed loop; 0.02 Hz or
-    two 0.1 Hz sections do not.
-    """
+    two 0.1 Hz sections do not."""
     if lowest_resonance_hz is None:
-        return
+        return None
     if cutoff_hz >= lowest_resonance_hz:
-        warnings.warn(f"static low-pass cut-off {cutoff_hz:g} Hz is not below the arm's lowest "
-                      f"resonance {lowest_resonance_hz:.3g} Hz", ResonanceWarning, stacklevel=2)
-        return
+        return (f"static low-pass cut-off {cutoff_hz:g} Hz is not below the arm's lowest "
+                f"resonance {lowest_resonance_hz:.3g} Hz")
     gain = (cutoff_hz / lowest_resonance_hz) ** stages
     if damping_ratio is not None and gain >= 2.0 * damping_ratio:
-        warnings.warn(f"static low-pass cut-off {cutoff_hz:g} Hz ({stages} section(s)) passes "
-                      f"{gain:.1%} of the {lowest_resonance_hz:.3g} Hz resonance, more than twice "
-                      f"its damping ratio {damping_ratio:.1%}: the closed loop may ring up",
-                      ResonanceWarning, stacklevel=2)
+        return (f"static low-pass cut-off {cutoff_hz:g} Hz ({stages} section(s)) passes "
+                f"{gain:.1%} of the {lowest_resonance_hz:.3g} Hz resonance, more than twice "
+                f"its damping ratio {damping_ratio:.1%}: the closed loop may ring up")
+    return None
+
+
+def check_cutoff(cutoff_hz: float, lowest_resonance_hz: float | None,
+                 damping_ratio: float | None = None, stages: int = 1, force: bool = False) -> None:
+    """Refuse (``ResonanceError``) a static low-pass that ``resonance_problem`` flags: the
+    compensation would feed vibration back into the joints (the paper's caution). ``force``
+    lets it through with a ``ResonanceWarning``."""
+    problem = resonance_problem(cutoff_hz, lowest_resonance_hz, damping_ratio, stages)
+    if problem is None:
+        return
+    if not force:
+        raise ResonanceError(problem + " (lower the cut-off or add sections, e.g. "
+                             "lowpass_stages=2; force to run it anyway)")
+    warnings.warn(problem, ResonanceWarning, stacklevel=2)
+
+
+RESIDUAL_STAGES = 2
+"""Low-pass sections on the tool mode's residual (``CompensationParams.residual_cutoff_hz``)."""
+
+
+def model_deflection(robot: RobotModel, q_rad: np.ndarray) -> np.ndarray:
+    """The mechanics' per-link deflection (eq (4) of the iterated static shape) at q [rad]."""
+    return statics.imu_deflection(robot, statics.static_shape(robot, q_rad, order=2))
+
+
+def tool_reference(robot: RobotModel, q_desired_rad: np.ndarray, residual_rad: np.ndarray,
+                   offsets_rad: np.ndarray | None = None, steps: int = 4,
+                   fit: str = statics.DEFAULT_FIT) -> tuple[np.ndarray, np.ndarray]:
+    """(q_ref, offsets): joint references that put the sagging arm's target where the rigid arm
+    at q_desired has it, q_ref = q_desired - offsets(q_ref), by ``steps`` fixed-point steps from
+    ``offsets_rad`` (default zero). At each step the arm's deflection at q_ref is the mechanics'
+    plus ``residual_rad``, what a measurement added to the model (an estimate dq_hat measured at
+    q_measured gives dq_hat - model_deflection(q_measured); taken as pose-independent)."""
+    q_desired_rad = np.asarray(q_desired_rad, dtype=float)
+    offsets = np.zeros_like(q_desired_rad) if offsets_rad is None else np.asarray(offsets_rad, float)
+    for _ in range(steps):
+        q_ref = q_desired_rad - offsets
+        dq = model_deflection(robot, q_ref) + residual_rad
+        offsets = statics.equivalent_joint_offsets(robot, q_ref, dq, fit)
+    return q_desired_rad - offsets, offsets
 
 
 def lowest_resonance_hz(robot: RobotModel, q_rad: np.ndarray | None = None) -> float | None:
@@ -94,17 +166,37 @@ def lowest_resonance_hz(robot: RobotModel, q_rad: np.ndarray | None = None) -> f
 
 
 class CompensationController:
-    """q_ref = q_desired - slew_limited(level * shaped(dq_hat)); ``update`` once per period."""
+    """q_ref = q_desired - slew_limited(level * clamp(correction)), the correction by
+    ``compensation`` mode (module docstring); ``update`` once per period."""
 
     def __init__(self, n_joints: int, params: CompensationParams | None = None,
                  cutoff_hz: float | None = None, lowest_resonance_hz: float | None = None,
-                 damping_ratio: float | None = None, lowpass_stages: int = 1) -> None:
+                 damping_ratio: float | None = None, lowpass_stages: int = 1, *,
+                 robot: RobotModel | None = None, compensation: str = "tool",
+                 force: bool = False) -> None:
         self.params = params or CompensationParams()
         self.n = n_joints
+        if compensation not in COMPENSATION_MODES:
+            raise ValueError(f"compensation: expected one of {COMPENSATION_MODES}, got {compensation!r}")
+        if compensation == "tool" and (robot is None or robot.mechanics is None or robot.target is None):
+            what = "no robot model" if robot is None else (
+                "no mechanics" if robot.mechanics is None else "no tracker target")
+            warnings.warn(f"tool compensation needs the arm's mechanics and target ({what}): "
+                          "compensating the paper's way, -dq per joint", CompensationFallbackWarning,
+                          stacklevel=2)
+            compensation = "paper"
+        if robot is not None and robot.n_links != n_joints:
+            raise ValueError(f"robot: {robot.n_links} links for a {n_joints}-joint controller")
+        self.compensation = compensation
+        self.robot = robot
         if cutoff_hz is not None:
-            check_cutoff(cutoff_hz, lowest_resonance_hz, damping_ratio, lowpass_stages)
+            check_cutoff(cutoff_hz, lowest_resonance_hz, damping_ratio, lowpass_stages, force)
         self._correction = np.zeros(n_joints)
         self._held = np.zeros(n_joints)
+        self._held_q: np.ndarray | None = None
+        self._offsets = np.zeros(n_joints)
+        self._residual: list[np.ndarray] | None = None  # the low-pass sections' states
+        self._next_tool_update = -math.inf
         self._level = 0.0
         self._target_level = 0.0
         self._ramp_from = 0.0
@@ -132,10 +224,31 @@ class CompensationController:
         shape = 0.5 - 0.5 * math.cos(math.pi * s)
         return self._ramp_from + (self._target_level - self._ramp_from) * shape
 
-    def update(self, t: float, q_desired: np.ndarray, estimate: Estimate | None) -> Command:
+    def _tool_correction(self, t: float, q_desired: np.ndarray) -> np.ndarray:
+        """The offsets of ``tool_reference``: one warm-started fixed-point step per
+        ``TOOL_UPDATE_S``, from the held estimate's residual over the model at the pose it was
+        measured at, low-passed (``residual_cutoff_hz``; the first residual starts the filter)."""
+        if self._held_q is None:  # no estimate yet: nothing to correct
+            return self._offsets
+        if t >= self._next_tool_update:
+            step_s = TOOL_UPDATE_S if self._residual is not None else 0.0
+            self._next_tool_update = t + TOOL_UPDATE_S
+            residual = self._held - model_deflection(self.robot, self._held_q)
+            if self._residual is None:
+                self._residual = [residual] * RESIDUAL_STAGES
+            beta = lowpass_coefficient(self.params.residual_cutoff_hz, step_s) if step_s else 0.0
+            for k in range(RESIDUAL_STAGES):
+                residual = self._residual[k] = lowpass_step(self._residual[k], residual, beta)
+            _, self._offsets = tool_reference(self.robot, q_desired, residual, self._offsets, steps=1)
+        return self._offsets
+
+    def update(self, t: float, q_desired: np.ndarray, estimate: Estimate | None,
+               q_measured: np.ndarray | None = None) -> Command:
         """Joint references for the drives at time ``t`` from the desired joint angles and the
-        newest estimate (None: nothing new, hold)."""
+        newest estimate (None: nothing new, hold); ``q_measured``: the encoder angles of the frame
+        the estimate came from (tool mode; default: the desired angles)."""
         p = self.params
+        q_desired = np.asarray(q_desired, dtype=float)
         dt = 0.0 if self._t_prev is None else max(0.0, t - self._t_prev)
         self._t_prev = t
         frozen = np.ones(self.n, dtype=bool)
@@ -145,14 +258,16 @@ class CompensationController:
             if p.max_std_rad is not None and estimate.deflection_std is not None:
                 std = np.asarray(estimate.deflection_std, dtype=float)
                 good &= np.isfinite(std) & (std <= p.max_std_rad)
-            self._held = np.where(good, np.clip(deflection, -p.max_correction_rad,
-                                                p.max_correction_rad), self._held)
+            self._held = np.where(good, deflection, self._held)
+            if good.any() or self._held_q is None:
+                self._held_q = np.asarray(q_desired if q_measured is None else q_measured, dtype=float)
             frozen = ~good
         self.freeze_count += frozen
         self._level = self._ramp_level(t)
-        # the slew limit acts on what reaches the drives, ramp included
-        target = self._level * self._held
+        wanted = self._tool_correction(t, q_desired) if self.compensation == "tool" else self._held
+        # the clamp and the slew limit act on what reaches the drives, ramp included
+        target = self._level * np.clip(wanted, -p.max_correction_rad, p.max_correction_rad)
         step = np.clip(target - self._correction, -p.max_rate_rad_s * dt, p.max_rate_rad_s * dt)
         self._correction = self._correction + step
-        q_ref = np.asarray(q_desired, dtype=float) - self._correction
+        q_ref = q_desired - self._correction
         return Command(t, q_ref, self._correction.copy(), frozen, self._level)

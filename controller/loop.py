@@ -22,6 +22,7 @@ import numpy as np
 
 from controller.compensation import CompensationController, CompensationParams, lowest_resonance_hz
 from controller.trajectory import MoveSequence
+from estimation import create
 from estimation.interface import Estimate, Estimator, Frame
 from estimation.robot import RobotModel
 from sensors.plant.drives import JointCommand
@@ -219,33 +220,55 @@ class LoopTrace:
         return {k: np.array(v) for k, v in self.__dict__.items()}
 
 
-def make_controller(robot: RobotModel, estimator: Estimator,
-                    params: CompensationParams | None) -> CompensationController:
-    """A controller for ``robot`` that checks the estimator's static low-pass (if it has one)
-    against the first resonance of the robot model's mechanics (``ResonanceWarning``)."""
-    cutoff = getattr(estimator.params, "cutoff_hz", None)
+CLOSED_LOOP_DEFAULTS: dict[str, dict] = {"complementary": {"lowpass_stages": 2}}
+"""Estimator settings for the closed loop where an estimator's own defaults are made for
+benchmarking: the complementary chain's default is the paper's single 0.1 Hz section, which
+passes 6.5 % of the loaded arm's 1.5 Hz first mode and rings the simulated rig up in closed loop
+(the resonance check refuses it); two sections pass 0.4 %."""
+
+
+def loop_estimator(name: str, robot: RobotModel, **params) -> Estimator:
+    """``estimation.create`` with ``CLOSED_LOOP_DEFAULTS`` under the given ``params``."""
+    return create(name, robot, **{**CLOSED_LOOP_DEFAULTS.get(name, {}), **params})
+
+
+def make_controller(robot: RobotModel, estimator: Estimator, params: CompensationParams | None,
+                    compensation: str = "tool", force: bool = False,
+             controller: CompensationController | None = None,
+                    compensate: bool = True) -> CompensationController:
+    """A controller for ``robot`` (``compensation`` mode) that checks the estimator's static
+    low-pass (if it has one) against the first resonance of the robot model's mechanics and
+    refuses one that would ring the arm up unless ``force`` (``ResonanceError``); a controller
+    that will not ``compensate`` (the baseline) feeds nothing back and is not checked."""
+    cutoff = getattr(estimator.params, "cutoff_hz", None) if compensate else None
     stages = getattr(estimator.params, "lowpass_stages", 1)
     damping = robot.mechanics.extra.get("damping_ratio") if robot.mechanics is not None else None
     resonance = lowest_resonance_hz(robot) if cutoff is not None else None
-    return CompensationController(robot.n_links, params, cutoff, resonance, damping, stages)
+    return CompensationController(robot.n_links, params, cutoff, resonance, damping, stages,
+                                  robot=robot, compensation=compensation, force=force)
 
 
 def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, duration_s: float, *,
              compensate: bool = True, params: CompensationParams | None = None,
+             compensation: str = "tool", force: bool = False,
+             controller: CompensationController | None = None,
              control_rate_hz: float = 1000.0, realtime: bool = False,
              recorder: Recorder | None = None, trace: LoopTrace | None = None,
              progress: Callable[[float, LoopReport], None] | None = None,
              stop: Callable[[], bool] = lambda: False) -> LoopReport:
     """Run the closed loop for ``duration_s`` (see module docstring); returns the report.
 
-    ``compensate=False`` runs the same loop without correction (the baseline). ``progress`` is
-    called about once per second of loop time.
+    ``compensate=False`` runs the same loop without correction (the baseline); ``compensation``
+    picks the controller's mode (``tool`` or ``paper``), ``force`` runs a static low-pass that the
+    resonance check refuses; ``controller`` is one already made (``make_controller``) instead.
+    ``progress`` is called about once per second of loop time.
     """
     if not (control_rate_hz > 0 and math.isfinite(control_rate_hz)):
         raise ValueError(f"control_rate_hz: expected a positive rate, got {control_rate_hz!r}")
     period = 1.0 / control_rate_hz
     robot = source.robot
-    controller = make_controller(robot, estimator, params)
+    if controller is None:
+        controller = make_controller(robot, estimator, params, compensation, force, compensate)
     if compensate:
         controller.enable(0.0)
     periods = int(round(duration_s / period))
@@ -254,6 +277,8 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
     report = LoopReport(period)
     budgets = np.zeros(periods)
     latest: Estimate | None = None
+    q_latest: np.ndarray | None = None
+    correction = np.zeros(robot.n_links)
     source.send(0.0, *(x[0] for x in moves(np.zeros(1))))
     if realtime:
         gc.freeze()  # what exists now is never collected again: no long gen-2 pauses mid-run
@@ -272,8 +297,12 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
             tic = time.perf_counter()
             for frame in block.frames:
                 latest = estimator.update(frame)
-            command = controller.update(t_cmd[k], q_des[k], latest)
-            source.send(t_cmd[k], command.q_ref, qd_des[k], qdd_des[k])
+                q_latest = frame.q
+            command = controller.update(t_cmd[k], q_des[k], latest, q_latest)
+            # the commanded rate includes the correction's: drives and frames see q_ref's rate
+            correction_rate = (command.correction - correction) / period
+            correction = command.correction
+            source.send(t_cmd[k], command.q_ref, qd_des[k] - correction_rate, qdd_des[k])
             if recorder is not None:
                 _record(recorder, block, t_cmd[k], q_des[k], qd_des[k], qdd_des[k], command.q_ref,
                         latest if block.frames else None)

@@ -42,6 +42,13 @@ from estimation.robot import RobotModel
 SHAPE_FITS = ("joint", "moment", "scale")
 """The shape fits of ``fit_shape`` (its docstring says what each assumes)."""
 DEFAULT_FIT = "moment"
+"""The fit used unless told otherwise. Compared by ``benchmarks/shape_fits.py`` on the shipped
+recordings (settled reflector prediction): all three agree where the model is the plant's
+(the residual is then the estimator's small error); with a wrong model (links 15 % softer,
+joints 15 % stiffer, payload 20 % heavier) ``moment`` is the best or within 0.05 mm of it on
+every recording (paper-exp-5s, true deflection: joint 1.17, moment 0.76, scale 0.82 mm), as
+a payload or mass error is a tip moment; ``scale`` is ill posed where a link's own deflection
+vanishes."""
 MAX_SCALE_CHANGE = 1.0
 """The ``scale`` fit changes a link's compliance by at most this fraction (0 .. 2x the model)."""
 

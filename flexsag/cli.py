@@ -62,15 +62,17 @@ def _plot(args: argparse.Namespace) -> int:
         CLOSED_LOOP_FIGURES,
         NEEDS_BASELINE,
         RECORDING_FIGURES,
+        RESIDUAL_FIGURE,
         closed_loop_figure,
         recording_figure,
+        residual_figure,
     )
     from sensors.recording import load
 
     rec = load(args.recording)
     closed_loop = rec.commands is not None
     if args.figure == "all":
-        numbers = list(CLOSED_LOOP_FIGURES if closed_loop else RECORDING_FIGURES)
+        numbers = list(CLOSED_LOOP_FIGURES if closed_loop else RECORDING_FIGURES) + [RESIDUAL_FIGURE]
     else:
         try:
             numbers = [int(x) for x in args.figure.split(",")]
@@ -79,7 +81,9 @@ def _plot(args: argparse.Namespace) -> int:
     baseline = load(args.baseline) if args.baseline else None
     for number in numbers:
         out = args.out / f"fig{number}.png"
-        if number in RECORDING_FIGURES:
+        if number == RESIDUAL_FIGURE:
+            print(residual_figure(rec, baseline, out))
+        elif number in RECORDING_FIGURES:
             print(recording_figure(number, rec, out))
         elif number in NEEDS_BASELINE and baseline is None and args.figure == "all":
             print(f"figure {number}: skipped (needs --baseline)")
@@ -125,7 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
     run_cli.add_parser(sub)
 
     p = sub.add_parser("plot", help="the paper's figures: 8-19 and 26-30 from a recording, 20-25 "
-                                    "from a flexsag run pair")
+                                    "from a flexsag run pair; 31: its Fig. 25 residual, paper "
+                                    "against shape model")
     p.add_argument("recording", type=Path, help="a recording (for 20-25: the run with compensation)")
     p.add_argument("--baseline", type=Path, help="the same run without compensation (figs 22-24)")
     p.add_argument("--figure", default="all", help="figure numbers, e.g. 21 or 22,23, or 'all'")

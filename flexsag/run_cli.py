@@ -6,6 +6,7 @@ import argparse
 import ast
 import signal
 import threading
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -22,12 +23,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "datagrams on pseudo-terminals, encoders/commands over a 127.0.0.1 socket")
     p.add_argument("--estimator", required=True, choices=sorted(available()))
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
-                   help="estimator parameter (repeatable), e.g. --param lowpass_stages=2")
+                   help="estimator parameter (repeatable), e.g. --param tau_s=2.0; over the closed-loop "
+                        "defaults (complementary: lowpass_stages=2)")
     p.add_argument("--scenario", default="paper-exp-5s", choices=sorted(SCENARIOS),
                    help="desired trajectory and payload (default paper-exp-5s)")
     p.add_argument("--duration", type=float, help="seconds to run (default: the scenario's)")
     p.add_argument("--no-compensation", action="store_true",
                    help="the same loop without correction (baseline)")
+    p.add_argument("--compensation", choices=("tool", "paper"), default="tool",
+                   help="tool: the whole pose from the arm's static shape (default); paper: -dq per "
+                        "joint, the paper's rigid FK(q + dq) model")
+    p.add_argument("--force", action="store_true",
+                   help="run a static low-pass that the resonance check refuses (it may ring the arm up)")
+    p.add_argument("--unbiased-accelerometers", action="store_true",
+                   help="simulated rig only: zero the drawn accelerometer biases (the seeded run is "
+                        "otherwise the same), the twin that isolates what the bias costs")
     p.add_argument("--record", type=Path, required=True, help="recording folder to write")
     p.add_argument("--fast", action="store_true", help="as fast as possible (sim only), not real time")
     p.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz] (default 1000)")
@@ -54,9 +64,8 @@ def parse_params(items: list[str]) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from controller.hil import HilSource
-    from controller.loop import SimSource, run_loop
+    from controller.loop import SimSource, loop_estimator, make_controller, run_loop
     from controller.scenarios import SCENARIOS, plant_config
-    from estimation import create
     from sensors.plant.plant import FlexiblePlant
     from sensors.recorder import Recorder
 
@@ -66,15 +75,25 @@ def run(args: argparse.Namespace) -> int:
     moves = scenario.moves(args.seed)
     duration = args.duration or scenario.duration_s or moves.end_s + 12.0
     config = plant_config(args.scenario, args.payload)
+    if args.unbiased_accelerometers:
+        config = replace(config, imu_errors=replace(config.imu_errors, accelerometer_bias=False))
     q0 = moves(np.zeros(1))[0][0]
     if args.plant == "sim":
         source = SimSource(FlexiblePlant(config, q0, np.random.default_rng(args.seed)))
     else:
         source = HilSource(config, q0, args.seed, duration, moves)
-    estimator = create(args.estimator, source.robot, **parse_params(args.param))
     compensate = not args.no_compensation
+    try:  # a refused setting stops here, before anything is recorded
+        estimator = loop_estimator(args.estimator, source.robot, **parse_params(args.param))
+        controller = make_controller(source.robot, estimator, None, args.compensation, args.force,
+                                     compensate)
+    except Exception:
+        source.close()
+        raise
+    mode = args.compensation if compensate else "off"
     description = (f"flexsag run --plant {args.plant}: {args.scenario} closed loop, estimator "
-                   f"{args.estimator} {estimator.params}, compensation {'on' if compensate else 'off'}, "
+                   f"{args.estimator} {estimator.params}, compensation {mode}"
+                   f"{', unbiased accelerometers' if args.unbiased_accelerometers else ''}, "
                    f"payload {config.mechanics.payload_kg:g} kg, seed {args.seed}")
     recorder = Recorder(args.record, source.robot,
                         (*source.streams, "reference", "commands", "estimates"),
@@ -82,7 +101,8 @@ def run(args: argparse.Namespace) -> int:
                         source="simulated", description=description,
                         encoder_rate_hz=config.encoder.rate_hz,
                         tracker_rate_hz=config.tracker.rate_hz,
-                        extra={"loop": {"estimator": args.estimator, "compensation": compensate,
+                        extra={"loop": {"estimator": args.estimator, "compensation": mode,
+                                        "unbiased_accelerometers": args.unbiased_accelerometers,
                                         "control_rate_hz": args.rate, "plant": args.plant,
                                         "scenario": args.scenario, "realtime": not args.fast}})
     stopping = threading.Event()
@@ -94,6 +114,7 @@ def run(args: argparse.Namespace) -> int:
               flush=True)
 
     report = run_loop(source, estimator, moves, duration, compensate=compensate,
+                      controller=controller,
                       control_rate_hz=args.rate, realtime=not args.fast, recorder=recorder,
                       progress=progress, stop=stopping.is_set)
     print(f"{args.record}: {report.summary()}")

@@ -6,12 +6,18 @@ import pytest
 
 from controller.compensation import (
     CompensationController,
+    CompensationFallbackWarning,
     CompensationParams,
+    ResonanceError,
     ResonanceWarning,
     check_cutoff,
     lowest_resonance_hz,
+    tool_reference,
 )
 from estimation.interface import Estimate
+from estimation.kinematics import deflected_point_pose, deflected_target_position, target_position
+from estimation.robot import paper_rig
+from estimation.statics import imu_deflection, static_shape
 from sensors.plant.mechanics import paper_mechanics
 
 DT = 1e-3
@@ -34,7 +40,7 @@ def run(controller, seconds, make_estimate, q_desired=None, t0=0.0):
 
 
 def test_reference_is_desired_minus_deflection_after_the_ramp():
-    c = CompensationController(3)
+    c = CompensationController(3, compensation="paper")
     c.enable(0.0)
     dq = [0.004, -0.006, 0.002]
     out = run(c, 4.0, lambda t: estimate(t, dq), q_desired=np.array([1.0, -1.0, 0.5]))
@@ -44,7 +50,7 @@ def test_reference_is_desired_minus_deflection_after_the_ramp():
 
 def test_clamp_and_slew_limit_hold_at_every_step():
     params = CompensationParams(max_correction_rad=math.radians(1.0), max_rate_rad_s=RATE, ramp_s=0.5)
-    c = CompensationController(3, params)
+    c = CompensationController(3, params, compensation="paper")
     c.enable(0.0)
     out = run(c, 3.0, lambda t: estimate(t, [0.5, -0.5, 0.01 * (t > 1.0)]))
     corrections = np.array([o.correction for o in out])
@@ -54,7 +60,7 @@ def test_clamp_and_slew_limit_hold_at_every_step():
 
 
 def test_disable_ramps_out_smoothly():
-    c = CompensationController(3, CompensationParams(ramp_s=1.0, max_rate_rad_s=1.0))
+    c = CompensationController(3, CompensationParams(ramp_s=1.0, max_rate_rad_s=1.0), compensation="paper")
     c.enable(0.0)
     run(c, 1.5, lambda t: estimate(t, [0.01, 0.01, 0.01]))
     c.disable(1.5)
@@ -66,7 +72,7 @@ def test_disable_ramps_out_smoothly():
 
 @pytest.mark.parametrize("fault", ["nan", "invalid", "uncertain", "silent"])
 def test_fault_freezes_that_joint_and_flags_it(fault):
-    c = CompensationController(3, CompensationParams(max_std_rad=0.01))
+    c = CompensationController(3, CompensationParams(max_std_rad=0.01), compensation="paper")
     c.enable(0.0)
     run(c, 3.0, lambda t: estimate(t, [0.003, 0.004, 0.005], std=[1e-3] * 3))
 
@@ -89,19 +95,110 @@ def test_fault_freezes_that_joint_and_flags_it(fault):
     assert c.freeze_count[2] >= 1000
 
 
-def test_warns_when_the_cutoff_is_above_the_lowest_resonance():
-    from estimation.robot import paper_rig
-
+def test_refuses_a_cutoff_that_would_ring_the_arm_up_unless_forced():
     robot = paper_rig(paper_mechanics().to_recording())
     f1 = lowest_resonance_hz(robot)
     assert 1.0 < f1 < 3.0
+    with pytest.raises(ResonanceError, match="not below"):
+        CompensationController(3, cutoff_hz=2 * f1, lowest_resonance_hz=f1, compensation="paper")
     with pytest.warns(ResonanceWarning, match="not below"):
-        CompensationController(3, cutoff_hz=2 * f1, lowest_resonance_hz=f1)
+        CompensationController(3, cutoff_hz=2 * f1, lowest_resonance_hz=f1, compensation="paper",
+                               force=True)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         check_cutoff(0.1, f1)
         check_cutoff(0.02, f1, damping_ratio=0.015)
         check_cutoff(0.1, f1, damping_ratio=0.015, stages=2)
-    with pytest.warns(ResonanceWarning, match="twice its damping ratio"):
+    with pytest.raises(ResonanceError, match="twice its damping ratio"):
         check_cutoff(0.1, f1, damping_ratio=0.015)
     assert lowest_resonance_hz(paper_rig()) is None
+
+
+def sagging_target(robot, q_rad):
+    """Where the sagging arm of the mechanics puts the target at encoder angles q (statics)."""
+    shape = static_shape(robot, q_rad, order=2)
+    return deflected_point_pose(robot, q_rad, shape, 3, robot.target.position_m)[0]
+
+
+def test_tool_reference_puts_the_sagging_target_on_the_rigid_target_at_20_poses():
+    """Statics only: the estimate is the arm's own eq (4) deflection, wherever it is measured
+    (so its residual over the model is zero); after the fixed-point steps the sagging arm's
+    target sits on the rigid target of q_desired, position to 10 um and orientation.
+    The elbow stays 10 deg or more from stretched (q2 = 0): there the rigid arm's frame Jacobian
+    loses rank, the offsets grow and each step gains less (measured: q2 = -1.3 deg leaves 48 um
+    after 8 steps where other poses are below 1 nm)."""
+    robot = paper_rig(paper_mechanics().to_recording())
+    rng = np.random.default_rng(7)
+    for q_desired in rng.uniform(np.radians([20, -120, -120]), np.radians([120, -10, 30]), (20, 3)):
+        # an estimate that adds nothing to the mechanics' model: residual zero at every pose
+        q_ref, _ = tool_reference(robot, q_desired, np.zeros(3), steps=8)
+        error = sagging_target(robot, q_ref) - target_position(robot, q_desired)
+        assert np.linalg.norm(error) <= 10e-6, np.linalg.norm(error)
+        shape = static_shape(robot, q_ref, order=2)
+        angle = deflected_point_pose(robot, q_ref, shape, 3, robot.target.position_m)[1]
+        assert abs(angle - q_desired.sum()) < 1e-5
+
+
+def test_tool_mode_converges_in_the_controller():
+    """The estimate is the mechanics' deflection where the arm was sent plus a residual (an
+    accelerometer bias, say): the controller puts the target of the sagging arm that this
+    estimate describes (the shape fitted to it) on the rigid target of q_desired."""
+    robot = paper_rig(paper_mechanics().to_recording())
+    c = CompensationController(3, CompensationParams(max_rate_rad_s=1.0, ramp_s=0.1), robot=robot)
+    assert c.compensation == "tool"
+    c.enable(0.0)
+    q_desired = np.radians([80.0, -45.0, -90.0])
+    residual = np.radians([10e-3, -15e-3, 5e-3])
+    q_ref = q_desired
+    for k in range(1000):  # 1 s at 1 kHz: the arm sags where it was sent
+        measured = imu_deflection(robot, static_shape(robot, q_ref, order=2)) + residual
+        q_ref = c.update(k * DT, q_desired, estimate(k * DT, measured), q_ref).q_ref
+    placed = deflected_target_position(robot, q_ref, measured)
+    assert np.linalg.norm(placed - target_position(robot, q_desired)) < 10e-6
+    assert np.linalg.norm(sagging_target(robot, q_ref) - target_position(robot, q_desired)) > 50e-6
+
+
+def test_tool_mode_low_passes_the_residual():
+    """A residual that changes is followed through two 0.1 Hz sections (the mechanics' part is
+    not delayed): after 1 s a step has moved the correction by the two sections' step response,
+    1 - exp(-x) (1 + x) with x = 2 pi 0.1 Hz 1 s (13 %), after 30 s all of it."""
+    robot = paper_rig(paper_mechanics().to_recording())
+    c = CompensationController(3, CompensationParams(max_rate_rad_s=1.0, ramp_s=0.1), robot=robot)
+    c.enable(0.0)
+    q = np.radians([80.0, -45.0, -90.0])
+    model = imu_deflection(robot, static_shape(robot, q, order=2))
+    step = np.radians([0.0, 0.05, 0.0])
+    before = run(c, 1.0, lambda t: estimate(t, model), q_desired=q)[-1].correction
+    after_1s = run(c, 1.0, lambda t: estimate(t, model + step), q_desired=q, t0=1.0)[-1].correction
+    after_30s = run(c, 29.0, lambda t: estimate(t, model + step), q_desired=q, t0=2.0)[-1].correction
+    moved, total = np.abs(after_1s - before).max(), np.abs(after_30s - before).max()
+    x = 2 * np.pi * 0.1 * 1.0
+    assert moved / total == pytest.approx(1 - np.exp(-x) * (1 + x), abs=0.01)
+    _, offsets = tool_reference(robot, q, step, steps=8)
+    np.testing.assert_allclose(after_30s, offsets, atol=np.radians(2e-4))
+
+
+def test_tool_mode_without_mechanics_falls_back_to_the_paper_and_says_so():
+    with pytest.warns(CompensationFallbackWarning, match="no mechanics"):
+        c = CompensationController(3, robot=paper_rig())
+    assert c.compensation == "paper"
+    with pytest.warns(CompensationFallbackWarning, match="no robot model"):
+        CompensationController(3)
+    with pytest.raises(ValueError, match="compensation"):
+        CompensationController(3, compensation="chord")
+
+
+def test_tool_mode_holds_a_nan_estimate_and_never_commands_nan():
+    robot = paper_rig(paper_mechanics().to_recording())
+    c = CompensationController(3, CompensationParams(ramp_s=0.1, max_rate_rad_s=1.0), robot=robot)
+    c.enable(0.0)
+    q = np.radians([80.0, -45.0, -90.0])
+    good = imu_deflection(robot, static_shape(robot, q))
+    for k in range(300):
+        last = c.update(k * DT, q, estimate(k * DT, good), q)
+    bad = good.copy()
+    bad[1] = np.nan
+    for k in range(300, 600):
+        out = c.update(k * DT, q, estimate(k * DT, bad), q)
+        assert np.isfinite(out.q_ref).all() and out.frozen[1]
+    np.testing.assert_allclose(out.correction, last.correction, atol=1e-9)

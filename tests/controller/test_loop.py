@@ -11,16 +11,12 @@ import numpy as np
 import pytest
 
 from controller.compensation import CompensationParams
-from controller.loop import FaultySource, ImuFault, LoopTrace, SimSource, run_loop
+from controller.loop import FaultySource, ImuFault, LoopTrace, SimSource, loop_estimator, run_loop
 from controller.scenarios import JOINT_LIMITS_DEG, SCENARIOS, plant_config
 from estimation import available, create
 from estimation.kinematics import target_position
 from sensors.plant.plant import FlexiblePlant
 from sensors.recording import TruncatedRowWarning, load
-
-LOOP_PARAMS = {"complementary": {"lowpass_stages": 2}}
-"""Per estimator, its settings for closed loop: two 0.1 Hz sections keep the complementary
-chain's low-pass from feeding the 2.1 Hz first mode back (one section rings the arm up)."""
 
 
 def closed_loop(scenario: str, estimator: str, compensate: bool, duration_s: float | None = None,
@@ -31,7 +27,7 @@ def closed_loop(scenario: str, estimator: str, compensate: bool, duration_s: flo
     source = SimSource(plant)
     if faults:
         source = FaultySource(source, list(faults))
-    est = create(estimator, source.robot, **LOOP_PARAMS.get(estimator, {}))
+    est = loop_estimator(estimator, source.robot)
     trace = LoopTrace()
     report = run_loop(source, est, moves, duration_s or sc.duration_s, compensate=compensate,
                       trace=trace)
@@ -118,15 +114,18 @@ def test_recorder_survives_kill_9(tmp_path):
     assert len(frames) > 0.9 * reached * 2000
 
 
-def test_controller_warns_when_one_lowpass_section_would_ring_the_arm_up():
-    from controller.compensation import ResonanceWarning
+def test_controller_refuses_one_lowpass_section_that_would_ring_the_arm_up():
+    from controller.compensation import ResonanceError, ResonanceWarning
     from controller.loop import make_controller
 
     plant = FlexiblePlant(plant_config("paper-sim-1s"), np.radians([90, -90, -45]),
                           np.random.default_rng(0))
     robot = SimSource(plant).robot
-    with pytest.warns(ResonanceWarning, match="twice its damping"):
+    with pytest.raises(ResonanceError, match="twice its damping"):
         make_controller(robot, create("complementary", robot), None)
+    with pytest.warns(ResonanceWarning, match="twice its damping"):
+        make_controller(robot, create("complementary", robot), None, force=True)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        make_controller(robot, create("complementary", robot, lowpass_stages=2), None)
+        make_controller(robot, loop_estimator("complementary", robot), None)
+        make_controller(robot, create("complementary", robot), None, compensate=False)

@@ -8,20 +8,20 @@ from sensors.recording import load
 
 def test_run_records_a_closed_loop_pair_and_plot_draws_figures_20_to_25(tmp_path, capsys):
     common = ["run", "--plant", "sim", "--fast", "--estimator", "complementary", "--scenario",
-              "paper-sim-1s", "--duration", "4", "--param", "lowpass_stages=2"]
+              "paper-sim-1s", "--duration", "4"]
     assert main([*common, "--record", str(tmp_path / "on")]) == 0
     assert main([*common, "--no-compensation", "--record", str(tmp_path / "off")]) == 0
     out = capsys.readouterr().out
     assert "deadline misses" in out and "4000 periods of 1 ms" in out
     on, off = load(tmp_path / "on"), load(tmp_path / "off")
-    assert on.extra["loop"]["compensation"] is True and off.extra["loop"]["compensation"] is False
+    assert on.extra["loop"]["compensation"] == "tool" and off.extra["loop"]["compensation"] == "off"
     assert on.commands.t_s.size == 4000 and on.estimates.deflection_std_rad is None
     correction = on.reference.q_rad - on.commands.q_rad
     assert np.abs(correction[-1]).max() > np.radians(0.1)  # compensation reached the drives
     assert np.array_equal(off.reference.q_rad, off.commands.q_rad)
     assert main(["plot", str(tmp_path / "on"), "--baseline", str(tmp_path / "off"),
                  "--out", str(tmp_path / "fig")]) == 0
-    for n in range(20, 26):
+    for n in [*range(20, 26), 31]:  # 31: the Fig. 25 residual, tool against no compensation
         png = tmp_path / "fig" / f"fig{n}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -36,6 +36,9 @@ def test_run_and_plot_reject_bad_arguments(tmp_path, capsys):
     assert main(["run", "--estimator", "complementary", "--param", "cutoff=1", "--fast",
                  "--duration", "0.1", "--record", str(tmp_path / "z")]) == 2
     assert "unknown parameter" in capsys.readouterr().err
+    assert main(["run", "--estimator", "complementary", "--param", "lowpass_stages=1", "--fast",
+                 "--duration", "0.1", "--record", str(tmp_path / "ring")]) == 2
+    assert "ring up" in capsys.readouterr().err and not (tmp_path / "ring").exists()
     assert main(["plot", str(tmp_path / "nothing"), "--figure", "22"]) == 2
     assert "recording.json" in capsys.readouterr().err
     (tmp_path / "taken").mkdir()

@@ -1,0 +1,138 @@
+"""Closed-loop compensation on the simulated rig: how much of the settled reflector error each
+estimator and compensation mode removes.
+
+    python benchmarks/closed_loop.py [--scenarios LIST] [--estimators LIST] [--modes tool,paper]
+                                     [--unbiased] [--jobs N] [--seed N]
+                                     [--param ESTIMATOR.NAME=VALUE ...]
+
+Each cell runs the live loop (``controller.loop.run_loop``, as fast as possible, ``SimSource``)
+on a scenario with each estimator at its closed-loop defaults (``loop_estimator``), plus the
+uncompensated run of the same seed, and reports, from the simulated tracker against the rigid FK
+of the desired joint angles (the paper's Figs 24-25), the settled RMS (>= 10 s after the last
+move), its reduction against the uncompensated run, and, against the uncompensated run's settled
+error (the sag), the overshoot past the final value and the 2 % settling time after the last
+move (``response``). ``--unbiased`` zeroes the drawn accelerometer biases (the twin of
+``benchmarks/bias_floor.py``): what remains is the estimators' and the model's own.
+"""
+
+from __future__ import annotations
+
+import argparse
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+
+import numpy as np
+
+import estimation
+from controller.loop import LoopTrace, SimSource, loop_estimator, run_loop
+from controller.scenarios import SCENARIOS, plant_config
+from estimation.kinematics import target_position
+from flexsag.run_cli import parse_params
+from sensors.plant.plant import FlexiblePlant
+
+SETTLE_S = 10.0
+
+
+def closed_loop_trace(scenario: str, estimator: str | None, mode: str, unbiased: bool, seed: int,
+                      params: dict | None = None):
+    """(trace arrays, robot, moves) of one fast closed-loop run; ``estimator`` None: no
+    compensation (the complementary chain runs, unused)."""
+    sc = SCENARIOS[scenario]
+    moves = sc.moves(seed)
+    config = plant_config(scenario)
+    if unbiased:
+        config = replace(config, imu_errors=replace(config.imu_errors, accelerometer_bias=False))
+    source = SimSource(FlexiblePlant(config, moves(np.zeros(1))[0][0], np.random.default_rng(seed)))
+    est = loop_estimator(estimator or "complementary", source.robot, **(params or {}).get(estimator, {}))
+    trace = LoopTrace()
+    duration = sc.duration_s or moves.end_s + 12.0
+    run_loop(source, est, moves, duration, compensate=estimator is not None, compensation=mode,
+             trace=trace)
+    return trace.arrays(), source.robot, moves
+
+
+def tracker_error(trace: dict, robot) -> tuple[np.ndarray, np.ndarray]:
+    """Tracker minus FK(q_desired) at the tracker stamps: (t (T,), (T, 3)) [m]."""
+    t = trace["tracker_t_s"]
+    q = np.stack([np.interp(t, trace["t_s"], trace["q_desired_rad"][:, j])
+                  for j in range(robot.n_links)], axis=1)
+    return t, trace["tracker_m"] - target_position(robot, q)
+
+
+def response(t: np.ndarray, error_m: np.ndarray, end_s: float, sag_m: np.ndarray) -> dict:
+    """Settled RMS [m] (from ``SETTLE_S`` after the last move ``end_s``), and against the
+    uncompensated run's settled error vector ``sag_m``: the overshoot, how far the error goes
+    past its final value opposite to the sag [fraction of |sag|], and the 2 % settling time, the
+    last time after the move the error is farther than 2 % of |sag| from its final value [s]."""
+    settled = t >= end_s + SETTLE_S
+    final = error_m[settled].mean(axis=0)
+    after = t >= end_s
+    size = max(float(np.linalg.norm(sag_m)), 1e-12)
+    beyond = -(error_m[after] - final) @ (sag_m / size) / size
+    outside = np.linalg.norm(error_m[after] - final, axis=1) > 0.02 * size
+    return {"settled_m": float(np.sqrt(np.mean(np.sum(error_m[settled] ** 2, axis=1)))),
+            "final_m": final,
+            "overshoot": float(max(beyond.max(), 0.0)),
+            "settling_s": float(t[after][outside][-1] - end_s) if outside.any() else 0.0}
+
+
+def cell(scenario: str, estimator: str | None, mode: str, unbiased: bool, seed: int,
+         params: dict, sag_m: np.ndarray | None = None) -> dict:
+    trace, robot, moves = closed_loop_trace(scenario, estimator, mode, unbiased, seed, params)
+    t, error = tracker_error(trace, robot)
+    out = response(t, error, moves.end_s, np.zeros(3) if sag_m is None else sag_m)
+    return {"scenario": scenario, "estimator": estimator or "none", "mode": mode if estimator else "off",
+            "unbiased": unbiased, **out}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenarios", default="paper-exp-5s,joint3-2s")
+    parser.add_argument("--estimators", default=",".join(sorted(estimation.available())))
+    parser.add_argument("--modes", default="tool,paper")
+    parser.add_argument("--unbiased", action="store_true", help="zero the accelerometer biases")
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--param", action="append", default=[], metavar="ESTIMATOR.NAME=VALUE",
+                        help="an estimator parameter, e.g. complementary.lowpass_stages=1")
+    args = parser.parse_args(argv)
+    scenarios = args.scenarios.split(",")
+    estimators = args.estimators.split(",")
+    modes = args.modes.split(",")
+    checks = ((scenarios, SCENARIOS, "scenario"), (estimators, estimation.available(), "estimator"),
+              (modes, ("tool", "paper"), "mode"))
+    for name, known, what in checks:
+        unknown = sorted(set(name) - set(known))
+        if unknown:
+            parser.error(f"unknown {what}(s) {unknown}; known: {sorted(known)}")
+    if args.jobs < 1:
+        parser.error(f"--jobs: expected at least 1, got {args.jobs}")
+    params: dict[str, dict] = {}
+    for item in args.param:
+        owner, dot, rest = item.partition(".")
+        if not dot or owner not in estimators:
+            parser.error(f"--param {item!r}: expected ESTIMATOR.NAME=VALUE for one of {estimators}")
+        params.setdefault(owner, {}).update(parse_params([rest]))
+    jobs = [(s, e, m) for s in scenarios for e in estimators for m in modes]
+    count = len(scenarios)
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        baselines = list(pool.map(cell, scenarios, [None] * count, ["tool"] * count,
+                                  [args.unbiased] * count, [args.seed] * count, [params] * count))
+        sag = {r["scenario"]: r["final_m"] for r in baselines}
+        rows = baselines + list(pool.map(cell, *zip(*jobs, strict=True), [args.unbiased] * len(jobs),
+                                         [args.seed] * len(jobs), [params] * len(jobs),
+                                         [sag[s] for s, _, _ in jobs]))
+    off = {r["scenario"]: r["settled_m"] for r in baselines}
+    print(f"closed loop, seed {args.seed}{', unbiased accelerometers' if args.unbiased else ''}"
+          f"{', params ' + str(params) if params else ''}: settled tracker - FK(q_desired) RMS")
+    print(f"{'scenario':14s} {'estimator':14s} {'mode':6s} {'settled mm':>10s} {'reduction':>10s} "
+          f"{'overshoot':>10s} {'2% settle s':>11s}")
+    for r in rows:
+        reduction = 1.0 - r["settled_m"] / off[r["scenario"]]
+        print(f"{r['scenario']:14s} {r['estimator']:14s} {r['mode']:6s} {r['settled_m'] * 1e3:10.2f} "
+              f"{reduction:10.1%} {r['overshoot']:10.1%} {r['settling_s']:11.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

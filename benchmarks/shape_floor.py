@@ -1,0 +1,71 @@
+"""What each reflector model leaves with the true deflection, and what the arm's ringing adds.
+
+    python benchmarks/shape_floor.py [NAME ...] [--datasets DIR]
+
+For each shipped flexible-plant recording (``controller.scenarios.SHIPPED_SIMULATIONS``), the
+settled reflector prediction RMS against the simulated tracker by the paper's model FK(q + dq)
+and by the static shape fitted to dq (``benchmarks.metrics.predicted_target``), with dq the
+truth's *static* deflection (the static equilibrium of the pose: the model floor ``flexsag
+bench`` reports) and with the truth's *instantaneous* deflection (eq (4) of the vibrating arm's
+IMU inclinations): the twin that isolates the ringing still in the settled window, which no
+static deflection can predict; beside it the ringing itself, the RMS of instantaneous minus
+static deflection per link.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks import metrics
+from benchmarks.shipped import datasets_dir
+from controller.scenarios import SHIPPED_SIMULATIONS
+from sensors.recording import load
+
+MDEG_PER_RAD = np.degrees(1.0) * 1e3
+
+
+def floors(folder: Path) -> dict[str, np.ndarray | float]:
+    """Settled RMS [m] of each model with the static and with the instantaneous true deflection,
+    and the settled ringing per link [rad]."""
+    rec = load(folder)
+    frames, truth, tracker = rec.frame_batch(), rec.truth, rec.tracker
+    win = metrics.windows(frames.t, frames.qd)
+    inside = (tracker.t_s >= frames.t[0]) & (tracker.t_s <= frames.t[-1])
+    t, measured = tracker.t_s[inside], tracker.base_p_target_m[inside]
+    settled = win.settled[np.clip(np.searchsorted(frames.t, t), 0, len(frames) - 1)]
+    q = metrics.at_times(t, frames.t, frames.q)
+    out: dict[str, np.ndarray | float] = {}
+    for label, values in (("static", truth.static_deflection_rad), ("instantaneous", truth.deflection_rad)):
+        dq = metrics.at_times(t, truth.t_s, values)
+        for model in metrics.REFLECTOR_MODELS:
+            error = np.linalg.norm(metrics.predicted_target(rec.robot, q, dq, model) - measured, axis=1)
+            out[f"{model} {label}"] = float(metrics.rms(error, settled))
+    ringing = metrics.at_times(frames.t, truth.t_s, truth.deflection_rad - truth.static_deflection_rad)
+    out["ringing"] = metrics.rms(ringing, win.settled)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("names", nargs="*", default=list(SHIPPED_SIMULATIONS))
+    parser.add_argument("--datasets", type=Path, help="folder of the shipped recordings")
+    args = parser.parse_args(argv)
+    unknown = sorted(set(args.names) - set(SHIPPED_SIMULATIONS))
+    if unknown:
+        parser.error(f"unknown recording(s) {unknown}; known: {sorted(SHIPPED_SIMULATIONS)}")
+    folder = datasets_dir(args.datasets)
+    labels = [f"{m} {d}" for d in ("static", "instantaneous") for m in metrics.REFLECTOR_MODELS]
+    print("settled reflector prediction RMS [mm] with the true deflection; ringing [mdeg]")
+    print(f"{'recording':27s} " + " ".join(f"{label:>20s}" for label in labels) + f" {'ringing':>18s}")
+    for name in args.names:
+        row = floors(folder / name)
+        ringing = "/".join(f"{v:.1f}" for v in row["ringing"] * MDEG_PER_RAD)
+        print(f"{name:27s} " + " ".join(f"{row[label] * 1e3:20.2f}" for label in labels) + f" {ringing:>18s}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
