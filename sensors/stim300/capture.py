@@ -14,7 +14,7 @@ def capture_to_stream(data: bytes, parser: Parser | None = None) -> ImuStream:
     first datagram at t = 0), ``status`` the OR of the block status bytes. Datagrams without
     accelerometers give NaN acceleration, so the recording loader will reject them by name."""
     parser = parser or Parser()
-    datagrams = parser.feed(data)
+    datagrams = parser.feed(data) + parser.flush()
     if not datagrams:
         raise ValueError(f"capture: no valid STIM300 datagram in {len(data)} bytes "
                          f"({parser.stats})")

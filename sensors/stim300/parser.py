@@ -15,13 +15,16 @@ from sensors.stim300 import init
 from sensors.stim300.codec import LAYOUTS, Datagram, Layout, Scaling, datagram_crc, decode_unchecked
 
 _CRLF = b"\r\n"
+STRIDE_LEARNING = 3
+"""Counter steps seen before the stride is taken as their smallest (``Parser``)."""
 
 
 @dataclass(frozen=True)
 class ParserStats:
     """Read-only counters: ``datagrams`` yielded; ``crc_errors`` candidates at the in-sync
     position whose CRC (or CRLF) failed; ``bytes_skipped`` discarded while out of sync;
-    ``counter_gaps`` datagrams whose counter did not advance by 2000/f_out (mod 256);
+    ``counter_gaps`` datagrams whose counter did not advance by the stride, 2000/f_out (mod
+    256), taken from the configuration or the given scaling, else learnt from the stream;
     ``flagged`` datagrams with any status bit set; ``init_datagrams`` part-number, serial and
     configuration datagrams seen."""
 
@@ -41,7 +44,11 @@ class Parser:
         acc_range_g: accelerometer range (5, 10, 30, 80) for scaling until a configuration
             datagram says otherwise.
         crlf: normal-mode datagrams end in CR LF (with ``datagram_id`` given).
-        scaling: full unit/rate scaling (overrides ``acc_range_g``).
+        scaling: full unit/rate scaling (overrides ``acc_range_g``); its sample rate fixes the
+            counter stride. Without it (and until a configuration datagram says otherwise) the
+            stride is learnt: the smallest of the first ``STRIDE_LEARNING`` counter steps, the
+            steps before it checked against it (a capture at 125 Hz steps by 16, which is no
+            gap).
     """
 
     def __init__(self, datagram_id: int | None = None, acc_range_g: int = 10, crlf: bool = False,
@@ -54,6 +61,8 @@ class Parser:
         self._buffer = bytearray()
         self._in_sync = True
         self._last_counter: int | None = None
+        self._stride: int | None = None if scaling is None else self._scaling.counter_step
+        self._learning_steps: list[int] = []
         self._counters = dict.fromkeys(ParserStats.__dataclass_fields__, 0)
         self.configuration: init.Configuration | None = None
         self.part_number: init.PartNumber | None = None
@@ -171,21 +180,57 @@ class Parser:
             return  # an unsupported configuration: keep the previous format
         self._crlf = configuration.crlf
         self._last_counter = None
+        self._stride, self._learning_steps = self._scaling.counter_step, []
 
     def _emit(self, buf: bytearray, i: int, layout: Layout, crlf: bool, out: list[Datagram]) -> bool:
         data = bytes(buf[i:i + layout.length + 2 * crlf])
         if not _valid(data, 0, layout.body_length, crlf):
             return False
         datagram = decode_unchecked(data, layout, self._scaling)
-        gap = (self._last_counter is not None
-               and (datagram.counter - self._last_counter) % 256 != self._scaling.counter_step)
+        gaps = 0 if self._last_counter is None else self._counter_gaps(datagram.counter - self._last_counter)
         self._last_counter = datagram.counter
         counters = self._counters
         counters["datagrams"] += 1
-        counters["counter_gaps"] += gap
+        counters["counter_gaps"] += gaps
         counters["flagged"] += not datagram.ok
         out.append(datagram)
         return True
+
+    def _counter_gaps(self, difference: int) -> int:
+        """Gaps a counter step adds (a repeated counter is a full wrap); while the stride is
+        learnt, none until it is known, then those among the learning steps."""
+        step = difference % 256 or 256
+        if self._stride is not None:
+            return int(step != self._stride)
+        self._learning_steps.append(step)
+        if len(self._learning_steps) < STRIDE_LEARNING:
+            return 0
+        self._stride = min(self._learning_steps)
+        return sum(s != self._stride for s in self._learning_steps)
+
+    @property
+    def counter_stride(self) -> int | None:
+        """Counter ticks (0.5 ms) per datagram: known, learnt, or None while being learnt."""
+        return self._stride
+
+    def flush(self) -> list[Datagram]:
+        """At the end of a stream: a datagram still held back to confirm a learnt format (the
+        format is confirmed by two in a row) is accepted on its own CRC, so a capture of a
+        single datagram decodes."""
+        buf, out = self._buffer, []
+        if self._layout is None and buf and buf[0] in LAYOUTS:
+            layout = LAYOUTS[buf[0]]
+            for crlf in (True, False):  # a CR LF after the CRC belongs to the datagram
+                step = layout.length + (2 if crlf else 0)
+                if len(buf) >= step and _valid(buf, 0, layout.body_length, crlf):
+                    self._layout, self._crlf = layout, crlf
+                    self._emit(buf, 0, layout, crlf, out)
+                    del buf[:step]
+                    break
+        if buf:
+            self._count("bytes_skipped", len(buf))
+            buf.clear()
+        return out
 
     def _count(self, name: str, n: int = 1) -> None:
         self._counters[name] += n

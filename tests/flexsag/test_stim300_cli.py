@@ -68,3 +68,14 @@ def test_read_and_emulate_report_bad_arguments(tmp_path, capsys):
     assert main(["stim300", "emulate", str(DATASETS / "rigid-sim-1s"), "--imu", "4"]) == 2
     assert "--imu: expected 'all' or 1..3" in capsys.readouterr().err
     assert main(["stim300", "emulate"]) == 2
+
+
+def test_decode_a_real_capture_learns_the_counter_stride(tmp_path, capsys):
+    """The real 0x93 capture of ``tests/sensors/stim300/data`` (MIT, see its README): 524
+    CRC-clean datagrams at a counter stride of 16, which is the output rate, not 523 gaps."""
+    capture = Path(__file__).parents[1] / "sensors" / "stim300" / "data" / "stim300-0x93-capture.bin"
+    out = tmp_path / "imu1.csv"
+    assert main(["stim300", "decode", str(capture), "--acc-range", "30", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "524 samples" in printed and "counter_gaps=0" in printed and "crc_errors=0" in printed
+    assert out.read_text().count("\n") == 525
