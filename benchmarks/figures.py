@@ -54,6 +54,15 @@ NEEDS_BASELINE = (22, 23, 24)
 """Figures that also need the run without compensation."""
 
 
+def _save(fig, path: str | Path) -> Path:
+    """Write ``fig`` as PNG at ``path`` (folders made) and close it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def _require(rec: Recording, stream: str, figure: int) -> None:
     if getattr(rec, stream) is None:
         where = rec.path or "the recording"
@@ -145,11 +154,7 @@ def closed_loop_figure(number: int, compensated: Recording, baseline: Recording 
     ax.set_title(_TITLES[number])
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize="small", ncol=2)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def comparison_figures(recording: Recording, frames, results: dict, folder: str | Path) -> list[Path]:
@@ -286,11 +291,7 @@ def recording_figure(number: int, rec: Recording, path: str | Path) -> Path:
     ax.set_title(f"Fig. {number}: {title}")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize="small")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def _mode(rec: Recording) -> str:
@@ -338,8 +339,4 @@ def residual_figure(rec: Recording, baseline: Recording | None, path: str | Path
     ax.set_xlabel("time [s]")
     ax.grid(True, alpha=0.3, which="both")
     ax.legend(fontsize="small")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)

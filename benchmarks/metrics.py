@@ -74,6 +74,29 @@ def inclination_errors(estimates: Estimates, truth_t_s: np.ndarray, truth_rad: n
     return {"settled": rms(err, win.settled), "motion": rms(err, win.motion)}
 
 
+@dataclass(frozen=True)
+class TrackerWindow:
+    """The tracker samples inside a recording's frames: stamps ``t_s`` (T,), base-frame target
+    ``base_p_target_m`` (T, 3), encoder angles ``q_rad`` (T, n) and the ``settled`` mask (T,)
+    at those stamps (windows of the nearest frame)."""
+
+    t_s: np.ndarray
+    base_p_target_m: np.ndarray
+    q_rad: np.ndarray
+    settled: np.ndarray
+    motion: np.ndarray
+
+
+def tracker_window(frames: FrameBatch, tracker_t_s: np.ndarray, base_p_target_m: np.ndarray,
+                   win: Windows) -> TrackerWindow:
+    """``TrackerWindow`` of tracker samples over ``frames`` with windows ``win``."""
+    inside = (tracker_t_s >= frames.t[0]) & (tracker_t_s <= frames.t[-1])
+    t = tracker_t_s[inside]
+    nearest = np.clip(np.searchsorted(frames.t, t), 0, len(frames) - 1)
+    return TrackerWindow(t, base_p_target_m[inside], at_times(t, frames.t, frames.q),
+                         win.settled[nearest], win.motion[nearest])
+
+
 REFLECTOR_MODELS = ("paper", "shape")
 """How a per-link deflection places the reflector: ``paper``, rigid FK(q + dq) (the paper's
 compensation model); ``shape``, the sagging arm's static shape fitted to dq
@@ -107,23 +130,20 @@ def reflector_errors(robot: RobotModel, frames: FrameBatch, estimates: Estimates
     Tracker samples outside the frames' time span are ignored; encoders, estimates and windows
     are taken at each tracker stamp by interpolation (windows: nearest frame).
     """
-    inside = (tracker_t_s >= frames.t[0]) & (tracker_t_s <= frames.t[-1])
-    t_trk = tracker_t_s[inside]
-    measured = base_p_target_m[inside]
-    q = at_times(t_trk, frames.t, frames.q)
-    deflections = {"": at_times(t_trk, estimates.t, estimates.deflection)}
+    trk = tracker_window(frames, tracker_t_s, base_p_target_m, win)
+    q = trk.q_rad
+    deflections = {"": at_times(trk.t_s, estimates.t, estimates.deflection)}
     if truth_deflection_rad is not None:
-        deflections["floor_"] = at_times(t_trk, truth_t_s, truth_deflection_rad)
+        deflections["floor_"] = at_times(trk.t_s, truth_t_s, truth_deflection_rad)
     predictions = {"rigid": target_position(robot, q)}
     models = REFLECTOR_MODELS if robot.mechanics is not None else ("paper",)
     for model in models:
         for suffix, dq in deflections.items():
             predictions[f"{model}_{suffix}".rstrip("_")] = predicted_target(robot, q, dq, model)
-    nearest = np.clip(np.searchsorted(frames.t, t_trk), 0, len(frames) - 1)
     out: dict[str, float] = {}
     for label, predicted in predictions.items():
-        dist = np.linalg.norm(predicted - measured, axis=1)
-        for name, mask in (("settled", win.settled[nearest]), ("motion", win.motion[nearest])):
+        dist = np.linalg.norm(predicted - trk.base_p_target_m, axis=1)
+        for name, mask in (("settled", trk.settled), ("motion", trk.motion)):
             out[f"{label}_{name}_rms_m"] = float(rms(dist, mask))
             out[f"{label}_{name}_max_m"] = float(dist[mask].max()) if mask.any() else float("nan")
     return out

@@ -21,8 +21,7 @@ import numpy as np
 
 import estimation
 from benchmarks import metrics
-from benchmarks.shipped import datasets_dir
-from controller.scenarios import SHIPPED_SIMULATIONS
+from benchmarks.shipped import add_simulation_arguments, simulation_folders
 from estimation.kinematics import deflected_target_position
 from estimation.robot import JointMechanics, LinkMechanics, RobotModel
 from estimation.statics import SHAPE_FITS
@@ -41,39 +40,32 @@ def settled_by_fit(folder: Path, estimator: str) -> dict[tuple[str, str, str], f
     """(model, source, fit) -> settled reflector RMS [m]."""
     rec = load(folder)
     frames, truth, tracker = rec.frame_batch(), rec.truth, rec.tracker
-    win = metrics.windows(frames.t, frames.qd)
-    inside = (tracker.t_s >= frames.t[0]) & (tracker.t_s <= frames.t[-1])
-    t, measured = tracker.t_s[inside], tracker.base_p_target_m[inside]
-    settled = win.settled[np.clip(np.searchsorted(frames.t, t), 0, len(frames) - 1)]
-    q = metrics.at_times(t[settled], frames.t, frames.q)
+    trk = metrics.tracker_window(frames, tracker.t_s, tracker.base_p_target_m,
+                                 metrics.windows(frames.t, frames.qd))
+    t, q, measured = trk.t_s[trk.settled], trk.q_rad[trk.settled], trk.base_p_target_m[trk.settled]
     estimates = estimation.create(estimator, rec.robot).run(frames)
-    sources = {"truth": metrics.at_times(t[settled], truth.t_s, truth.static_deflection_rad),
-               estimator: metrics.at_times(t[settled], estimates.t, estimates.deflection)}
+    sources = {"truth": metrics.at_times(t, truth.t_s, truth.static_deflection_rad),
+               estimator: metrics.at_times(t, estimates.t, estimates.deflection)}
     out = {}
     for model, robot in (("plant's", rec.robot), ("wrong", wrong_mechanics(rec.robot))):
         for source, dq in sources.items():
             for fit in SHAPE_FITS:
-                error = np.linalg.norm(deflected_target_position(robot, q, dq, fit) - measured[settled],
-                                       axis=1)
+                error = np.linalg.norm(deflected_target_position(robot, q, dq, fit) - measured, axis=1)
                 out[model, source, fit] = float(np.sqrt(np.mean(error**2)))
     return out
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("names", nargs="*", default=list(SHIPPED_SIMULATIONS))
+    add_simulation_arguments(parser)
     parser.add_argument("--estimator", default="kalman", choices=sorted(estimation.available()))
-    parser.add_argument("--datasets", type=Path, help="folder of the shipped recordings")
     args = parser.parse_args(argv)
-    unknown = sorted(set(args.names) - set(SHIPPED_SIMULATIONS))
-    if unknown:
-        parser.error(f"unknown recording(s) {unknown}; known: {sorted(SHIPPED_SIMULATIONS)}")
-    folder = datasets_dir(args.datasets)
+    folders = simulation_folders(parser, args)
     print("settled reflector prediction RMS [mm] by shape fit " + "/".join(SHAPE_FITS))
     columns = [(m, s) for m in ("plant's", "wrong") for s in ("truth", args.estimator)]
     print(f"{'recording':27s} " + " ".join(f"{m + ' model, ' + s:>28s}" for m, s in columns))
-    for name in args.names:
-        row = settled_by_fit(folder / name, args.estimator)
+    for folder in folders:
+        row, name = settled_by_fit(folder, args.estimator), folder.name
         cells = ["/".join(f"{row[m, s, fit] * 1e3:.2f}" for fit in SHAPE_FITS) for m, s in columns]
         print(f"{name:27s} " + " ".join(f"{c:>28s}" for c in cells))
     return 0

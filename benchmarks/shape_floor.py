@@ -20,8 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks import metrics
-from benchmarks.shipped import datasets_dir
-from controller.scenarios import SHIPPED_SIMULATIONS
+from benchmarks.shipped import add_simulation_arguments, simulation_folders
 from sensors.recording import load
 
 MDEG_PER_RAD = np.degrees(1.0) * 1e3
@@ -33,16 +32,14 @@ def floors(folder: Path) -> dict[str, np.ndarray | float]:
     rec = load(folder)
     frames, truth, tracker = rec.frame_batch(), rec.truth, rec.tracker
     win = metrics.windows(frames.t, frames.qd)
-    inside = (tracker.t_s >= frames.t[0]) & (tracker.t_s <= frames.t[-1])
-    t, measured = tracker.t_s[inside], tracker.base_p_target_m[inside]
-    settled = win.settled[np.clip(np.searchsorted(frames.t, t), 0, len(frames) - 1)]
-    q = metrics.at_times(t, frames.t, frames.q)
+    trk = metrics.tracker_window(frames, tracker.t_s, tracker.base_p_target_m, win)
     out: dict[str, np.ndarray | float] = {}
     for label, values in (("static", truth.static_deflection_rad), ("instantaneous", truth.deflection_rad)):
-        dq = metrics.at_times(t, truth.t_s, values)
+        dq = metrics.at_times(trk.t_s, truth.t_s, values)
         for model in metrics.REFLECTOR_MODELS:
-            error = np.linalg.norm(metrics.predicted_target(rec.robot, q, dq, model) - measured, axis=1)
-            out[f"{model} {label}"] = float(metrics.rms(error, settled))
+            predicted = metrics.predicted_target(rec.robot, trk.q_rad, dq, model)
+            error = np.linalg.norm(predicted - trk.base_p_target_m, axis=1)
+            out[f"{model} {label}"] = float(metrics.rms(error, trk.settled))
     ringing = metrics.at_times(frames.t, truth.t_s, truth.deflection_rad - truth.static_deflection_rad)
     out["ringing"] = metrics.rms(ringing, win.settled)
     return out
@@ -50,18 +47,14 @@ def floors(folder: Path) -> dict[str, np.ndarray | float]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("names", nargs="*", default=list(SHIPPED_SIMULATIONS))
-    parser.add_argument("--datasets", type=Path, help="folder of the shipped recordings")
+    add_simulation_arguments(parser)
     args = parser.parse_args(argv)
-    unknown = sorted(set(args.names) - set(SHIPPED_SIMULATIONS))
-    if unknown:
-        parser.error(f"unknown recording(s) {unknown}; known: {sorted(SHIPPED_SIMULATIONS)}")
-    folder = datasets_dir(args.datasets)
+    folders = simulation_folders(parser, args)
     labels = [f"{m} {d}" for d in ("static", "instantaneous") for m in metrics.REFLECTOR_MODELS]
     print("settled reflector prediction RMS [mm] with the true deflection; ringing [mdeg]")
     print(f"{'recording':27s} " + " ".join(f"{label:>20s}" for label in labels) + f" {'ringing':>18s}")
-    for name in args.names:
-        row = floors(folder / name)
+    for folder in folders:
+        row, name = floors(folder), folder.name
         ringing = "/".join(f"{v:.1f}" for v in row["ringing"] * MDEG_PER_RAD)
         print(f"{name:27s} " + " ".join(f"{row[label] * 1e3:20.2f}" for label in labels) + f" {ringing:>18s}")
     return 0

@@ -8,6 +8,7 @@ current directory's ``datasets/`` when run from inside a checkout.
 
 from __future__ import annotations
 
+import argparse
 import os
 from pathlib import Path
 
@@ -45,3 +46,24 @@ def datasets_dir(explicit: Path | str | None = None) -> Path:
     raise DatasetsNotFound(
         "no shipped recordings found (looked in " + ", ".join(str(p) for p in looked) + "): pass "
         f"recording folders, --datasets DIR or set {ENVIRONMENT_VARIABLE} to the checkout's datasets/")
+
+
+def add_simulation_arguments(parser: argparse.ArgumentParser) -> None:
+    """The arguments of a benchmark over the shipped flexible-plant recordings: their names
+    (default all of ``controller.scenarios.SHIPPED_SIMULATIONS``) and ``--datasets``."""
+    from controller.scenarios import SHIPPED_SIMULATIONS
+
+    parser.add_argument("names", nargs="*", default=list(SHIPPED_SIMULATIONS))
+    parser.add_argument("--datasets", type=Path, help="folder of the shipped recordings (default: "
+                        f"${ENVIRONMENT_VARIABLE} or the checkout's datasets/)")
+
+
+def simulation_folders(parser: argparse.ArgumentParser, args: argparse.Namespace) -> list[Path]:
+    """The recording folders ``add_simulation_arguments`` named; an unknown name is a usage error."""
+    from controller.scenarios import SHIPPED_SIMULATIONS
+
+    unknown = sorted(set(args.names) - set(SHIPPED_SIMULATIONS))
+    if unknown:
+        parser.error(f"unknown recording(s) {unknown}; known: {sorted(SHIPPED_SIMULATIONS)}")
+    folder = datasets_dir(args.datasets)
+    return [folder / name for name in args.names]
