@@ -209,6 +209,8 @@ class RobotModel:
         target: the tracker reflector mount, or None.
         gravity_m_s2: magnitude of gravity [m/s^2], acting along -y0.
         mechanics: optional mechanical data (``Mechanics``) for plants and model-based estimators.
+        joint_names: the name of each joint i (at the root of link i), as a robot's joint-state
+            messages call it (``links[i].joint_name``; default ``joint1`` .. ``jointN``).
     """
 
     link_lengths_m: np.ndarray
@@ -216,6 +218,7 @@ class RobotModel:
     target: TargetMount | None = None
     gravity_m_s2: float = STANDARD_GRAVITY_M_S2
     mechanics: Mechanics | None = None
+    joint_names: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         lengths = np.array(self.link_lengths_m, dtype=float)
@@ -225,6 +228,12 @@ class RobotModel:
             _positive(length, f"links[{i}].length_m")
         lengths.setflags(write=False)
         object.__setattr__(self, "link_lengths_m", lengths)
+        names = tuple(self.joint_names) or tuple(f"joint{i + 1}" for i in range(lengths.size))
+        if len(names) != lengths.size or len(set(names)) != len(names) or not all(
+                isinstance(x, str) and x for x in names):
+            raise ModelError(f"links[].joint_name: expected {lengths.size} distinct non-empty names, "
+                             f"got {list(names)}")
+        object.__setattr__(self, "joint_names", names)
         object.__setattr__(self, "gravity_m_s2", _positive(self.gravity_m_s2, "gravity_m_s2"))
         imus = tuple(self.imus)
         if len(imus) != lengths.size:
@@ -298,14 +307,17 @@ class RobotModel:
         if meta.get("mechanics") is not None:
             mechanics = Mechanics.from_json(meta["mechanics"], len(lengths))
         gravity = _positive(meta.get("gravity_m_s2", STANDARD_GRAVITY_M_S2), "gravity_m_s2")
+        names = tuple(str(e.get("joint_name", f"joint{i + 1}")) for i, e in enumerate(links))
         return cls(link_lengths_m=np.array(lengths), imus=tuple(imus), target=target,
-                   gravity_m_s2=gravity, mechanics=mechanics)
+                   gravity_m_s2=gravity, mechanics=mechanics, joint_names=names)
 
     def to_json(self) -> dict[str, Any]:
         """The robot part of ``recording.json``; file names are added by the recording writer."""
         out: dict[str, Any] = {
             "gravity_m_s2": self.gravity_m_s2,
-            "links": [{"length_m": float(x)} for x in self.link_lengths_m],
+            "links": [{"length_m": float(x), **({"joint_name": name} if name != f"joint{i + 1}" else {})}
+                      for i, (x, name) in enumerate(zip(self.link_lengths_m, self.joint_names,
+                                                        strict=True))],
             "imus": [
                 {"name": m.name, "link": m.link, "position_m": m.position_m.tolist(),
                  "rotation": m.imu_R_link.tolist(), "model": m.model, "rate_hz": m.rate_hz}

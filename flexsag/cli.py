@@ -92,6 +92,55 @@ def _plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def load_robot(path: Path):
+    """A robot file: the robot part of ``recording.json`` on its own (DESIGN.md)."""
+    import json
+
+    from estimation.robot import RobotModel
+
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: not a JSON robot file ({exc})") from exc
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a JSON object (the robot part of recording.json)")
+    try:
+        return RobotModel.from_json(data)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from exc
+
+
+def _import(args: argparse.Namespace) -> int:
+    from sensors.bags import import_bag
+    from sensors.recording import save
+
+    robot = load_robot(args.robot)
+    if args.out.exists():
+        raise FileExistsError(f"{args.out}: already exists (choose a new recording folder)")
+    recording, report = import_bag(args.bag, robot, args.imu_topic or None, args.joint_states,
+                                   None if args.no_tracker else args.tracker_topic)
+    folder = save(recording, args.out, compress=args.compress)
+    print(report.text())
+    print(f"{folder}: {recording.duration_s:.3f} s, {len(recording.imus)} IMUs")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from estimation import create
+    from sensors.bags import export_mcap
+    from sensors.recording import load
+
+    rec = load(args.recording)
+    estimates = None
+    if rec.estimates is None and args.estimator != "none":
+        estimates = create(args.estimator, rec.robot).run(rec.frame_batch())
+    path = export_mcap(rec, args.mcap, estimates)
+    print(f"{path}: {path.stat().st_size / 1e6:.1f} MB")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="flexsag",
@@ -127,6 +176,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_simulate)
 
     run_cli.add_parser(sub)
+
+    from estimation import available
+
+    p = sub.add_parser("import", help="a ROS 1 bag, ROS 2 bag (sqlite3 or MCAP) or MCAP file -> recording")
+    p.add_argument("bag", type=Path)
+    p.add_argument("--robot", type=Path, required=True,
+                   help="robot file (the robot part of recording.json: links, IMU mounts, target, "
+                        "mechanics; links[].joint_name names the joints)")
+    p.add_argument("--out", type=Path, required=True, help="recording folder to write")
+    p.add_argument("--imu-topic", action="append", default=[], metavar="TOPIC",
+                   help="sensor_msgs/msg/Imu topic, once per IMU in link order (default /<imu name>)")
+    p.add_argument("--joint-states", default="/joint_states", metavar="TOPIC",
+                   help="sensor_msgs/msg/JointState topic (default /joint_states)")
+    p.add_argument("--tracker-topic", default="/tracker", metavar="TOPIC",
+                   help="geometry_msgs PointStamped or PoseStamped topic, base frame (default /tracker, "
+                        "used if present)")
+    p.add_argument("--no-tracker", action="store_true", help="ignore any tracker topic")
+    p.add_argument("--compress", action="store_true", help="write .csv.gz files")
+    p.set_defaults(func=_import)
+
+    p = sub.add_parser("export", help="a recording as ROS 2 messages in one MCAP file (Foxglove)")
+    p.add_argument("recording", type=Path)
+    p.add_argument("--mcap", type=Path, required=True, help="MCAP file to write")
+    p.add_argument("--estimator", default="kalman", choices=sorted(available()) + ["none"],
+                   help="estimator for the static deflection and the arm's shape when the recording "
+                        "has no estimates (default kalman; none: truth only)")
+    p.set_defaults(func=_export)
 
     p = sub.add_parser("plot", help="the paper's figures: 8-19 and 26-30 from a recording, 20-25 "
                                     "from a flexsag run pair; 31: its Fig. 25 residual, paper "
