@@ -6,10 +6,12 @@ socket bound to 127.0.0.1 only, which carries the encoder samples (and, from the
 only, tracker and truth rows) to the controller and the joint commands back. ``PlantLink`` is
 the controller side of that socket: an ``EncoderSource`` for ``LiveImuSource``.
 
-Messages are little-endian: one type byte, then float64s: ``E`` t q(n); ``T`` t p(3);
-``G`` t inclination(n) deflection(n) static_deflection(n); ``C`` t q(n) qd(n) qdd(n) (to the
-plant; the drives interpolate along it, ``JointCommand``); ``Q`` (quit). Time stamps are the
-host's ``time.monotonic()`` [s], the clock the STIM300 driver stamps with.
+The socket speaks the rig link (``sensors.rig_link``, ``docs/rig-link.md``): encoders ``E``,
+tracker ``T`` and truth ``G`` to the controller, commands ``C`` (the drives interpolate along
+them, ``JointCommand``) and quit ``Q`` from it, after its hello ``H``. Time stamps are the
+host's ``time.monotonic()`` [s], the clock the STIM300 driver stamps with. Bound to 127.0.0.1 by
+default; any other address needs a shared token. A damaged, oversized or unauthenticated frame
+is dropped and counted, and the plant runs on.
 """
 
 from __future__ import annotations
@@ -29,53 +31,23 @@ import numpy as np
 from sensors.plant.drives import JointCommand
 from sensors.plant.plant import FlexiblePlant, PlantConfig, PlantSample
 from sensors.plant.record import TruthSampler
+from sensors.rig_link import FrameReader, LinkStats, check_bind, hello, pack
 from sensors.stim300.emulator import Emulator, EmulatorGroup, PlantFeed
 
 HOST = "127.0.0.1"
 
 
-def message_floats(kind: bytes, n: int) -> int:
-    """Number of float64 values after the type byte of a message."""
-    sizes = {b"E": 1 + n, b"T": 4, b"G": 1 + 3 * n, b"C": 1 + 3 * n, b"Q": 0}
-    if kind not in sizes:
-        raise ValueError(f"HIL link: unknown message type {kind!r}")
-    return sizes[kind]
-
-
-def pack(kind: bytes, *values) -> bytes:
-    flat = np.concatenate([np.atleast_1d(np.asarray(v, dtype="<f8")) for v in values]) if values \
-        else np.zeros(0, "<f8")
-    return kind + flat.tobytes()
-
-
-class MessageReader:
-    """Splits a byte stream into (type, float64 array) messages."""
-
-    def __init__(self, n: int) -> None:
-        self.n = n
-        self._buffer = bytearray()
-
-    def feed(self, data: bytes) -> list[tuple[bytes, np.ndarray]]:
-        self._buffer += data
-        out = []
-        while self._buffer:
-            kind = bytes(self._buffer[:1])
-            size = 1 + 8 * message_floats(kind, self.n)
-            if len(self._buffer) < size:
-                break
-            out.append((kind, np.frombuffer(bytes(self._buffer[1:size]), "<f8")))
-            del self._buffer[:size]
-        return out
-
-
-def serve(config: PlantConfig, q0_rad: np.ndarray, seed: int, duration_s: float, report) -> None:
-    """Child process: build plant, emulators and socket, ``report(ports, tcp_port)``, wait for
-    a client and run until ``Q``, a closed socket or ``duration_s``."""
+def serve(config: PlantConfig, q0_rad: np.ndarray, seed: int, duration_s: float, report,
+          host: str = HOST, token: str | None = None) -> LinkStats:
+    """Child process: build plant, emulators and socket (on ``host``; a token is required off
+    loopback), ``report(ports, tcp_port)``, wait for a client and run until ``Q``, a closed
+    socket or ``duration_s``; returns what the command reader dropped."""
+    check_bind(host, token)
     n = config.robot.n_links
     plant = FlexiblePlant(config, q0_rad, np.random.default_rng(seed))
     command = JointCommand(-np.inf, np.asarray(q0_rad, float), np.zeros(n), np.zeros(n))
     truth = TruthSampler(plant)
-    listener = socket.create_server((HOST, 0))
+    listener = socket.create_server((host, 0))
     sock: socket.socket | None = None
     epoch = 0.0
 
@@ -94,7 +66,7 @@ def serve(config: PlantConfig, q0_rad: np.ndarray, seed: int, duration_s: float,
             except OSError:
                 emulators.stop_soon()  # the controller went away
 
-    reader = MessageReader(n)
+    reader = FrameReader(n, token)
 
     def receive() -> bool:
         """Apply the newest command; False on ``Q`` or a closed socket (the pacing thread polls
@@ -135,7 +107,8 @@ def serve(config: PlantConfig, q0_rad: np.ndarray, seed: int, duration_s: float,
         lag = time.monotonic() - epoch - plant.t
         print(f"HIL plant: {plant.t:.3f} s simulated, {lag * 1e3:.0f} ms behind the wall clock at the "
               f"end, at worst {emulators.worst_backlog} datagrams behind; STIM300 emulators: "
-              f"{[e.stats for e in emulators.emulators]}", file=sys.stderr)
+              f"{[e.stats for e in emulators.emulators]}; rig link: {reader.stats}", file=sys.stderr)
+    return reader.stats
 
 
 class PlantLink:
@@ -144,12 +117,13 @@ class PlantLink:
     samples since the last call (``EncoderSource``); ``tracker()`` and ``truth()`` the rows of
     those streams."""
 
-    def __init__(self, port: int, n: int) -> None:
+    def __init__(self, port: int, n: int, host: str = HOST, token: str = "") -> None:
         self.n = n
-        self.sock = socket.create_connection((HOST, port), timeout=10.0)
+        self.sock = socket.create_connection((host, port), timeout=10.0)
         self.sock.settimeout(None)  # blocking sends; receives use MSG_DONTWAIT
         self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._reader = MessageReader(n)
+        self.sock.sendall(hello(token))
+        self._reader = FrameReader(n)
         self._queues = {b"E": collections.deque(), b"T": collections.deque(), b"G": collections.deque()}
         self.encoder_log: collections.deque = collections.deque()
         """Every encoder sample read, for the recorder to drain."""
@@ -167,7 +141,8 @@ class PlantLink:
                 self.closed_by_plant = True
                 return
             for kind, values in self._reader.feed(data):
-                self._queues[kind].append(values)
+                if kind in self._queues:
+                    self._queues[kind].append(values)
 
     def read(self) -> list[tuple[float, np.ndarray]]:
         self._receive()
@@ -205,14 +180,17 @@ def _drain(queue: collections.deque) -> list:
 
 
 def start_process(config: PlantConfig, q0_rad: np.ndarray, seed: int, duration_s: float,
-                  timeout_s: float = 60.0) -> tuple[subprocess.Popen, list[str], int]:
+                  timeout_s: float = 60.0, host: str = HOST, token: str | None = None,
+                  stderr=None) -> tuple[subprocess.Popen, list[str], int]:
     """Start ``python -m sensors.plant.hil`` (the plant on its own); returns the process, the
-    STIM300 device paths and the TCP port. The arguments travel pickled over its stdin."""
+    STIM300 device paths and the TCP port. The arguments travel pickled over its stdin; the
+    socket is bound to ``host`` (a token is required off loopback)."""
+    check_bind(host, token)
     # the plant's matrices are 12 x 12: a BLAS thread pool would only compete for the cores
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     process = subprocess.Popen([sys.executable, "-m", "sensors.plant.hil"], stdin=subprocess.PIPE,
-                               stdout=subprocess.PIPE, env=env)
-    process.stdin.write(pickle.dumps((config, np.asarray(q0_rad, float), seed, duration_s)))
+                               stdout=subprocess.PIPE, stderr=stderr, env=env)
+    process.stdin.write(pickle.dumps((config, np.asarray(q0_rad, float), seed, duration_s, host, token)))
     process.stdin.close()
     ready, _, _ = select.select([process.stdout], [], [], timeout_s)
     line = process.stdout.readline() if ready else b""
@@ -225,12 +203,12 @@ def start_process(config: PlantConfig, q0_rad: np.ndarray, seed: int, duration_s
 
 
 def _main() -> None:
-    config, q0, seed, duration = pickle.loads(sys.stdin.buffer.read())
+    config, q0, seed, duration, host, token = pickle.loads(sys.stdin.buffer.read())
 
     def report(ports: list[str], tcp_port: int) -> None:
         print(json.dumps({"ports": ports, "tcp_port": tcp_port}), flush=True)
 
-    serve(config, q0, seed, duration, report)
+    serve(config, q0, seed, duration, report, host, token)
 
 
 if __name__ == "__main__":

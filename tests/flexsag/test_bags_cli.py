@@ -28,12 +28,13 @@ def test_export_then_import_from_the_command_line(tmp_path, capsys):
 
 def test_import_reports_bad_input(tmp_path, capsys):
     robot = tmp_path / "robot.json"
+    bad_import = ["import", str(tmp_path / "x.mcap"), "--robot", str(robot), "--out", str(tmp_path / "o")]
     robot.write_text(json.dumps({"links": []}))
-    assert main(["import", str(tmp_path / "x.mcap"), "--robot", str(robot), "--out", str(tmp_path / "o")]) == 2
+    assert main(bad_import) == 2
     assert "robot.json: links: expected a non-empty list" in capsys.readouterr().err
     robot.write_text("not json")
-    assert main(["import", str(tmp_path / "x.mcap"), "--robot", str(robot), "--out", str(tmp_path / "o")]) == 2
+    assert main(bad_import) == 2
     assert "not a JSON robot file" in capsys.readouterr().err
     robot.write_text(json.dumps(load(DATASETS / "rigid-sim-1s").robot.to_json()))
-    assert main(["import", str(tmp_path / "x.mcap"), "--robot", str(robot), "--out", str(tmp_path / "o")]) == 2
+    assert main(bad_import) == 2
     assert "no such bag" in capsys.readouterr().err
