@@ -66,16 +66,21 @@ class CompensationParams:
     """Duration of the smooth (raised-cosine) enable and disable ramps [s]."""
     max_std_rad: float | None = math.radians(0.5)
     """Freeze a joint's correction while its estimate's 1-sigma exceeds this [rad]; None: never."""
-    residual_cutoff_hz: float = 0.1
+    residual_cutoff_hz: float | None = 0.1
     """Tool mode: what the estimate adds to the mechanics' model (the residual, static by
     definition) passes ``RESIDUAL_STAGES`` first-order low-pass sections at this cut-off [Hz]
     before it is used, so that an estimator whose output follows the arm's ringing does not feed
     its first mode back (measured: the smoother's residual carried 2.2 mdeg RMS at 1-4 Hz and
-    kept joint3-2s ringing at 6 mm); the model's part follows the pose without lag."""
+    kept joint3-2s ringing at 6 mm); the model's part follows the pose without lag. None: no
+    filter, for an estimator with a static low-pass of its own (``controller.loop.make_controller``
+    chooses so; filtering the complementary chain's output again slowed its settling on
+    joint3-2s from 0.8 to 2.3 mm 10 s after the move)."""
 
     def __post_init__(self) -> None:
         for name in ("max_correction_rad", "max_rate_rad_s", "ramp_s", "residual_cutoff_hz"):
             value = getattr(self, name)
+            if name == "residual_cutoff_hz" and value is None:
+                continue
             if not (value > 0 and math.isfinite(value)):
                 raise ValueError(f"{name}: expected a positive number, got {value!r}")
         if self.max_std_rad is not None and not self.max_std_rad > 0:
@@ -231,14 +236,15 @@ class CompensationController:
         if self._held_q is None:  # no estimate yet: nothing to correct
             return self._offsets
         if t >= self._next_tool_update:
-            step_s = TOOL_UPDATE_S if self._residual is not None else 0.0
             self._next_tool_update = t + TOOL_UPDATE_S
             residual = self._held - model_deflection(self.robot, self._held_q)
-            if self._residual is None:
-                self._residual = [residual] * RESIDUAL_STAGES
-            beta = lowpass_coefficient(self.params.residual_cutoff_hz, step_s) if step_s else 0.0
-            for k in range(RESIDUAL_STAGES):
-                residual = self._residual[k] = lowpass_step(self._residual[k], residual, beta)
+            cutoff = self.params.residual_cutoff_hz
+            if cutoff is not None:
+                if self._residual is None:  # the first residual starts the filter
+                    self._residual = [residual] * RESIDUAL_STAGES
+                beta = lowpass_coefficient(cutoff, TOOL_UPDATE_S)
+                for k in range(RESIDUAL_STAGES):
+                    residual = self._residual[k] = lowpass_step(self._residual[k], residual, beta)
             _, self._offsets = tool_reference(self.robot, q_desired, residual, self._offsets, steps=1)
         return self._offsets
 

@@ -239,11 +239,16 @@ def make_controller(robot: RobotModel, estimator: Estimator, params: Compensatio
     """A controller for ``robot`` (``compensation`` mode) that checks the estimator's static
     low-pass (if it has one) against the first resonance of the robot model's mechanics and
     refuses one that would ring the arm up unless ``force`` (``ResonanceError``); a controller
-    that will not ``compensate`` (the baseline) feeds nothing back and is not checked."""
+    that will not ``compensate`` (the baseline) feeds nothing back and is not checked. An
+    estimator with a static low-pass of its own is not low-passed again by the tool mode
+    (``CompensationParams.residual_cutoff_hz``)."""
     cutoff = getattr(estimator.params, "cutoff_hz", None) if compensate else None
     stages = getattr(estimator.params, "lowpass_stages", 1)
     damping = robot.mechanics.extra.get("damping_ratio") if robot.mechanics is not None else None
     resonance = lowest_resonance_hz(robot) if cutoff is not None else None
+    params = params or CompensationParams()
+    if getattr(estimator.params, "cutoff_hz", None) is not None:  # a static low-pass of its own
+        params = replace(params, residual_cutoff_hz=None)
     return CompensationController(robot.n_links, params, cutoff, resonance, damping, stages,
                                   robot=robot, compensation=compensation, force=force)
 

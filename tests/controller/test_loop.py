@@ -127,5 +127,8 @@ def test_controller_refuses_one_lowpass_section_that_would_ring_the_arm_up():
         make_controller(robot, create("complementary", robot), None, force=True)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        make_controller(robot, loop_estimator("complementary", robot), None)
+        own_lowpass = make_controller(robot, loop_estimator("complementary", robot), None)
         make_controller(robot, create("complementary", robot), None, compensate=False)
+    # the tool mode low-passes an estimate's residual unless the estimator low-passes itself
+    assert own_lowpass.params.residual_cutoff_hz is None
+    assert make_controller(robot, create("kalman", robot), None).params.residual_cutoff_hz == 0.1
