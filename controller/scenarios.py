@@ -9,8 +9,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from controller.trajectory import MoveSequence, quintic
-from estimation.robot import paper_rig
-from sensors.plant.mechanics import paper_mechanics
+from estimation.robot import RobotModel, paper_rig
+from sensors.plant.mechanics import ArmMechanics, paper_mechanics
 from sensors.plant.plant import PlantConfig
 from sensors.plant.record import record
 from sensors.recording import Recording
@@ -23,7 +23,19 @@ PAPER_QF_DEG = (80.0, -45.0, -90.0)
 JOINT3_START_DEG = (90.0, -90.0, -90.0)
 """Joint-3 experiment: joint 3 from -90 deg to 0 deg, the others still (links 1 up, 2 level)."""
 JOINT_LIMITS_DEG = ((45.0, 135.0), (-135.0, -30.0), (-120.0, 0.0))
-"""Joint ranges used by the random scenario [deg]."""
+"""Joint ranges used by the random scenario [deg] (the paper's arm; ``joint_limits_deg`` for n)."""
+DISTAL_LIMITS_DEG = (-60.0, 60.0)
+"""Range of any joint beyond the third in the random scenario [deg]."""
+
+
+def start_pose_deg(n: int) -> tuple[float, ...]:
+    """Start pose of an n-link arm's scenarios [deg]: the paper's q0, cut or continued straight."""
+    return (PAPER_Q0_DEG + (0.0,) * n)[:n]
+
+
+def joint_limits_deg(n: int) -> tuple[tuple[float, float], ...]:
+    """Joint ranges of an n-link arm's random scenario [deg]."""
+    return (JOINT_LIMITS_DEG + (DISTAL_LIMITS_DEG,) * n)[:n]
 
 
 def paper_move(t_s: np.ndarray, tf_s: float, t_start_s: float):
@@ -52,24 +64,39 @@ def rigid_paper_sim(noisy: bool, seed: int = 1, rest_before_s: float = 1.0,
 
 @dataclass(frozen=True)
 class Scenario:
-    """A named plant run: its trajectory (built from the seed), length and default payload."""
+    """A named plant run: its trajectory (``moves(seed, n_links=3)``), length and default
+    payload. The paper's moves exist for its three-link arm only; ``ANY_ARM`` lists those that
+    work for any number of links."""
 
     description: str
-    moves: Callable[[int], MoveSequence]
+    moves: Callable[..., MoveSequence]
     duration_s: float
     payload_kg: float = 5.0
 
 
-def _single(start_deg, end_deg, rest_before_s: float, move_s: float) -> Callable[[int], MoveSequence]:
-    return lambda seed: MoveSequence(np.radians([start_deg, end_deg]), [rest_before_s], [move_s])
+def _single(name: str, start_deg, end_deg, rest_before_s: float,
+            move_s: float) -> Callable[..., MoveSequence]:
+    def moves(seed: int, n_links: int = 3) -> MoveSequence:
+        if n_links != len(start_deg):
+            raise ValueError(f"scenario {name}: defined for the paper's {len(start_deg)}-link arm, not "
+                             f"{n_links} links (any arm: {', '.join(ANY_ARM)})")
+        return MoveSequence(np.radians([start_deg, end_deg]), [rest_before_s], [move_s])
+    return moves
 
 
-def random_moves(seed: int, count: int = 2, rest_s: tuple[float, float] = (2.0, 3.0),
+def rest(seed: int, n_links: int = 3) -> MoveSequence:
+    """The start pose held (``start_pose_deg``): static sag only."""
+    return MoveSequence(np.radians([start_pose_deg(n_links)]), [], [])
+
+
+def random_moves(seed: int, n_links: int = 3, count: int = 2, rest_s: tuple[float, float] = (2.0, 3.0),
                  move_s: tuple[float, float] = (3.0, 5.0)) -> MoveSequence:
-    """Seeded rest-to-rest moves between random poses inside ``JOINT_LIMITS_DEG``."""
+    """Seeded rest-to-rest moves from ``start_pose_deg`` between random poses inside
+    ``joint_limits_deg``."""
     rng = np.random.default_rng(seed)
-    limits = np.radians(JOINT_LIMITS_DEG)
-    poses = [np.radians(PAPER_Q0_DEG)] + [rng.uniform(limits[:, 0], limits[:, 1]) for _ in range(count)]
+    limits = np.radians(joint_limits_deg(n_links))
+    poses = [np.radians(start_pose_deg(n_links))] + [rng.uniform(limits[:, 0], limits[:, 1])
+                                                      for _ in range(count)]
     durations = rng.uniform(*move_s, count)
     rests = rng.uniform(*rest_s, count)
     starts = np.cumsum(rests + np.r_[0.0, durations[:-1]])
@@ -78,17 +105,21 @@ def random_moves(seed: int, count: int = 2, rest_s: tuple[float, float] = (2.0, 
 
 SCENARIOS: dict[str, Scenario] = {
     "paper-sim-1s": Scenario("the paper's simulation move q0 -> qf in 1 s; 2 s rest before, 12 s after",
-                             _single(PAPER_Q0_DEG, PAPER_QF_DEG, 2.0, 1.0), 15.0),
+                             _single("paper-sim-1s", PAPER_Q0_DEG, PAPER_QF_DEG, 2.0, 1.0), 15.0),
     "paper-exp-5s": Scenario("the paper's experiment move q0 -> qf in 5 s; 5 s rest before, 25 s after",
-                             _single(PAPER_Q0_DEG, PAPER_QF_DEG, 5.0, 5.0), 35.0),
+                             _single("paper-exp-5s", PAPER_Q0_DEG, PAPER_QF_DEG, 5.0, 5.0), 35.0),
     "joint3-2s": Scenario("joint 3 from -90 deg to 0 deg in 2 s, others still; 3 s rest before, 12 s after",
-                          _single(JOINT3_START_DEG, (90.0, -90.0, 0.0), 3.0, 2.0), 17.0),
+                          _single("joint3-2s", JOINT3_START_DEG, (90.0, -90.0, 0.0), 3.0, 2.0), 17.0),
     "fast-joint3": Scenario("joint 3 from -90 deg to 0 deg in 1 s with 8 kg payload: rings for seconds; "
                             "3 s rest before, 18 s after",
-                            _single(JOINT3_START_DEG, (90.0, -90.0, 0.0), 3.0, 1.0), 22.0, payload_kg=8.0),
+                            _single("fast-joint3", JOINT3_START_DEG, (90.0, -90.0, 0.0), 3.0, 1.0), 22.0,
+                            payload_kg=8.0),
     "random-slow": Scenario("two seeded rest-to-rest moves of 3-5 s within the joint limits, 2-3 s rests, "
                             "12 s rest at the end", random_moves, 0.0),
+    "rest": Scenario("the start pose held for 15 s", rest, 15.0),
 }
+ANY_ARM = ("random-slow", "rest")
+"""Scenarios defined for an arm of any number of links."""
 
 
 def plant_config(name: str, payload_kg: float | None = None,
@@ -104,15 +135,25 @@ def plant_config(name: str, payload_kg: float | None = None,
     return replace(config, mechanics=config.mechanics.with_payload(payload))
 
 
+def robot_config(robot: RobotModel) -> PlantConfig:
+    """The plant of a robot file: its links, mounts and ``mechanics`` (required), the plant's
+    defaults for what the file does not say (rotor inertias, friction, damping, drives)."""
+    if robot.mechanics is None:
+        raise ValueError("simulate --robot: the robot file has no mechanics (the plant needs EI, "
+                         "masses and joint stiffness)")
+    return PlantConfig(robot=robot, mechanics=ArmMechanics.from_robot(robot))
+
+
 def simulate(name: str, seed: int = 1, payload_kg: float | None = None,
-             config: PlantConfig | None = None) -> Recording:
-    """Run scenario ``name`` on the flexible plant (default rig, or ``config``)."""
+             config: PlantConfig | None = None, rig: str = "default rig") -> Recording:
+    """Run scenario ``name`` on the flexible plant (default rig, or ``config``, e.g. a robot
+    file's ``robot_config``, described as ``rig``), with the scenario's payload or ``payload_kg``."""
     config = plant_config(name, payload_kg, config)
     payload = config.mechanics.payload_kg
     scenario = SCENARIOS[name]
-    moves = scenario.moves(seed)
+    moves = scenario.moves(seed, config.robot.n_links)
     duration = scenario.duration_s or moves.end_s + 12.0
-    description = (f"{name}: {scenario.description}; flexible plant, default rig, payload "
+    description = (f"{name}: {scenario.description}; flexible plant, {rig}, payload "
                    f"{payload:g} kg, seed {seed}")
     return record(config, moves, duration, seed, description)
 
@@ -137,6 +178,6 @@ def simulate_shipped(folder: str, config: PlantConfig | None = None, seed: int |
     return simulate(name, seed=shipped_seed if seed is None else seed, payload_kg=payload, config=config)
 
 
-__all__ = ["PAPER_Q0_DEG", "PAPER_QF_DEG", "SCENARIOS", "SHIPPED_SIMULATIONS", "Scenario", "paper_move",
-           "paper_mechanics", "plant_config", "random_moves", "rigid_paper_sim", "simulate",
-           "simulate_shipped"]
+__all__ = ["ANY_ARM", "PAPER_Q0_DEG", "PAPER_QF_DEG", "SCENARIOS", "SHIPPED_SIMULATIONS", "Scenario",
+           "joint_limits_deg", "paper_move", "paper_mechanics", "plant_config", "random_moves", "rest",
+           "rigid_paper_sim", "robot_config", "simulate", "simulate_shipped", "start_pose_deg"]

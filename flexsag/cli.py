@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flexsag import __version__, run_cli, stim300_cli
+from flexsag import __version__, robot_cli, run_cli, stim300_cli
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -48,10 +48,16 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from controller.scenarios import simulate
+    from controller.scenarios import robot_config, simulate
     from sensors.recording import save
 
-    rec = simulate(args.scenario, seed=args.seed, payload_kg=args.payload)
+    if args.robot is None:
+        rec = simulate(args.scenario, seed=args.seed, payload_kg=args.payload)
+    else:
+        config = robot_config(load_robot(args.robot))
+        payload = config.mechanics.payload_kg if args.payload is None else args.payload
+        rec = simulate(args.scenario, seed=args.seed, payload_kg=payload, config=config,
+                       rig=f"robot file {args.robot.name}")
     folder = save(rec, args.out, compress=args.compress)
     print(f"{folder}: {rec.description}; {rec.duration_s:.1f} s")
     return 0
@@ -171,7 +177,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", required=True, choices=sorted(SCENARIOS))
     p.add_argument("--out", type=Path, required=True, help="recording folder to write")
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--payload", type=float, help="payload at the tip [kg] (default: the scenario's)")
+    p.add_argument("--payload", type=float, help="payload at the tip [kg] (default: the scenario's, "
+                                                 "or the robot file's)")
+    p.add_argument("--robot", type=Path, help="simulate the arm of this robot file (any number of "
+                                              "links; scenarios random-slow and rest) instead of the "
+                                              "paper's rig")
     p.add_argument("--compress", action="store_true", help="write .csv.gz files")
     p.set_defaults(func=_simulate)
 
@@ -213,6 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("figures"), help="folder for figNN.png")
     p.set_defaults(func=_plot)
     stim300_cli.add_parser(sub)
+    robot_cli.add_parser(sub)
     return parser
 
 

@@ -44,7 +44,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--block", type=float, default=0.1,
                    help="recorder block [s]: the most a crash can lose (default 0.1)")
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--payload", type=float, help="payload [kg] (default: the scenario's)")
+    p.add_argument("--payload", type=float,
+                   help="payload [kg] (default: the scenario's, or the robot file's)")
+    p.add_argument("--robot", type=Path, help="run the simulated arm of this robot file (any number of "
+                                              "links; scenarios random-slow and rest)")
     p.set_defaults(func=run)
 
 
@@ -65,16 +68,19 @@ def parse_params(items: list[str]) -> dict:
 def run(args: argparse.Namespace) -> int:
     from controller.hil import HilSource
     from controller.loop import SimSource, loop_estimator, make_controller, run_loop
-    from controller.scenarios import SCENARIOS, plant_config
+    from controller.scenarios import SCENARIOS, plant_config, robot_config
+    from flexsag.cli import load_robot
     from sensors.plant.plant import FlexiblePlant
     from sensors.recorder import Recorder
 
     if args.fast and args.plant == "hil":
         raise ValueError("--fast: hardware-in-the-loop runs in real time only")
     scenario = SCENARIOS[args.scenario]
-    moves = scenario.moves(args.seed)
+    base = None if args.robot is None else robot_config(load_robot(args.robot))
+    payload = args.payload if args.payload is not None or base is None else base.mechanics.payload_kg
+    config = plant_config(args.scenario, payload, base)
+    moves = scenario.moves(args.seed, config.robot.n_links)
     duration = args.duration or scenario.duration_s or moves.end_s + 12.0
-    config = plant_config(args.scenario, args.payload)
     if args.unbiased_accelerometers:
         config = replace(config, imu_errors=replace(config.imu_errors, accelerometer_bias=False))
     q0 = moves(np.zeros(1))[0][0]

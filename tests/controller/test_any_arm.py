@@ -1,0 +1,76 @@
+"""Any arm, end to end: a 2-link and a 4-link robot file simulate, estimate, bench and run in
+closed loop; their kinematics against an independent computation."""
+
+import numpy as np
+import pytest
+
+from benchmarks.runner import evaluate
+from controller.loop import LoopTrace, SimSource, loop_estimator, run_loop
+from controller.scenarios import SCENARIOS, plant_config, robot_config, simulate
+from estimation.kinematics import deflected_point_pose, target_position
+from estimation.robot import RobotModel
+from estimation.statics import equivalent_joint_offsets, imu_deflection, static_shape
+from flexsag.robot_cli import starting_point
+from sensors.plant.plant import FlexiblePlant
+
+
+def arm(n: int) -> RobotModel:
+    data = starting_point(n, length_m=1.2)
+    data["mechanics"]["payload_kg"] = 3.0
+    return RobotModel.from_json(data)
+
+
+@pytest.mark.parametrize("n", [2, 4])
+def test_kinematics_against_an_independent_chain(n):
+    robot = arm(n)
+    q = np.random.default_rng(n).uniform(-1.0, 1.0, n)
+    angle, p = 0.0, np.zeros(2)
+    for j in range(n):  # the DH chain written out: RotZ q_j, TranX l_j
+        angle += q[j]
+        p = p + robot.link_lengths_m[j] * np.array([np.cos(angle), np.sin(angle)])
+    r = robot.target.position_m
+    p = p + np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]]) @ r[:2]
+    np.testing.assert_allclose(target_position(robot, q)[:2], p, atol=1e-14)
+    shape = static_shape(robot, q, order=2)
+    offsets = equivalent_joint_offsets(robot, q, imu_deflection(robot, shape))
+    sagging = deflected_point_pose(robot, q, shape, n, r)[0]
+    assert np.abs(target_position(robot, q + offsets) - sagging).max() < 1e-6
+
+
+@pytest.fixture(scope="module", params=[2, 4])
+def arm_recording(request):
+    robot = arm(request.param)
+    config = robot_config(robot)
+    return simulate("rest", 1, payload_kg=3.0, config=config, rig=f"{request.param}-link test arm")
+
+
+def test_simulate_estimate_and_bench(arm_recording):
+    n = arm_recording.robot.n_links
+    assert arm_recording.robot.n_links == len(arm_recording.imus) == n
+    for name in ("complementary", "kalman", "smoother"):
+        row, _ = evaluate(arm_recording, name)
+        deflection = np.degrees(row["deflection_rms_rad"]["settled"]) * 1e3
+        reflector = row["reflector"]
+        assert deflection.shape == (n,) and np.all(deflection < 60.0), (name, deflection)
+        # the shape model places the reflector better than the rigid arm and the paper's model
+        assert reflector["shape_settled_rms_m"] < 0.5 * reflector["rigid_settled_rms_m"], name
+        assert reflector["shape_floor_settled_rms_m"] < reflector["paper_floor_settled_rms_m"]
+
+
+@pytest.mark.parametrize("n", [2, 4])
+def test_closed_loop_reduces_the_settled_error(n):
+    robot = arm(n)
+    moves = SCENARIOS["rest"].moves(1, n)
+    errors = {}
+    for compensate in (False, True):
+        config = plant_config("rest", 3.0, robot_config(robot))
+        source = SimSource(FlexiblePlant(config, moves(np.zeros(1))[0][0], np.random.default_rng(2)))
+        trace = LoopTrace()
+        run_loop(source, loop_estimator("kalman", source.robot), moves, 10.0, compensate=compensate,
+                 trace=trace)
+        t = np.array(trace.tracker_t_s)
+        desired = target_position(robot, moves(t)[0])
+        error = np.linalg.norm(np.array(trace.tracker_m) - desired, axis=1)[t > 8.0]
+        errors[compensate] = float(np.sqrt(np.mean(error**2)))
+    assert errors[False] > 1e-3  # the arm sags a millimetre or more
+    assert errors[True] < 0.2 * errors[False], errors

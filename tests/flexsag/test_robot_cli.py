@@ -1,0 +1,42 @@
+"""``flexsag robot init`` and ``check``: a documented robot file for any arm."""
+
+import json
+
+import numpy as np
+import pytest
+
+from estimation.robot import RobotModel
+from estimation.statics import imu_deflection, static_shape
+from flexsag.cli import main
+
+
+@pytest.mark.parametrize("links", [2, 4])
+def test_init_writes_a_valid_documented_file_that_check_accepts(tmp_path, capsys, links):
+    out = tmp_path / "robot.json"
+    assert main(["robot", "init", "--links", str(links), "--out", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["_about"] and data["_mechanics"]  # the notes travel with the file
+    robot = RobotModel.from_json(data)
+    assert robot.n_links == links and robot.joint_names[-1] == f"joint{links}"
+    assert np.all(imu_deflection(robot, static_shape(robot, np.zeros(links))) < 0)  # it sags
+    capsys.readouterr()
+    assert main(["robot", "check", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "a valid robot file" in printed and "first mode" in printed and "warning" not in printed
+    assert main(["robot", "init", "--links", str(links), "--out", str(out)]) == 2  # no overwrite
+
+
+def test_check_names_the_field_and_warns_about_an_imu_off_its_link(tmp_path, capsys):
+    out = tmp_path / "robot.json"
+    main(["robot", "init", "--links", "2", "--out", str(out)])
+    data = json.loads(out.read_text())
+    data["imus"][1]["position_m"] = [0.5, 0.0, 0.0]
+    out.write_text(json.dumps(data))
+    capsys.readouterr()
+    assert main(["robot", "check", str(out)]) == 0
+    assert "warning: imus[1].position_m: 1.500 m from the joint" in capsys.readouterr().out
+    data["mechanics"]["joints"][0]["stiffness_N_m_rad"] = -1
+    out.write_text(json.dumps(data))
+    assert main(["robot", "check", str(out)]) == 2
+    assert "mechanics.joints[0].stiffness_N_m_rad: expected a positive number" in capsys.readouterr().err
+    assert main(["robot", "init", "--links", "0", "--out", str(tmp_path / "x.json")]) == 2
