@@ -37,6 +37,15 @@ from sensors.plant.arm import FlexibleArm
 from sensors.plant.mechanics import ArmMechanics
 
 COMPENSATION_MODES = ("tool", "paper")
+TOOL_TOLERANCE_RAD = 1e-10
+"""The tool mode's iterations (the shape's and the offsets') stop below this [rad]: 0.5 nm at
+the tool of a 4.5 m arm."""
+TRACKING_PASSES = 2
+"""Passes of the iterated shape per controller update: from the last update's shape, two passes
+follow a pose that moves slowly (each gains about ten), and the next update continues."""
+SAME_POSE_RAD = 1e-5
+"""The mechanics' deflection at the estimate's pose is reused while that pose moves less than
+this [rad] (its change is then ~1e-7 rad)."""
 TOOL_UPDATE_S = 0.01
 """The tool offsets are recomputed at this period [s] (one fixed-point step each, warm-started);
 they change with the slowly varying estimate and pose, and the slew limit smooths them."""
@@ -138,9 +147,23 @@ RESIDUAL_STAGES = 2
 """Low-pass sections on the tool mode's residual (``CompensationParams.residual_cutoff_hz``)."""
 
 
-def model_deflection(robot: RobotModel, q_rad: np.ndarray) -> np.ndarray:
-    """The mechanics' per-link deflection (eq (4) of the iterated static shape) at q [rad]."""
-    return statics.imu_deflection(robot, statics.static_shape(robot, q_rad, order=2))
+def tool_step(robot: RobotModel, q_desired_rad: np.ndarray, residual_rad: np.ndarray,
+              offsets_rad: np.ndarray, shape: statics.StaticShape | None = None,
+              fit: str = statics.DEFAULT_FIT,
+              passes: int | None = None) -> tuple[np.ndarray, statics.StaticShape]:
+    """One fixed-point step of ``tool_reference``: (offsets, the shape at q_ref) from the last
+    offsets and, to warm-start the shape's iteration, the last shape; ``passes``: that many
+    passes of the shape's iteration and one Gauss-Newton step for the offsets (a controller
+    following the fixed point from update to update), else both to convergence."""
+    q_ref = q_desired_rad - offsets_rad
+    shape = statics.static_shape(robot, q_ref, order=2, start=shape, tol_rad=TOOL_TOLERANCE_RAD,
+                                 passes=passes)
+    dq = statics.imu_deflection(robot, shape) + residual_rad
+    fitted = statics.fit_shape(robot, shape, dq, fit)
+    offsets = statics.equivalent_joint_offsets(robot, q_ref, dq, shape=fitted, start_rad=offsets_rad,
+                                               tol_rad=TOOL_TOLERANCE_RAD,
+                                               max_steps=8 if passes is None else 1)
+    return offsets, shape
 
 
 def tool_reference(robot: RobotModel, q_desired_rad: np.ndarray, residual_rad: np.ndarray,
@@ -150,13 +173,12 @@ def tool_reference(robot: RobotModel, q_desired_rad: np.ndarray, residual_rad: n
     at q_desired has it, q_ref = q_desired - offsets(q_ref), by ``steps`` fixed-point steps from
     ``offsets_rad`` (default zero). At each step the arm's deflection at q_ref is the mechanics'
     plus ``residual_rad``, what a measurement added to the model (an estimate dq_hat measured at
-    q_measured gives dq_hat - model_deflection(q_measured); taken as pose-independent)."""
+    q_measured gives dq_hat - the mechanics' eq (4) at q_measured; taken as pose-independent)."""
     q_desired_rad = np.asarray(q_desired_rad, dtype=float)
     offsets = np.zeros_like(q_desired_rad) if offsets_rad is None else np.asarray(offsets_rad, float)
+    shape = None
     for _ in range(steps):
-        q_ref = q_desired_rad - offsets
-        dq = model_deflection(robot, q_ref) + residual_rad
-        offsets = statics.equivalent_joint_offsets(robot, q_ref, dq, fit)
+        offsets, shape = tool_step(robot, q_desired_rad, residual_rad, offsets, shape, fit)
     return q_desired_rad - offsets, offsets
 
 
@@ -201,6 +223,9 @@ class CompensationController:
         self._held_q: np.ndarray | None = None
         self._offsets = np.zeros(n_joints)
         self._residual: list[np.ndarray] | None = None  # the low-pass sections' states
+        self._shape_held: statics.StaticShape | None = None  # warm starts of the shapes
+        self._shape_held_q = self._model_held = np.zeros(n_joints)
+        self._shape_ref: statics.StaticShape | None = None
         self._next_tool_update = -math.inf
         self._level = 0.0
         self._target_level = 0.0
@@ -229,15 +254,27 @@ class CompensationController:
         shape = 0.5 - 0.5 * math.cos(math.pi * s)
         return self._ramp_from + (self._target_level - self._ramp_from) * shape
 
+    @staticmethod
+    def _passes(last: statics.StaticShape | None) -> int | None:
+        """Iterate the first shape to convergence, then track it (``TRACKING_PASSES``)."""
+        return None if last is None else TRACKING_PASSES
+
     def _tool_correction(self, t: float, q_desired: np.ndarray) -> np.ndarray:
-        """The offsets of ``tool_reference``: one warm-started fixed-point step per
-        ``TOOL_UPDATE_S``, from the held estimate's residual over the model at the pose it was
-        measured at, low-passed (``residual_cutoff_hz``; the first residual starts the filter)."""
+        """The offsets of ``tool_reference``: one warm-started fixed-point step (``tool_step``)
+        per ``TOOL_UPDATE_S``, from the held estimate's residual over the model at the pose it
+        was measured at, low-passed (``residual_cutoff_hz``; the first residual starts the
+        filter). The shapes' iterations start from the last ones: a step costs ~0.3 ms."""
         if self._held_q is None:  # no estimate yet: nothing to correct
             return self._offsets
         if t >= self._next_tool_update:
             self._next_tool_update = t + TOOL_UPDATE_S
-            residual = self._held - model_deflection(self.robot, self._held_q)
+            if self._shape_held is None or np.abs(self._held_q - self._shape_held_q).max() > SAME_POSE_RAD:
+                self._shape_held = statics.static_shape(self.robot, self._held_q, order=2,
+                                                        start=self._shape_held,
+                                                        passes=self._passes(self._shape_held))
+                self._shape_held_q = self._held_q
+                self._model_held = statics.imu_deflection(self.robot, self._shape_held)
+            residual = self._held - self._model_held
             cutoff = self.params.residual_cutoff_hz
             if cutoff is not None:
                 if self._residual is None:  # the first residual starts the filter
@@ -245,7 +282,8 @@ class CompensationController:
                 beta = lowpass_coefficient(cutoff, TOOL_UPDATE_S)
                 for k in range(RESIDUAL_STAGES):
                     residual = self._residual[k] = lowpass_step(self._residual[k], residual, beta)
-            _, self._offsets = tool_reference(self.robot, q_desired, residual, self._offsets, steps=1)
+            self._offsets, self._shape_ref = tool_step(self.robot, q_desired, residual, self._offsets,
+                                                       self._shape_ref, passes=self._passes(self._shape_ref))
         return self._offsets
 
     def update(self, t: float, q_desired: np.ndarray, estimate: Estimate | None,

@@ -104,7 +104,12 @@ class StaticShape:
         return beam_area_m2(*self._loads())
 
     def tip_slope_rad(self) -> np.ndarray:
-        return self.slope_rad(self.length_m)
+        """w_j'(L_j) (..., n) [rad]."""
+        return beam_slope_rad(*self._loads(), self.length_m)
+
+    def tip_displacement_m(self) -> np.ndarray:
+        """w_j(L_j) (..., n) [m]."""
+        return beam_displacement_m(*self._loads(), self.length_m)
 
     def root_angles_rad(self, q_rad: np.ndarray) -> np.ndarray:
         """phi_j (..., n) [rad]: absolute angle of each link's root tangent (module docstring)."""
@@ -127,6 +132,11 @@ class StaticShape:
 
 
 def _mechanics(robot: RobotModel):
+    """(EI, mass per length, joint stiffness, distal masses W), arrays (n,), computed once per
+    robot model (the model is immutable)."""
+    cached = robot.__dict__.get("_statics_arrays")
+    if cached is not None:
+        return cached
     if robot.mechanics is None:
         raise ValueError("the robot model has no mechanics: the static shape needs EI, masses "
                          "and joint stiffness (recording.json 'mechanics')")
@@ -134,7 +144,9 @@ def _mechanics(robot: RobotModel):
     EI = np.array([m.EI_N_m2 for m in mech.links])
     mu = np.array([m.mass_per_length_kg_m for m in mech.links])
     k = np.array([j.stiffness_N_m_rad for j in mech.joints])
-    return EI, mu, k
+    arrays = (EI, mu, k, distal_masses_kg(robot))
+    robot.__dict__["_statics_arrays"] = arrays  # as functools.cached_property stores its value
+    return arrays
 
 
 def distal_masses_kg(robot: RobotModel) -> np.ndarray:
@@ -157,8 +169,8 @@ def joint_torques_N_m(robot: RobotModel, cos_phi: np.ndarray, sin_phi: np.ndarra
     """tau_j (..., n) [N m]: moment about joint j of everything from link j on, by the backward
     recursion of the module docstring from the root-tangent angles and the links' tip
     displacement and deflection area (zero for first order)."""
-    _, mu, _ = _mechanics(robot)
-    g, L, W = robot.gravity_m_s2, robot.link_lengths_m, distal_masses_kg(robot)
+    _, mu, _, W = _mechanics(robot)
+    g, L = robot.gravity_m_s2, robot.link_lengths_m
     own = -g * (mu * (cos_phi * L**2 / 2.0 - sin_phi * area_m2)
                 + W * (cos_phi * L - sin_phi * tip_displacement_m))
     tau = np.empty_like(own)
@@ -173,10 +185,10 @@ def shape_from_pose(robot: RobotModel, cos_phi: np.ndarray, sin_phi: np.ndarray,
                     previous: StaticShape | None = None) -> StaticShape:
     """The shape whose loads are gravity's on links at root-tangent angles phi, with the
     displacement terms of ``previous`` (None: first order, w = 0)."""
-    EI, mu, k = _mechanics(robot)
-    g, L, W = robot.gravity_m_s2, robot.link_lengths_m, distal_masses_kg(robot)
+    EI, mu, k, W = _mechanics(robot)
+    g, L = robot.gravity_m_s2, robot.link_lengths_m
     zeros = np.zeros_like(cos_phi)
-    tip_w = zeros if previous is None else previous.displacement_m(L)
+    tip_w = zeros if previous is None else previous.tip_displacement_m()
     area = zeros if previous is None else previous.area_m2()
     tau = joint_torques_N_m(robot, cos_phi, sin_phi, tip_w, area)
     tip_moment = np.concatenate([tau[..., 1:], zeros[..., :1]], axis=-1)
@@ -185,24 +197,31 @@ def shape_from_pose(robot: RobotModel, cos_phi: np.ndarray, sin_phi: np.ndarray,
 
 
 def static_shape(robot: RobotModel, q_rad: np.ndarray, order: int = 1, tol_rad: float = 1e-12,
-                 max_iter: int = 30) -> StaticShape:
+                 max_iter: int = 30, start: StaticShape | None = None,
+                 passes: int | None = None) -> StaticShape:
     """The static shape at encoder angles q (..., n): first order (loads on the undeformed pose),
     or ``order=2``: loads on the deflected pose, iterated until the root angles move less than
-    ``tol_rad``."""
+    ``tol_rad`` (each pass gains a factor of about ten on the paper's arm), from the first-order
+    shape or from ``start``, a shape at a nearby pose. ``passes``: exactly that many passes and
+    no convergence test, for a controller that tracks the fixed point from its last shape."""
     if order not in (1, 2):
         raise ValueError(f"order: expected 1 or 2, got {order!r}")
     q_rad = _joint_array(robot, q_rad, "q_rad")
     Q = np.cumsum(q_rad, axis=-1)
-    shape = shape_from_pose(robot, np.cos(Q), np.sin(Q))
+    if order == 2 and start is not None:
+        Q = start.root_angles_rad(q_rad)
+    shape = shape_from_pose(robot, np.cos(Q), np.sin(Q), start if order == 2 else None)
     if order == 1:
         return shape
     phi = Q
-    for _ in range(max_iter):
+    for _ in range(max_iter if passes is None else passes):
         phi_new = shape.root_angles_rad(q_rad)
         shape = shape_from_pose(robot, np.cos(phi_new), np.sin(phi_new), shape)
-        if np.all(np.abs(phi_new - phi) < tol_rad):
+        if passes is None and np.all(np.abs(phi_new - phi) < tol_rad):
             return shape
         phi = phi_new
+    if passes is not None:
+        return shape
     raise RuntimeError(f"static_shape: second-order iteration did not converge in {max_iter} "
                        f"passes (last change {np.abs(phi_new - phi).max():.2e} rad)")
 
@@ -260,7 +279,7 @@ def fit_shape(robot: RobotModel, model: StaticShape, deflection_rad: np.ndarray,
         return model.plus(joint_rad=residual)
     x, L, EI = imu_stations_m(robot), model.length_m, model.EI_N_m2
     if fit == "moment":
-        _, _, k = _mechanics(robot)
+        _, _, k, _ = _mechanics(robot)
         own, beyond = 1.0 / k + x / EI, (L - x) / EI
         moment = np.zeros_like(residual)
         for i in range(robot.n_links):
@@ -289,12 +308,15 @@ def fitted_shape(robot: RobotModel, q_rad: np.ndarray, deflection_rad: np.ndarra
 
 def equivalent_joint_offsets(robot: RobotModel, q_rad: np.ndarray, deflection_rad: np.ndarray,
                              fit: str = DEFAULT_FIT, order: int = 2,
-                             shape: StaticShape | None = None) -> np.ndarray:
+                             shape: StaticShape | None = None,
+                             start_rad: np.ndarray | None = None, tol_rad: float = 1e-13,
+                             max_steps: int = 8) -> np.ndarray:
     """Offsets (..., n) [rad] that put the *rigid* arm's last-link frame at the tracker target
     where the sagging arm has it: ``target_position(robot, q + offsets)`` equals
     ``deflected_target_position(robot, q, deflection)`` and the rigid frame's angle equals the
     sagging arm's at the target. With fewer than three joints only the position is matched; with
-    more, the smallest offsets that match (Gauss-Newton on the rigid kinematics, pseudo-inverse).
+    more, the smallest offsets that match (Gauss-Newton on the rigid kinematics, pseudo-inverse,
+    from ``start_rad`` or zero, until a step is below ``tol_rad``, at most ``max_steps``).
     ``shape`` overrides the fitted shape (a shape already known)."""
     # kinematics builds on this module's shape, so it is imported where it is used
     from estimation.kinematics import deflected_point_pose, rigid_frame_pose
@@ -307,14 +329,17 @@ def equivalent_joint_offsets(robot: RobotModel, q_rad: np.ndarray, deflection_ra
     link, point = robot.target.link, robot.target.position_m
     goal_p, goal_angle = deflected_point_pose(robot, q_rad, shape, link, point)
     matched = 3 if robot.n_links >= 3 else 2
-    offsets = np.zeros_like(q_rad)
-    for _ in range(8):
+    offsets = np.zeros_like(q_rad) if start_rad is None else np.array(start_rad, dtype=float)
+    square = matched == robot.n_links
+    for _ in range(max_steps):
         p, angle, jacobian = rigid_frame_pose(robot, q_rad + offsets, link, point)
         error = np.concatenate([goal_p[..., :2] - p[..., :2], (goal_angle - angle)[..., None]],
                                axis=-1)[..., :matched]
-        step = np.einsum("...ij,...j->...i", np.linalg.pinv(jacobian[..., :matched, :]), error)
+        J = jacobian[..., :matched, :]
+        step = np.linalg.solve(J, error[..., None])[..., 0] if square else \
+            np.einsum("...ij,...j->...i", np.linalg.pinv(J), error)
         offsets = offsets + step
-        if np.abs(step).max(initial=0.0) < 1e-13:
+        if np.abs(step).max(initial=0.0) < tol_rad:
             break
     return offsets
 
