@@ -263,7 +263,8 @@ class CompensationController:
         """The offsets of ``tool_reference``: one warm-started fixed-point step (``tool_step``)
         per ``TOOL_UPDATE_S``, from the held estimate's residual over the model at the pose it
         was measured at, low-passed (``residual_cutoff_hz``; the first residual starts the
-        filter). The shapes' iterations start from the last ones: a step costs ~0.3 ms."""
+        filter). The shapes' iterations start from the last ones: a step costs ~0.6 ms
+        (``benchmarks/speed_controller.py``)."""
         if self._held_q is None:  # no estimate yet: nothing to correct
             return self._offsets
         if t >= self._next_tool_update:
