@@ -253,14 +253,34 @@ def _read_text(path: Path) -> tuple[str, bool]:
         raise RecordingError(f"{path.name}: not UTF-8 text ({exc})") from exc
 
 
+def contained_file(folder: Path, name: Any, key: str) -> Path:
+    """``folder / name`` for a file that ``recording.json`` names under ``key``: a plain file name
+    inside the recording folder (no directory part, no ``..``, no absolute path, no link that
+    leads out). Anything else is rejected with a message that quotes the key and the name, never
+    the content of what it points at."""
+    plain = isinstance(name, str) and name not in ("", ".", "..") and "/" not in name and "\\" not in name
+    path = folder / name if plain else None
+    if path is not None and path.exists():
+        try:
+            path.resolve().relative_to(folder.resolve())
+        except ValueError:
+            path = None
+    if path is None:
+        raise RecordingError(f"recording.json: {key}: {name!r} is not a plain file name inside the "
+                             "recording folder (no directories, no '..', no link out of the folder)")
+    return path
+
+
 def read_table(folder: Path, name: str, required: list[str], optional: tuple[str, ...] = (),
-               integer: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
-    """Read one CSV of the recording; validate header, cells, finiteness and time order.
+               integer: tuple[str, ...] = (), key: str = "file") -> dict[str, np.ndarray]:
+    """Read one CSV of the recording (``name`` as ``recording.json`` gives it under ``key``, a
+    plain file name in ``folder``: ``contained_file``); validate header, cells, finiteness and
+    time order.
 
     Returns the required columns and those optional ones present, as float arrays (integer
     columns as int64).
     """
-    path = folder / name
+    path = contained_file(folder, name, key)
     if not path.is_file():
         raise RecordingError(f"{name}: file not found in {folder}")
     text, gz_cut = _read_text(path)
@@ -396,22 +416,23 @@ def load(path: str | Path) -> Recording:
     imus = []
     for imu in sorted(imus_json, key=lambda e: e["link"]):
         name = imu.get("file", f"imu{imu['link']}.csv")
-        cols = read_table(folder, name, IMU_COLUMNS, ("status", "counter"), ("status", "counter"))
+        cols = read_table(folder, name, IMU_COLUMNS, ("status", "counter"), ("status", "counter"),
+                          key=f"imus[link {imu['link']}].file")
         imus.append(ImuStream(cols["t_s"], _stack(cols, IMU_COLUMNS[1:4]),
                               _stack(cols, IMU_COLUMNS[4:7]), cols.get("status"),
                               cols.get("counter")))
     enc_file = _file_key(meta, "encoders", "encoders.csv")
-    enc = read_table(folder, enc_file, ["t_s"] + joint_columns("q", "rad", n))
+    enc = read_table(folder, enc_file, ["t_s"] + joint_columns("q", "rad", n), key="encoders.file")
     encoders = JointStream(enc["t_s"], _stack(enc, joint_columns("q", "rad", n)))
     reference = None
     if (ref_file := _file_key(meta, "reference", None)) is not None:
         cols = reference_columns(n)
-        ref = read_table(folder, ref_file, cols)
+        ref = read_table(folder, ref_file, cols, key="reference.file")
         reference = ReferenceStream(ref["t_s"], _stack(ref, cols[1:n + 1]),
                                     _stack(ref, cols[n + 1:2 * n + 1]), _stack(ref, cols[2 * n + 1:]))
     tracker = None
     if (trk_file := _file_key(meta, "tracker", None)) is not None:
-        trk = read_table(folder, trk_file, TRACKER_COLUMNS)
+        trk = read_table(folder, trk_file, TRACKER_COLUMNS, key="tracker.file")
         p = _stack(trk, TRACKER_COLUMNS[1:])
         if (T := _base_T_tracker(meta["tracker"])) is not None:
             p = p @ T[:3, :3].T + T[:3, 3]
@@ -419,17 +440,18 @@ def load(path: str | Path) -> Recording:
     truth = None
     if (truth_file := _file_key(meta, "truth", None)) is not None:
         cols = truth_columns(n)
-        tr = read_table(folder, truth_file, cols)
+        tr = read_table(folder, truth_file, cols, key="truth.file")
         truth = TruthStream(tr["t_s"], _stack(tr, cols[1:n + 1]), _stack(tr, cols[n + 1:2 * n + 1]),
                             _stack(tr, cols[2 * n + 1:]))
     commands = None
     if (cmd_file := _file_key(meta, "commands", None)) is not None:
-        cmd = read_table(folder, cmd_file, commands_columns(n))
+        cmd = read_table(folder, cmd_file, commands_columns(n), key="commands.file")
         commands = JointStream(cmd["t_s"], _stack(cmd, commands_columns(n)[1:]))
     estimates = None
     if (est_file := _file_key(meta, "estimates", None)) is not None:
         std_cols = joint_columns("deflection_std", "rad", n)
-        est = read_table(folder, est_file, estimates_columns(n, False), tuple(std_cols))
+        est = read_table(folder, est_file, estimates_columns(n, False), tuple(std_cols),
+                         key="estimates.file")
         std = _stack(est, std_cols) if all(c in est for c in std_cols) else None
         estimates = EstimateStream(est["t_s"], _stack(est, estimates_columns(n, False)[1:]), std)
     known = {"format", "source", "description", "gravity_m_s2", "links", "imus", "encoders",

@@ -207,3 +207,29 @@ def test_other_imu_stamps_are_interpolated(rigid_exact, tmp_path):
     np.testing.assert_array_equal(fb.gyro[:, 0], rigid_exact.imus[0].gyro_rad_s[1:])
 
 
+
+
+@pytest.mark.parametrize("name", ["/etc/os-release", "../other/imu1.csv", "sub/imu1.csv", "..", ""])
+def test_file_names_must_stay_in_the_recording_folder(tmp_path, rigid_exact, name):
+    """A recording names its files; one that points outside its folder is rejected naming the
+    key and the name, never with what the file outside holds."""
+    folder = save(rigid_exact, tmp_path / "rec")
+    meta = json.loads((folder / "recording.json").read_text())
+    meta["imus"][0]["file"] = name
+    (folder / "recording.json").write_text(json.dumps(meta))
+    with pytest.raises(RecordingError, match=r"imus\[link 1\]\.file: .* not a plain file name") as info:
+        load(folder)
+    assert "PRETTY_NAME" not in str(info.value) and "NAME=" not in str(info.value)
+
+
+def test_a_link_out_of_the_folder_is_rejected(tmp_path, rigid_exact):
+    folder = save(rigid_exact, tmp_path / "rec")
+    outside = tmp_path / "elsewhere.csv"
+    (folder / "encoders.csv").rename(outside)
+    (folder / "encoders.csv").symlink_to(outside)
+    with pytest.raises(RecordingError, match=r"encoders\.file: 'encoders\.csv' is not a plain file name"):
+        load(folder)
+    (folder / "encoders.csv").unlink()
+    (folder / "inside.csv").symlink_to(outside)  # a link that stays inside is fine
+    outside.rename(folder / "encoders.csv")
+    load(folder)
