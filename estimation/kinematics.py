@@ -9,14 +9,12 @@ is vectorised over leading (time) axes: joint arrays are (..., n), results (...,
 from __future__ import annotations
 
 import cmath
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from estimation import statics
 from estimation.robot import RobotModel
-
-if TYPE_CHECKING:
-    from estimation.statics import StaticShape
+from estimation.statics import StaticShape
 
 
 def _planar(p_m: np.ndarray) -> complex | np.ndarray:
@@ -101,9 +99,6 @@ def deflected_target_position(robot: RobotModel, q_rad: np.ndarray, deflection_r
     """The tracker target (..., 3) [m] on the sagging arm from encoder angles and a per-link
     static deflection (eq (4), what every estimator outputs): the mechanics' static shape at q
     made consistent with the deflection by ``estimation.statics.fit_shape``."""
-    # statics builds its shapes on rigid kinematics from here, so it is imported where it is used
-    from estimation import statics
-
     if robot.target is None:
         raise ValueError("robot model has no tracker target mount")
     shape = statics.fitted_shape(robot, q_rad, deflection_rad, fit or statics.DEFAULT_FIT, order)

@@ -318,7 +318,7 @@ def equivalent_joint_offsets(robot: RobotModel, q_rad: np.ndarray, deflection_ra
     more, the smallest offsets that match (Gauss-Newton on the rigid kinematics, pseudo-inverse,
     from ``start_rad`` or zero, until a step is below ``tol_rad``, at most ``max_steps``).
     ``shape`` overrides the fitted shape (a shape already known)."""
-    # kinematics builds on this module's shape, so it is imported where it is used
+    # kinematics imports this module for its shapes, so this one imports it where it is used
     from estimation.kinematics import deflected_point_pose, rigid_frame_pose
 
     if robot.target is None:

@@ -35,7 +35,9 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from estimation.kinematics import deflected_point_pose
 from estimation.robot import RobotModel
+from estimation.statics import fitted_shape
 from sensors.recording import ImuStream, JointStream, Recording, TrackerStream
 
 TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
@@ -270,9 +272,6 @@ def _shape_marker(t_s: float, points_m: np.ndarray):
 def arm_points(robot: RobotModel, q_rad: np.ndarray, deflection_rad: np.ndarray) -> np.ndarray:
     """Base-frame points (T, n * SHAPE_POINTS_PER_LINK + 1, 3) along the sagging arm's links: the
     mechanics' static shape fitted to the per-link deflection (the shape of the tool compensation)."""
-    from estimation.kinematics import deflected_point_pose
-    from estimation.statics import fitted_shape
-
     shape = fitted_shape(robot, q_rad, deflection_rad)
     points = [deflected_point_pose(robot, q_rad, shape, 1, np.array([-robot.link_lengths_m[0], 0.0, 0.0]))[0]]
     for link in range(1, robot.n_links + 1):
