@@ -234,7 +234,6 @@ def loop_estimator(name: str, robot: RobotModel, **params) -> Estimator:
 
 def make_controller(robot: RobotModel, estimator: Estimator, params: CompensationParams | None,
                     compensation: str = "tool", force: bool = False,
-             controller: CompensationController | None = None,
                     compensate: bool = True) -> CompensationController:
     """A controller for ``robot`` (``compensation`` mode) that checks the estimator's static
     low-pass (if it has one) against the first resonance of the robot model's mechanics and

@@ -39,6 +39,9 @@ def test_run_and_plot_reject_bad_arguments(tmp_path, capsys):
     assert main(["run", "--estimator", "complementary", "--param", "lowpass_stages=1", "--fast",
                  "--duration", "0.1", "--record", str(tmp_path / "ring")]) == 2
     assert "ring up" in capsys.readouterr().err and not (tmp_path / "ring").exists()
+    # the same setting without compensation feeds nothing back: the baseline runs
+    assert main(["run", "--estimator", "complementary", "--param", "lowpass_stages=1", "--fast",
+                 "--no-compensation", "--duration", "0.1", "--record", str(tmp_path / "base")]) == 0
     assert main(["plot", str(tmp_path / "nothing"), "--figure", "22"]) == 2
     assert "recording.json" in capsys.readouterr().err
     (tmp_path / "taken").mkdir()
