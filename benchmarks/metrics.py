@@ -77,7 +77,7 @@ def inclination_errors(estimates: Estimates, truth_t_s: np.ndarray, truth_rad: n
 @dataclass(frozen=True)
 class TrackerWindow:
     """The tracker samples inside a recording's frames: stamps ``t_s`` (T,), base-frame target
-    ``base_p_target_m`` (T, 3), encoder angles ``q_rad`` (T, n) and the ``settled`` mask (T,)
+    ``base_p_target_m`` (T, 3), encoder angles ``q_rad`` (T, n) and the ``settled`` and ``motion`` masks (T,)
     at those stamps (windows of the nearest frame)."""
 
     t_s: np.ndarray
