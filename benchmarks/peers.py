@@ -19,13 +19,14 @@ from vqf import VQF, offlineVQF
 from estimation import filters
 from estimation.inclination import inclination
 from estimation.interface import Estimates, FrameBatch, as_frame_batch
-from estimation.kinematics import imu_specific_force, link_in_plane
+from estimation.kinematics import imu_specific_force, link_in_plane, unbiased_acc
 from estimation.robot import RobotModel
 
 
 def compensated_acc(robot: RobotModel, fb: FrameBatch) -> np.ndarray:
-    """Specific force minus its joint-induced part, in each IMU frame (T, n, 3) [m/s^2]."""
-    return fb.acc - imu_specific_force(robot, fb.q, fb.qd, fb.qdd, gravity=False)
+    """Specific force without the calibrated bias and minus its joint-induced part, in each IMU
+    frame (T, n, 3) [m/s^2]."""
+    return unbiased_acc(robot, fb.acc) - imu_specific_force(robot, fb.q, fb.qd, fb.qdd, gravity=False)
 
 
 def up_in_imu(quat_wxyz: np.ndarray) -> np.ndarray:

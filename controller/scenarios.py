@@ -84,6 +84,28 @@ def _single(name: str, start_deg, end_deg, rest_before_s: float,
     return moves
 
 
+CALIBRATION_TOUR_DEG = (
+    (90.0, -90.0, -45.0), (60.0, -120.0, -30.0), (120.0, -60.0, 30.0), (45.0, -30.0, -105.0),
+    (135.0, -150.0, 45.0), (75.0, -15.0, -150.0), (105.0, -165.0, 150.0), (50.0, -140.0, 60.0),
+    (130.0, -40.0, -150.0), (80.0, -45.0, -90.0), (100.0, -100.0, -80.0), (65.0, -5.0, -60.0),
+    (115.0, -175.0, 100.0), (90.0, -60.0, -30.0))
+"""The calibration tour's 14 rest poses [deg]: the links' inclinations q1, q1 + q2, q1 + q2 + q3
+spread over 45-135, -90-90 and -90-90 deg, starting at the paper's q0 (designed with
+``benchmarks/calibration_tour.py``)."""
+TOUR_REST_S = 8.0
+TOUR_MOVE_S = 4.0
+
+
+def calibration_tour(seed: int, n_links: int = 3) -> MoveSequence:
+    """Rests of ``TOUR_REST_S`` at ``CALIBRATION_TOUR_DEG`` joined by ``TOUR_MOVE_S`` quintics."""
+    if n_links != 3:
+        raise ValueError(f"scenario calibration-tour: defined for the paper's 3-link arm, not {n_links} "
+                         "links (a tour for another arm: rests spreading each link's inclination)")
+    k = len(CALIBRATION_TOUR_DEG) - 1
+    starts = TOUR_REST_S + np.arange(k) * (TOUR_REST_S + TOUR_MOVE_S)
+    return MoveSequence(np.radians(CALIBRATION_TOUR_DEG), starts, np.full(k, TOUR_MOVE_S))
+
+
 def rest(seed: int, n_links: int = 3) -> MoveSequence:
     """The start pose held (``start_pose_deg``): static sag only."""
     return MoveSequence(np.radians([start_pose_deg(n_links)]), [], [])
@@ -117,6 +139,10 @@ SCENARIOS: dict[str, Scenario] = {
     "random-slow": Scenario("two seeded rest-to-rest moves of 3-5 s within the joint limits, 2-3 s rests, "
                             "12 s rest at the end", random_moves, 0.0),
     "rest": Scenario("the start pose held for 15 s", rest, 15.0),
+    "calibration-tour": Scenario(
+        f"{len(CALIBRATION_TOUR_DEG)} rests of {TOUR_REST_S:g} s spreading each link's inclination, "
+        f"joined by {TOUR_MOVE_S:g} s moves (for flexsag calibrate)", calibration_tour,
+        len(CALIBRATION_TOUR_DEG) * TOUR_REST_S + (len(CALIBRATION_TOUR_DEG) - 1) * TOUR_MOVE_S),
 }
 ANY_ARM = ("random-slow", "rest")
 """Scenarios defined for an arm of any number of links."""
@@ -145,16 +171,24 @@ def robot_config(robot: RobotModel) -> PlantConfig:
 
 
 def simulate(name: str, seed: int = 1, payload_kg: float | None = None,
-             config: PlantConfig | None = None, rig: str = "default rig") -> Recording:
+             config: PlantConfig | None = None, rig: str = "default rig",
+             rig_seed: int | None = None) -> Recording:
     """Run scenario ``name`` on the flexible plant (default rig, or ``config``, e.g. a robot
-    file's ``robot_config``, described as ``rig``), with the scenario's payload or ``payload_kg``."""
+    file's ``robot_config``, described as ``rig``), with the scenario's payload or ``payload_kg``.
+    The true rig (mounts, mechanics, tracker registration, turn-on biases; ``PlantConfig.realism``)
+    is drawn from ``rig_seed``, else from the config's, else from ``seed``: two runs with the same
+    rig seed are the same arm and power-on."""
     config = plant_config(name, payload_kg, config)
+    if rig_seed is not None or config.rig_seed is None:
+        config = replace(config, rig_seed=seed if rig_seed is None else rig_seed)
     payload = config.mechanics.payload_kg
     scenario = SCENARIOS[name]
     moves = scenario.moves(seed, config.robot.n_links)
     duration = scenario.duration_s or moves.end_s + 12.0
-    description = (f"{name}: {scenario.description}; flexible plant, {rig}, payload "
-                   f"{payload:g} kg, seed {seed}")
+    realism = ("ideal rig" if config.realism is None else
+               f"true rig drawn from rig seed {config.rig_seed} (truth.rig)")
+    description = (f"{name}: {scenario.description}; flexible plant, {rig}, nominal payload "
+                   f"{payload:g} kg, seed {seed}, {realism}")
     return record(config, moves, duration, seed, description)
 
 
@@ -178,6 +212,6 @@ def simulate_shipped(folder: str, config: PlantConfig | None = None, seed: int |
     return simulate(name, seed=shipped_seed if seed is None else seed, payload_kg=payload, config=config)
 
 
-__all__ = ["ANY_ARM", "PAPER_Q0_DEG", "PAPER_QF_DEG", "SCENARIOS", "SHIPPED_SIMULATIONS", "Scenario",
+__all__ = ["ANY_ARM", "CALIBRATION_TOUR_DEG", "calibration_tour", "PAPER_Q0_DEG", "PAPER_QF_DEG", "SCENARIOS", "SHIPPED_SIMULATIONS", "Scenario",
            "joint_limits_deg", "paper_move", "paper_mechanics", "plant_config", "random_moves", "rest",
            "rigid_paper_sim", "robot_config", "simulate", "simulate_shipped", "start_pose_deg"]

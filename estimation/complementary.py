@@ -13,10 +13,12 @@ from estimation import filters
 from estimation.inclination import inclination, inclination_scalar
 from estimation.interface import Estimate, Estimates, Estimator, Frame, as_frame_batch
 from estimation.kinematics import (
+    link_acc_bias,
     link_axial,
     link_in_plane,
     link_specific_force,
     specific_force_recursion,
+    unbiased_acc,
 )
 from estimation.robot import RobotModel
 
@@ -55,8 +57,9 @@ class ComplementaryState:
 def compensated_specific_force(robot: RobotModel, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
                                acc: np.ndarray, compensate: bool) -> np.ndarray:
     """In-plane accelerometer reading in each link frame, complex (..., n) x + 1j*y [m/s^2],
-    minus the joint-induced part (eqs 7-11 with ^0a_0 = 0) when ``compensate``."""
-    f = link_in_plane(robot, acc)
+    without the calibrated bias and minus the joint-induced part (eqs 7-11 with ^0a_0 = 0) when
+    ``compensate``."""
+    f = link_in_plane(robot, unbiased_acc(robot, acc))
     if compensate:
         f = f - link_specific_force(robot, q, qd, qdd, gravity=False)
     return f
@@ -98,6 +101,7 @@ class ComplementaryEstimator(Estimator):
         self._lengths = robot.link_lengths_m.tolist()
         self._imu_r = (robot.imu_positions_m[:, 0] + 1j * robot.imu_positions_m[:, 1]).tolist()
         self._link_R_imu = robot.link_R_imus.tolist()
+        self._acc_bias = link_acc_bias(robot)
         self._invalid = [0] * n
         self._rejected_frames = 0
         self.reset()
@@ -155,7 +159,7 @@ class ComplementaryEstimator(Estimator):
         for i in range(n):
             rx, ry, rz = self._link_R_imu[i]
             a = acc[i]
-            f = (_dot(rx, a) + 1j * _dot(ry, a)) - joint_induced[i]
+            f = (_dot(rx, a) + 1j * _dot(ry, a)) - self._acc_bias[i] - joint_induced[i]
             theta_acc = inclination_scalar(f.real, f.imag)
             omega = _dot(rz, gyro[i])
             ok = bool(valid[i]) and math.isfinite(theta_acc) and math.isfinite(omega)

@@ -209,6 +209,18 @@ def _rotate_per_link(rotations: np.ndarray, v: np.ndarray) -> np.ndarray:
     return out
 
 
+def unbiased_acc(robot: RobotModel, imu_acc: np.ndarray) -> np.ndarray:
+    """(..., n, 3) accelerometer readings [m/s^2] with the robot's calibrated biases
+    (``ImuMount.acc_bias_m_s2``, IMU frames) removed."""
+    return np.asarray(imu_acc, float) - robot.acc_biases_m_s2
+
+
+def link_acc_bias(robot: RobotModel) -> list[complex]:
+    """Per link, the in-plane part of the calibrated accelerometer bias in the link frame
+    (x + 1j*y) [m/s^2]: what the streaming paths subtract from a frame's reading."""
+    return link_in_plane(robot, robot.acc_biases_m_s2).tolist()
+
+
 def link_in_plane(robot: RobotModel, imu_v: np.ndarray) -> np.ndarray:
     """In-plane part of (..., n, 3) IMU-frame vectors in each link frame, complex x + 1j*y."""
     imu_v = np.asarray(imu_v, float)
@@ -257,6 +269,7 @@ class LinkSignals:
         self._lengths = robot.link_lengths_m.tolist()
         self._imu_r = (robot.imu_positions_m[:, 0] + 1j * robot.imu_positions_m[:, 1]).tolist()
         self._link_R_imu = robot.link_R_imus.tolist()
+        self._acc_bias = link_acc_bias(robot)
 
     def frame(self, q: list[float], qd: list[float], qdd: list[float], gyro: list, acc: list):
         """Lists (omega, fx, fy, a_joint) over links from one frame's lists."""
@@ -264,8 +277,8 @@ class LinkSignals:
         fx, fy, omega, a_joint = [], [], [], []
         for i, (rx, ry, rz) in enumerate(self._link_R_imu):
             jx, jy = (joint[i].real, joint[i].imag) if self.compensate else (0.0, 0.0)
-            fx.append(_dot3(rx, acc[i]) - jx)
-            fy.append(_dot3(ry, acc[i]) - jy)
+            fx.append(_dot3(rx, acc[i]) - self._acc_bias[i].real - jx)
+            fy.append(_dot3(ry, acc[i]) - self._acc_bias[i].imag - jy)
             omega.append(_dot3(rz, gyro[i]))
             a_joint.append(abs(joint[i]))
         return omega, fx, fy, a_joint
@@ -274,7 +287,7 @@ class LinkSignals:
         """Arrays (T, n): omega, fx, fy, a_joint for a ``FrameBatch``."""
         with np.errstate(invalid="ignore"):
             joint = link_specific_force(self.robot, fb.q, fb.qd, fb.qdd, gravity=False)
-            f = link_in_plane(self.robot, fb.acc) - (joint if self.compensate else 0.0)
+            f = link_in_plane(self.robot, unbiased_acc(self.robot, fb.acc)) - (joint if self.compensate else 0.0)
             omega = link_axial(self.robot, fb.gyro)
         return omega, f.real, f.imag, np.abs(joint)
 

@@ -57,6 +57,20 @@ def _rotation(value: Any, name: str) -> np.ndarray:
     return arr
 
 
+def rigid_transform(value: Any, name: str) -> np.ndarray:
+    """A rigid 4x4 transform (rotation block, translation, last row 0 0 0 1), read-only."""
+    try:
+        T = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"{name}: expected a 4x4 matrix, got {value!r}") from exc
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise ModelError(f"{name}: expected a 4x4 matrix of finite numbers, got shape {T.shape}")
+    _rotation(T[:3, :3], f"{name} rotation block")
+    if np.abs(T[3] - [0.0, 0.0, 0.0, 1.0]).max() > 0:
+        raise ModelError(f"{name}: expected a rigid transform with last row 0 0 0 1, got {T[3].tolist()}")
+    return _read_only(T)
+
+
 def _number(value: Any, name: str, allow_zero: bool) -> float:
     expected = "a non-negative number" if allow_zero else "a positive number"
     try:
@@ -88,6 +102,8 @@ class ImuMount:
             paper's ^{ia}R_i).
         model: sensor model, e.g. ``"STIM300"``.
         rate_hz: output sample rate [Hz].
+        acc_bias_m_s2: accelerometer bias in the IMU frame [m/s^2] (``acc_bias_m_s2`` of a
+            calibrated robot file, zero when not known); estimators subtract it.
     """
 
     name: str
@@ -96,11 +112,13 @@ class ImuMount:
     link_R_imu: np.ndarray
     model: str = "STIM300"
     rate_hz: float = 2000.0
+    acc_bias_m_s2: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self) -> None:
         where = f"imus[{self.name}]"
         object.__setattr__(self, "position_m", _vector3(self.position_m, f"{where}.position_m"))
         object.__setattr__(self, "link_R_imu", _rotation(self.link_R_imu, f"{where}.link_R_imu"))
+        object.__setattr__(self, "acc_bias_m_s2", _vector3(self.acc_bias_m_s2, f"{where}.acc_bias_m_s2"))
         object.__setattr__(self, "rate_hz", _positive(self.rate_hz, f"{where}.rate_hz"))
         if not isinstance(self.link, int | np.integer) or self.link < 1:
             raise ModelError(f"{where}.link: expected a link number >= 1, got {self.link!r}")
@@ -211,6 +229,10 @@ class RobotModel:
         mechanics: optional mechanical data (``Mechanics``) for plants and model-based estimators.
         joint_names: the name of each joint i (at the root of link i), as a robot's joint-state
             messages call it (``links[i].joint_name``; default ``joint1`` .. ``jointN``).
+        base_T_tracker: the laser tracker's registration, a rigid 4x4 transform mapping tracker-
+            frame points into the base frame (``tracker.base_T_tracker``), or None.
+        calibration: the ``calibration`` block ``flexsag calibrate`` writes (1-sigma of every
+            identified value, residuals, observability, the recordings used), kept verbatim.
     """
 
     link_lengths_m: np.ndarray
@@ -219,8 +241,13 @@ class RobotModel:
     gravity_m_s2: float = STANDARD_GRAVITY_M_S2
     mechanics: Mechanics | None = None
     joint_names: tuple[str, ...] = ()
+    base_T_tracker: np.ndarray | None = None
+    calibration: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
+        if self.base_T_tracker is not None:
+            object.__setattr__(self, "base_T_tracker",
+                               rigid_transform(self.base_T_tracker, "tracker.base_T_tracker"))
         lengths = np.array(self.link_lengths_m, dtype=float)
         if lengths.ndim != 1 or lengths.size == 0:
             raise ModelError(f"links: expected a non-empty list of lengths, got {self.link_lengths_m!r}")
@@ -266,6 +293,11 @@ class RobotModel:
         """(n, 3, 3) IMU-to-link rotations."""
         return _read_only(np.stack([imu.link_R_imu for imu in self.imus]))
 
+    @cached_property
+    def acc_biases_m_s2(self) -> np.ndarray:
+        """(n, 3) accelerometer biases, each in its IMU frame [m/s^2] (zero unless calibrated)."""
+        return _read_only(np.stack([imu.acc_bias_m_s2 for imu in self.imus]))
+
     @classmethod
     def from_json(cls, meta: Mapping[str, Any]) -> RobotModel:
         """Build the model from the robot part of a ``recording.json`` (DESIGN.md schema)."""
@@ -291,13 +323,17 @@ class RobotModel:
                 link_R_imu=imu_R_link.T,
                 model=str(e.get("model", "STIM300")),
                 rate_hz=_positive(e.get("rate_hz", 2000.0), f"{where}.rate_hz"),
+                acc_bias_m_s2=_vector3(e.get("acc_bias_m_s2", [0.0, 0.0, 0.0]),
+                                       f"{where}.acc_bias_m_s2"),
             ))
         imus.sort(key=lambda m: m.link)
-        target = None
+        target, registration = None, None
         tracker = meta.get("tracker")
         if tracker is not None:
             if not isinstance(tracker, Mapping):
                 raise ModelError("tracker: expected an object")
+            registration = tracker.get("base_T_tracker")
+        if tracker is not None and not (registration is not None and "target_link" not in tracker):
             link = _get(tracker, "target_link", "tracker")
             if not isinstance(link, int) or isinstance(link, bool):
                 raise ModelError(f"tracker.target_link: expected an integer, got {link!r}")
@@ -308,8 +344,12 @@ class RobotModel:
             mechanics = Mechanics.from_json(meta["mechanics"], len(lengths))
         gravity = _positive(meta.get("gravity_m_s2", STANDARD_GRAVITY_M_S2), "gravity_m_s2")
         names = tuple(str(e.get("joint_name", f"joint{i + 1}")) for i, e in enumerate(links))
+        calibration = meta.get("calibration")
+        if calibration is not None and not isinstance(calibration, Mapping):
+            raise ModelError("calibration: expected an object")
         return cls(link_lengths_m=np.array(lengths), imus=tuple(imus), target=target,
-                   gravity_m_s2=gravity, mechanics=mechanics, joint_names=names)
+                   gravity_m_s2=gravity, mechanics=mechanics, joint_names=names,
+                   base_T_tracker=registration, calibration=calibration)
 
     def to_json(self) -> dict[str, Any]:
         """The robot part of ``recording.json``; file names are added by the recording writer."""
@@ -320,15 +360,22 @@ class RobotModel:
                                                         strict=True))],
             "imus": [
                 {"name": m.name, "link": m.link, "position_m": m.position_m.tolist(),
-                 "rotation": m.imu_R_link.tolist(), "model": m.model, "rate_hz": m.rate_hz}
+                 "rotation": m.imu_R_link.tolist(), "model": m.model, "rate_hz": m.rate_hz,
+                 **({"acc_bias_m_s2": m.acc_bias_m_s2.tolist()} if m.acc_bias_m_s2.any() else {})}
                 for m in self.imus
             ],
         }
+        if self.target is not None or self.base_T_tracker is not None:
+            out["tracker"] = {}
         if self.target is not None:
-            out["tracker"] = {"target_link": self.target.link,
-                              "target_position_m": self.target.position_m.tolist()}
+            out["tracker"].update({"target_link": self.target.link,
+                                   "target_position_m": self.target.position_m.tolist()})
+        if self.base_T_tracker is not None:
+            out["tracker"]["base_T_tracker"] = self.base_T_tracker.tolist()
         if self.mechanics is not None:
             out["mechanics"] = self.mechanics.to_json()
+        if self.calibration is not None:
+            out["calibration"] = dict(self.calibration)
         return out
 
 

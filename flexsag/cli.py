@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flexsag import __version__, robot_cli, run_cli, stim300_cli
+from flexsag import __version__, calibrate_cli, robot_cli, run_cli, stim300_cli
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -224,6 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_plot)
     stim300_cli.add_parser(sub)
     robot_cli.add_parser(sub)
+    calibrate_cli.add_parser(sub)
     return parser
 
 

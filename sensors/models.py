@@ -58,9 +58,12 @@ class Stim300Errors:
 
 
 class Stim300Array:
-    """n STIM300 units sampled together at the internal rate (one row per unit)."""
+    """n STIM300 units sampled together at the internal rate (one row per unit). The turn-on
+    biases (n, 6: gyro, accelerometer) are ``turn_on_bias`` when given (one power-on, shared by
+    the recordings of a session), else drawn from ``rng``."""
 
-    def __init__(self, n: int, errors: Stim300Errors, rng: np.random.Generator) -> None:
+    def __init__(self, n: int, errors: Stim300Errors, rng: np.random.Generator,
+                 turn_on_bias: np.ndarray | None = None) -> None:
         self.n, self.errors, self.rng = n, errors, rng
         spec = errors.spec
         dt = 1.0 / spec.internal_rate_hz
@@ -74,7 +77,8 @@ class Stim300Array:
         self.bias = np.zeros((n, 6))
         if errors.turn_on_bias:
             sigma = np.array([spec.gyro_bias_run_to_run_rad_s] * 3 + [spec.acc_bias_run_to_run_m_s2] * 3)
-            self.turn_on_bias = rng.normal(0.0, 1.0, (n, 6)) * sigma
+            self.turn_on_bias = (rng.normal(0.0, 1.0, (n, 6)) * sigma if turn_on_bias is None
+                                 else np.array(turn_on_bias, dtype=float).reshape(n, 6))
         if errors.bias_instability:
             self.bias = rng.normal(0.0, 1.0, (n, 6)) * gm_sigma
         if not errors.accelerometer_bias:

@@ -12,7 +12,7 @@ import gzip
 import json
 import warnings
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -107,23 +107,67 @@ class ReferenceStream:
     qdd_rad_s2: np.ndarray
 
 
+TRACKER_FRAMES = ("base", "tracker")
+"""``tracker.frame``: positions in the robot's base frame, or in the laser tracker's own frame
+(mapped into the base by ``tracker.base_T_tracker`` once the registration is known)."""
+
+
 @dataclass(frozen=True)
 class TrackerStream:
-    """Reflector centre in the base frame, (T, 3) [m]."""
+    """Reflector centre (T, 3) [m] as the tracker reported it, in ``frame`` (``TRACKER_FRAMES``);
+    ``base_T_tracker`` is the registration of a tracker-frame stream, when known."""
 
     t_s: np.ndarray
-    base_p_target_m: np.ndarray
+    p_target_m: np.ndarray
+    frame: str = "base"
+    base_T_tracker: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.frame not in TRACKER_FRAMES:
+            raise RecordingError(f"tracker.frame: expected one of {TRACKER_FRAMES}, got {self.frame!r}")
+
+    @property
+    def registered(self) -> bool:
+        return self.frame == "base" or self.base_T_tracker is not None
+
+    @property
+    def base_p_target_m(self) -> np.ndarray:
+        """Reflector centre in the base frame (T, 3) [m]; an error for a tracker-frame stream
+        whose registration is not known."""
+        if self.frame == "base":
+            return self.p_target_m
+        if self.base_T_tracker is None:
+            raise RecordingError(
+                "tracker: the positions are in the laser tracker's frame and its registration is "
+                "not known: give tracker.base_T_tracker in recording.json, or a robot file from "
+                "`flexsag calibrate --tracker` (--robot FILE)")
+        T = self.base_T_tracker
+        return self.p_target_m @ T[:3, :3].T + T[:3, 3]
+
+    def with_registration(self, base_T_tracker: np.ndarray | None) -> TrackerStream:
+        """The same stream with ``base_T_tracker`` as its registration (ignored for base frame)."""
+        if self.frame == "base":
+            return self
+        return replace(self, base_T_tracker=base_T_tracker)
 
 
 @dataclass(frozen=True)
 class TruthStream:
     """Simulated truth (T, n): noise-free absolute inclinations at the IMUs, their eq-(4)
-    deflection, and the static deflection at the current joint angles [rad]."""
+    deflection, and the static deflection at the current joint angles [rad].
+
+    ``rig`` (``truth.rig`` in ``recording.json``) is what the simulated rig really was where it
+    differs from the nominal robot part a user writes down: a robot description of the true arm
+    (``robot``: IMU rotations with the mounting errors, the turn-on accelerometer biases as
+    ``acc_bias_m_s2``, the true mechanics, the tracker registration), the gyro turn-on biases
+    ``gyro_bias_rad_s`` (n, 3) and the mounting rotation vectors ``mount_rotvec_rad`` (n, 3) in
+    the link frames; None for an ideal rig."""
 
     t_s: np.ndarray
     inclination_rad: np.ndarray
     deflection_rad: np.ndarray
     static_deflection_rad: np.ndarray
+    rig: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -195,6 +239,28 @@ class Recording:
     def frames(self):
         """Iterate over ``Frame`` objects (the streaming view of ``frame_batch()``)."""
         yield from self.frame_batch()
+
+    def with_robot(self, robot: RobotModel, where: str = "robot file") -> Recording:
+        """This recording with ``robot`` (e.g. a calibrated robot file) in place of its own robot
+        part; its tracker registration, when it has one, is used for a tracker-frame stream. The
+        robot must have the recording's links (count and lengths)."""
+        own = self.robot
+        if robot.n_links != own.n_links or not np.allclose(robot.link_lengths_m, own.link_lengths_m,
+                                                           rtol=0.0, atol=1e-9):
+            raise RecordingError(
+                f"{where}: describes links {robot.link_lengths_m.tolist()} m, the recording "
+                f"{self.path or ''} has {own.link_lengths_m.tolist()} m: not the same arm")
+        tracker = self.tracker
+        if tracker is not None and robot.base_T_tracker is not None:
+            tracker = tracker.with_registration(robot.base_T_tracker)
+        return replace(self, robot=robot, tracker=tracker)
+
+    def true_robot(self) -> RobotModel | None:
+        """The simulated rig as it really was (``TruthStream.rig``), as a robot description:
+        what a perfect calibration would write; None when the recording has no such truth."""
+        if self.truth is None or self.truth.rig is None:
+            return None
+        return RobotModel.from_json(self.truth.rig["robot"])
 
 
 def _interp_columns(t: np.ndarray, ts: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -371,22 +437,13 @@ def _rate(entry: Any, key: str) -> float | None:
     return float(rate)
 
 
-def _base_T_tracker(tracker: dict) -> np.ndarray | None:
+def _tracker_frame(tracker: dict) -> str:
     frame = tracker.get("frame", "base")
-    if frame == "base":
-        return None
-    if "base_T_tracker" not in tracker:
-        raise RecordingError(f"recording.json: key tracker.frame is {frame!r}: expected \"base\" "
-                             "or a tracker.base_T_tracker 4x4 transform")
-    T = np.array(tracker["base_T_tracker"], dtype=float)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise RecordingError("recording.json: key tracker.base_T_tracker: expected a 4x4 matrix")
-    R = T[:3, :3]
-    if (np.abs(R @ R.T - np.eye(3)).max() > 1e-6 or abs(np.linalg.det(R) - 1) > 1e-6
-            or np.abs(T[3] - [0, 0, 0, 1]).max() > 0):
-        raise RecordingError("recording.json: key tracker.base_T_tracker: expected a rigid "
-                             "transform (rotation block, last row 0 0 0 1)")
-    return T
+    if frame not in TRACKER_FRAMES:
+        raise RecordingError(f"recording.json: key tracker.frame is {frame!r}: expected one of "
+                             f"{list(TRACKER_FRAMES)} (a tracker-frame file may give its registration "
+                             "as tracker.base_T_tracker)")
+    return frame
 
 
 def load(path: str | Path) -> Recording:
@@ -433,16 +490,17 @@ def load(path: str | Path) -> Recording:
     tracker = None
     if (trk_file := _file_key(meta, "tracker", None)) is not None:
         trk = read_table(folder, trk_file, TRACKER_COLUMNS, key="tracker.file")
-        p = _stack(trk, TRACKER_COLUMNS[1:])
-        if (T := _base_T_tracker(meta["tracker"])) is not None:
-            p = p @ T[:3, :3].T + T[:3, 3]
-        tracker = TrackerStream(trk["t_s"], p)
+        tracker = TrackerStream(trk["t_s"], _stack(trk, TRACKER_COLUMNS[1:]),
+                                _tracker_frame(meta["tracker"]), robot.base_T_tracker)
     truth = None
     if (truth_file := _file_key(meta, "truth", None)) is not None:
         cols = truth_columns(n)
         tr = read_table(folder, truth_file, cols, key="truth.file")
+        rig = meta["truth"].get("rig")
+        if rig is not None and not isinstance(rig, dict):
+            raise RecordingError("recording.json: key truth.rig: expected an object")
         truth = TruthStream(tr["t_s"], _stack(tr, cols[1:n + 1]), _stack(tr, cols[n + 1:2 * n + 1]),
-                            _stack(tr, cols[2 * n + 1:]))
+                            _stack(tr, cols[2 * n + 1:]), rig)
     commands = None
     if (cmd_file := _file_key(meta, "commands", None)) is not None:
         cmd = read_table(folder, cmd_file, commands_columns(n), key="commands.file")
@@ -499,6 +557,7 @@ def write_table(path: Path, header: list[str], columns: list[np.ndarray]) -> Non
 def metadata(robot: RobotModel, streams: tuple[str, ...], ext: str = ".csv", *, source: str,
              description: str = "", encoder_rate_hz: float | None = None,
              tracker_model: str = "AT960", tracker_rate_hz: float | None = None,
+             tracker_frame: str = "base", truth_rig: dict[str, Any] | None = None,
              extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """``recording.json`` for ``robot`` with the IMU and encoder files and the ``streams`` of
     ``OPTIONAL_STREAMS`` it holds, named ``imuK<ext>``, ``encoders<ext>``, ``<stream><ext>``."""
@@ -517,11 +576,13 @@ def metadata(robot: RobotModel, streams: tuple[str, ...], ext: str = ".csv", *, 
     for name in streams:
         meta[name] = {"file": f"{name}{ext}"}
     if "tracker" in streams:
-        meta["tracker"].update({"model": tracker_model, "frame": "base", **(tracker_mount or {})})
+        meta["tracker"].update({"model": tracker_model, "frame": tracker_frame, **(tracker_mount or {})})
         if tracker_rate_hz:
             meta["tracker"]["rate_hz"] = tracker_rate_hz
     elif tracker_mount is not None:
         meta["tracker"] = tracker_mount
+    if "truth" in streams and truth_rig is not None:
+        meta["truth"]["rig"] = truth_rig
     meta.update(extra or {})
     return meta
 
@@ -549,7 +610,7 @@ def save(recording: Recording, path: str | Path, compress: bool = False) -> Path
         tables["reference"] = (reference_columns(n),
                                [ref.t_s, *ref.q_rad.T, *ref.qd_rad_s.T, *ref.qdd_rad_s2.T])
     if (trk := recording.tracker) is not None:
-        tables["tracker"] = (TRACKER_COLUMNS, [trk.t_s, *trk.base_p_target_m.T])
+        tables["tracker"] = (TRACKER_COLUMNS, [trk.t_s, *trk.p_target_m.T])
     if (tr := recording.truth) is not None:
         tables["truth"] = (truth_columns(n), [tr.t_s, *tr.inclination_rad.T, *tr.deflection_rad.T,
                                               *tr.static_deflection_rad.T])
@@ -563,7 +624,10 @@ def save(recording: Recording, path: str | Path, compress: bool = False) -> Path
                     source=recording.source, description=recording.description,
                     encoder_rate_hz=recording.encoder_rate_hz,
                     tracker_model=recording.tracker_model, tracker_rate_hz=recording.tracker_rate_hz,
-                    extra=recording.extra)
+                    tracker_frame=trk.frame if trk is not None else "base",
+                    truth_rig=tr.rig if tr is not None else None, extra=recording.extra)
+    if trk is not None and trk.base_T_tracker is not None and trk.frame == "tracker":
+        meta["tracker"]["base_T_tracker"] = trk.base_T_tracker.tolist()
     for imu_meta, imu in zip(meta["imus"], recording.imus, strict=True):
         write_table(folder / imu_meta["file"], *imu_table(imu))
     for name, (header, cols) in tables.items():

@@ -17,6 +17,7 @@ from sensors.models import EncoderModel, Stim300Array, Stim300Errors, TrackerMod
 from sensors.plant.arm import FlexibleArm, Station
 from sensors.plant.drives import DriveGains, Drives
 from sensors.plant.mechanics import ArmMechanics, paper_mechanics
+from sensors.plant.realism import RigRealism, TrueRig
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,13 @@ class PlantConfig:
     """Rigid-body inverse dynamics of the reference as drive torque feed-forward."""
     feedforward_period_s: float = 2e-3
     """The feed-forward is recomputed at this period and held in between (it is smooth)."""
+    realism: RigRealism | None = field(default_factory=RigRealism)
+    """How the true rig departs from ``robot`` and ``mechanics`` (the nominal values a user
+    writes down); None is the ideal rig: IMUs mounted exactly, nominal mechanics, tracker
+    reporting in the base frame."""
+    rig_seed: int | None = None
+    """Seed of the true rig (mounts, mechanics, tracker registration, turn-on biases): the same
+    arm and power-on for every run with the same value; None draws it from the run's generator."""
     midpoint_passes: int = 2
     """Fixed-point passes of the implicit midpoint step (``FlexibleArm.step``). 2 conserves
     energy to 2e-5 of the kinetic peak over 10 s undamped; 1 is ~30 % cheaper, drifts 0.6 % in
@@ -72,6 +80,15 @@ def robot_stations(robot: RobotModel) -> tuple[Station, ...]:
     return tuple(stations)
 
 
+def true_rig(config: PlantConfig, rng: np.random.Generator) -> TrueRig | None:
+    """The rig ``config`` really is (None for the ideal rig), from ``config.rig_seed`` or a seed
+    drawn from ``rng``."""
+    if config.realism is None:
+        return None
+    seed = config.rig_seed if config.rig_seed is not None else int(rng.integers(2**31))
+    return config.realism.draw(seed, config.robot, config.mechanics, config.tracker.base_p_tracker_m)
+
+
 class FlexiblePlant:
     """Live API of the simulated rig (see module docstring)."""
 
@@ -83,13 +100,18 @@ class FlexiblePlant:
         self.robot = robot
         self.rng = rng
         self.dt = config.control_period_s
+        self.rig = true_rig(config, rng)
+        if self.rig is not None:
+            mech = self.rig.mechanics
         self.arm = FlexibleArm(mech, robot_stations(robot))
         self.drives = Drives(config.gains or DriveGains.default(mech), self.dt)
-        self.imus = Stim300Array(robot.n_links, config.imu_errors, rng)
+        self.imus = Stim300Array(robot.n_links, config.imu_errors, rng,
+                                 None if self.rig is None else self.rig.turn_on_bias)
         self._imu_every = int(round(1.0 / (config.imu_errors.output_rate_hz * self.dt)))
         self._encoder_every = int(round(1.0 / (config.encoder.rate_hz * self.dt)))
         self._tracker_every = int(round(1.0 / (config.tracker.rate_hz * self.dt)))
-        self._imu_R = robot.link_R_imus.transpose(0, 2, 1)  # link -> IMU
+        link_R_imu = robot.link_R_imus if self.rig is None else self.rig.link_R_imu
+        self._imu_R = link_R_imu.transpose(0, 2, 1)  # link -> IMU (as truly mounted)
         self._feedforward_every = max(1, int(round(config.feedforward_period_s / self.dt)))
         self._torque_ff = None
         self.steps = 0
@@ -149,6 +171,9 @@ class FlexiblePlant:
             end = r[-1] + 0.5 * self.dt * rdot[-1]  # reflector at the step's end
             tracker = self.config.tracker.read(
                 np.array([end.real, end.imag, self.robot.target.position_m[2]]), self.rng)
+            if self.rig is not None and self.rig.base_T_tracker is not None:
+                T = self.rig.base_T_tracker  # the tracker reports in its own frame
+                tracker = T[:3, :3].T @ (tracker - T[:3, 3])
         return PlantSample(
             t_imu_s=self.t - 0.5 * self.dt,
             gyro_rad_s=gyro if imu_due else None, acc_m_s2=acc_meas if imu_due else None,

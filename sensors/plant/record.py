@@ -103,14 +103,17 @@ def record(config: PlantConfig, trajectory: Trajectory, duration_s: float, seed:
     ref = [np.round(x, ANGLE_DECIMALS) for x in trajectory(enc_t)]
     angles = lambda x: np.round(np.asarray(x), ANGLE_DECIMALS)  # noqa: E731
     robot = replace(config.robot, mechanics=config.mechanics.to_recording())
+    registration = None if plant.rig is None else plant.rig.base_T_tracker
     return Recording(
         robot=robot,
         imus=tuple(ImuStream(imu_t, gyro[:, k], acc[:, k], status[:, k]) for k in range(n)),
         encoders=JointStream(enc_t, angles(enc)),
         reference=ReferenceStream(enc_t, *ref),
-        tracker=(TrackerStream(np.array(trk_t), np.round(np.array(trk), TRACKER_STORAGE_DECIMALS))
+        tracker=(TrackerStream(np.array(trk_t), np.round(np.array(trk), TRACKER_STORAGE_DECIMALS),
+                               "base" if registration is None else "tracker")
                  if trk else None),
-        truth=TruthStream(truth_t, angles(incl), angles(deflection(incl, motor)), angles(static)),
+        truth=TruthStream(truth_t, angles(incl), angles(deflection(incl, motor)), angles(static),
+                          None if plant.rig is None else plant.rig.to_json(robot)),
         source="simulated", description=description, encoder_rate_hz=config.encoder.rate_hz,
         tracker_rate_hz=config.tracker.rate_hz if trk else None,
         extra={"plant": {"seed": seed, "control_period_s": dt,
