@@ -70,7 +70,7 @@ def settled_rms(recording: Recording, error_rad: np.ndarray) -> np.ndarray:
 def estimator_settled(recording: Recording, name: str) -> tuple[np.ndarray, dict[str, float]]:
     """Settled static-deflection RMS per link [rad] of estimator ``name``'s batch run, and its
     settled reflector prediction RMS [m] by each model (``metrics.REFLECTOR_MODELS``)."""
-    fb, truth, tracker = recording.frame_batch(), recording.truth, recording.tracker
+    fb, truth, tracker = recording.frame_batch(), recording.truth, metrics.tracker_in_base(recording)
     estimates = estimation.create(name, recording.robot).run(fb)
     win = metrics.windows(fb.t, fb.qd)
     deflection = metrics.deflection_errors(estimates, truth.t_s, truth.static_deflection_rad, win)

@@ -45,6 +45,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from benchmarks.metrics import tracker_in_base  # noqa: E402
 from estimation.kinematics import target_position  # noqa: E402
 from sensors.recording import Recording  # noqa: E402
 
@@ -74,10 +75,10 @@ def reflector_error(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
     """Tracker minus FK of the desired joint angles at the tracker stamps: (t (T,), (T, 3)) [m]."""
     _require(rec, "tracker", 24)
     _require(rec, "reference", 24)
-    t = rec.tracker.t_s
+    t = tracker_in_base(rec).t_s
     q = np.stack([np.interp(t, rec.reference.t_s, rec.reference.q_rad[:, j])
                   for j in range(rec.robot.n_links)], axis=1)
-    return t, rec.tracker.base_p_target_m - target_position(rec.robot, q)
+    return t, tracker_in_base(rec).base_p_target_m - target_position(rec.robot, q)
 
 
 def _joints(ax, rec: Recording) -> None:
@@ -110,8 +111,8 @@ def _reflector_axis(axis: int) -> Callable:
     def draw(ax, rec: Recording, baseline: Recording) -> None:
         for r, label in ((baseline, "tracker, no compensation"), (rec, "tracker, compensated")):
             _require(r, "tracker", 22 + axis)
-            ax.plot(r.tracker.t_s, r.tracker.base_p_target_m[:, axis], label=label)
-        t = rec.tracker.t_s
+            ax.plot(tracker_in_base(r).t_s, tracker_in_base(r).base_p_target_m[:, axis], label=label)
+        t = tracker_in_base(rec).t_s
         fk = target_position(rec.robot, np.stack(
             [np.interp(t, rec.reference.t_s, rec.reference.q_rad[:, j])
              for j in range(rec.robot.n_links)], axis=1))
@@ -186,9 +187,9 @@ def comparison_figures(recording: Recording, frames, results: dict, folder: str 
     plt.close(fig)
     if recording.tracker is not None and recording.robot.target is not None:
         fig, ax = plt.subplots(figsize=(9, 3.5), layout="constrained")
-        t = recording.tracker.t_s
+        t = tracker_in_base(recording).t_s
         inside = (t >= frames.t[0]) & (t <= frames.t[-1])
-        t, measured = t[inside], recording.tracker.base_p_target_m[inside]
+        t, measured = t[inside], tracker_in_base(recording).base_p_target_m[inside]
         q = np.stack([np.interp(t, frames.t, frames.q[:, j]) for j in range(n)], axis=1)
         rigid = np.linalg.norm(target_position(recording.robot, q) - measured, axis=1)
         ax.plot(t, 1e3 * rigid, "k", label="rigid FK(q)")
@@ -309,8 +310,8 @@ def residual_figure(rec: Recording, baseline: Recording | None, path: str | Path
     fig, ax = plt.subplots(figsize=(8, 4.5), layout="constrained")
     if rec.commands is None:
         frames = rec.frame_batch()
-        inside = (rec.tracker.t_s >= frames.t[0]) & (rec.tracker.t_s <= frames.t[-1])
-        t, measured = rec.tracker.t_s[inside], rec.tracker.base_p_target_m[inside]
+        inside = (tracker_in_base(rec).t_s >= frames.t[0]) & (tracker_in_base(rec).t_s <= frames.t[-1])
+        t, measured = tracker_in_base(rec).t_s[inside], tracker_in_base(rec).base_p_target_m[inside]
         q = at_times(t, frames.t, frames.q)
         sources = [("complementary estimate", create("complementary", rec.robot).run(frames))]
         if rec.truth is not None:

@@ -15,6 +15,7 @@ import numpy as np
 from estimation.interface import Estimates, FrameBatch
 from estimation.kinematics import deflected_target_position, target_position
 from estimation.robot import RobotModel
+from sensors.recording import TrackerStream
 
 MOTION_THRESHOLD_RAD_S = 1e-3
 """A joint rate above this marks motion [rad/s]."""
@@ -28,6 +29,20 @@ class Windows:
 
     motion: np.ndarray
     settled: np.ndarray
+
+
+def tracker_in_base(recording) -> TrackerStream | None:
+    """A recording's tracker stream in the base frame, for evaluation: registered by the
+    recording (``tracker.base_T_tracker``) or a calibrated robot file, else, for a simulated
+    recording, by the truth (``truth.rig``: the tracker is ground truth here, not an input);
+    None without a tracker or a known registration."""
+    tracker = recording.tracker
+    if tracker is None or tracker.registered:
+        return tracker
+    true_robot = recording.true_robot()
+    if true_robot is None or true_robot.base_T_tracker is None:
+        return None
+    return tracker.with_registration(true_robot.base_T_tracker)
 
 
 def windows(t_s: np.ndarray, qd_rad_s: np.ndarray, settle_s: float = SETTLE_S,

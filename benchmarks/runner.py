@@ -151,18 +151,23 @@ def evaluate(recording: Recording, label: str, frames=None,
         row["inclination_rms_rad"] = {
             k: v.tolist() for k, v in metrics.inclination_errors(
                 estimates, truth.t_s, truth.inclination_rad, win).items()}
-    if recording.tracker is not None and recording.robot.target is not None:
+    if (tracker := metrics.tracker_in_base(recording)) is not None and recording.robot.target is not None:
         truth = recording.truth
         row["reflector"] = metrics.reflector_errors(
-            recording.robot, frames, estimates, recording.tracker.t_s,
-            recording.tracker.base_p_target_m, win, *(
+            recording.robot, frames, estimates, tracker.t_s, tracker.base_p_target_m, win, *(
                 (truth.t_s, truth.static_deflection_rad) if truth is not None else ()))
     return row, estimates
 
 
-def bench_recording(folder: Path, labels: list[str], report_dir: Path | None = None) -> list[dict]:
-    """Every label on one recording (one process); with ``report_dir``, its figures too."""
+def bench_recording(folder: Path, labels: list[str], report_dir: Path | None = None,
+                    robot_file: Path | None = None) -> list[dict]:
+    """Every label on one recording (one process), with its own robot part or that of
+    ``robot_file``; with ``report_dir``, its figures too."""
     recording = load(folder)
+    if robot_file is not None:
+        from flexsag.cli import load_robot
+
+        recording = recording.with_robot(load_robot(robot_file), str(robot_file))
     frames = recording.frame_batch()
     rows, results = [], {}
     vqf = vqf_update_batch(recording, frames)
@@ -251,7 +256,7 @@ def markdown(rows: list[dict[str, Any]], env: dict[str, Any]) -> str:
 
 def bench(paths: list[Path], labels: list[str], json_path: Path | None = None,
           jobs: int | None = None, report_dir: Path | None = None,
-          progress: bool = True) -> list[dict]:
+          progress: bool = True, robot_file: Path | None = None) -> list[dict]:
     """Run ``labels`` on every recording under ``paths`` in ``jobs`` processes; print the table,
     write the JSON and the report."""
     unknown = sorted(set(labels) - set(ESTIMATORS))
@@ -263,11 +268,11 @@ def bench(paths: list[Path], labels: list[str], json_path: Path | None = None,
     bar = tqdm(total=len(folders), desc="flexsag bench", unit="recording", disable=not progress)
     if jobs == 1:
         for folder in folders:
-            by_folder[folder] = bench_recording(folder, labels, report_dir)
+            by_folder[folder] = bench_recording(folder, labels, report_dir, robot_file)
             bar.update()
     else:
         with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {pool.submit(bench_recording, f, labels, report_dir): f for f in folders}
+            futures = {pool.submit(bench_recording, f, labels, report_dir, robot_file): f for f in folders}
             for future in as_completed(futures):
                 by_folder[futures[future]] = future.result()
                 bar.update()

@@ -30,7 +30,7 @@ def floors(folder: Path) -> dict[str, np.ndarray | float]:
     """Settled RMS [m] of each model with the static and with the instantaneous true deflection,
     and the settled ringing per link [rad]."""
     rec = load(folder)
-    frames, truth, tracker = rec.frame_batch(), rec.truth, rec.tracker
+    frames, truth, tracker = rec.frame_batch(), rec.truth, metrics.tracker_in_base(rec)
     win = metrics.windows(frames.t, frames.qd)
     trk = metrics.tracker_window(frames, tracker.t_s, tracker.base_p_target_m, win)
     out: dict[str, np.ndarray | float] = {}

@@ -80,6 +80,8 @@ class SimSource:
     def __init__(self, plant: FlexiblePlant, truth_rate_hz: float = 50.0) -> None:
         self.plant = plant
         self.robot = replace(plant.robot, mechanics=plant.config.mechanics.to_recording())
+        self.tracker_frame = "base" if plant.rig is None else plant.rig.tracker_frame
+        self.truth_rig = None if plant.rig is None else plant.rig.to_json(self.robot)
         self._truth = TruthSampler(plant, truth_rate_hz)
         n = self.robot.n_links
         self._command = JointCommand(0.0, plant.motor_angles, np.zeros(n), np.zeros(n))

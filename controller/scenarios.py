@@ -162,8 +162,10 @@ def plant_config(name: str, payload_kg: float | None = None,
 
 
 def robot_config(robot: RobotModel) -> PlantConfig:
-    """The plant of a robot file: its links, mounts and ``mechanics`` (required), the plant's
-    defaults for what the file does not say (rotor inertias, friction, damping, drives)."""
+    """The plant of a robot file: its links, mounts and ``mechanics`` (required; of a calibrated
+    file, those of the nominal description it started from), the plant's defaults for what the
+    file does not say (rotor inertias, friction, damping, drives)."""
+    robot = robot.nominal()
     if robot.mechanics is None:
         raise ValueError("simulate --robot: the robot file has no mechanics (the plant needs EI, "
                          "masses and joint stiffness)")

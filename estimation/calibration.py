@@ -178,6 +178,9 @@ class RestModel:
 
 # -- factors ----------------------------------------------------------------------------------
 
+FREE_INFORMATION = 1e-9
+"""Information (in prior-sigma units) below which a direction counts as free: its data sigma is
+then 3e4 prior sigmas, and rounding in the eigenvectors of the free directions stays below 0.03."""
 STEP = 1e-6
 """Central-difference step of the numeric Jacobians (on values of order 1e-3 .. 10)."""
 
@@ -236,7 +239,7 @@ def gyro_covariance(rests: Sequence[Rest], arw_rad_sqrt_s: float) -> np.ndarray:
 @dataclass
 class Calibration:
     """The solved calibration: the calibrated robot description; each identified value with its
-    posterior 1-sigma, its prior's and the data's alone (inf where the data leave it free); the
+    posterior 1-sigma, its prior's and the data's alone (huge where the data leave it free); the
     values whose data sigma exceeds ``undetermined_ratio`` of the prior's, and the weakly
     determined combinations (in prior-sigma units); the posterior covariance (values' order);
     residuals per factor type and per rest."""
@@ -304,10 +307,12 @@ def kabsch(p_from: np.ndarray, p_to: np.ndarray) -> np.ndarray:
 
 def calibrate(batches: Sequence[FrameBatch], robots: Sequence[RobotModel], names: Sequence[str],
               trackers: Sequence[tuple[np.ndarray, np.ndarray, str] | None] | None = None,
-              params: CalibrationParams = CalibrationParams()) -> Calibration:
+              params: CalibrationParams = CalibrationParams(),
+              hold_out_rest: int | None = None) -> Calibration:
     """Solve the calibration over the rests of one or more recordings of the same arm and
     power-on (``names`` label them in errors). ``trackers``: per recording (t_s, p_m, frame)
-    of the tracker, or None for an IMU-only calibration."""
+    of the tracker, or None for an IMU-only calibration. ``hold_out_rest``: leave that rest's
+    tracker mean out of the solve (its residual is then a prediction)."""
     _check_same_arm(robots, names)
     robot = robots[0]
     if robot.mechanics is None:
@@ -334,14 +339,15 @@ def calibrate(batches: Sequence[FrameBatch], robots: Sequence[RobotModel], names
         if use_tracker and any(r.tracker_p_m is None for r in found):
             raise CalibrationError(f"{name}: the tracker has no samples in a rest")
         rests += found
-    problem = _Problem(robot, rests, params, use_tracker, registration)
+    problem = _Problem(robot, rests, params, use_tracker, registration, hold_out_rest)
     return problem.solve(_value_names(robot, use_tracker, registration))
 
 
 class _Problem:
     def __init__(self, robot: RobotModel, rests: list[Rest], params: CalibrationParams,
-                 use_tracker: bool, registration: bool) -> None:
+                 use_tracker: bool, registration: bool, hold_out_rest: int | None = None) -> None:
         self.robot, self.rests, self.params = robot, rests, params
+        self.hold_out_rest = hold_out_rest
         self.use_tracker, self.registration = use_tracker, registration
         self.n = robot.n_links
         self.model = RestModel(robot, np.array([r.q_rad for r in rests]))
@@ -437,9 +443,11 @@ class _Problem:
             predicted = target_position(self.robot, q)
             measured = np.array([r.tracker_p_m for r in self.rests])
             start = gtsam.Pose3(kabsch(measured, predicted))
-            self._prior(T(0), start, np.r_[np.full(3, 10.0), np.full(3, 100.0)])
+            self._prior(T(0), start, np.r_[np.full(3, 0.1), np.full(3, 1.0)])  # around the Kabsch fit
             keys.append(T(0))
         for r, rest in enumerate(self.rests):
+            if r == self.hold_out_rest:
+                continue
             distance = float(np.linalg.norm(rest.tracker_p_m)) if self.registration else 5.0
             sigma = math.hypot(at960_sigma_m(distance) / math.sqrt(rest.tracker_samples), p.tracker_floor_m)
             self._add(numeric_factor(gtsam.noiseModel.Isotropic.Sigma(3, sigma), keys,
@@ -500,7 +508,7 @@ class _Problem:
                    prior: np.ndarray, names: list[str]):
         """What the data alone say, in prior-sigma units: each value's 1-sigma from the data's
         information (the bias-instability states eliminated, no priors on identified values;
-        inf where the data leave a direction free), and the directions the data determine to
+        a direction with less information than ``FREE_INFORMATION`` counts as that), and the directions the data determine to
         no better than ``undetermined_ratio`` prior sigmas, by their largest terms."""
         data = gtsam.NonlinearFactorGraph()
         for k in range(self.graph.size()):
@@ -521,9 +529,7 @@ class _Problem:
         schur = H[:m, :m] - H[:m, m:] @ np.linalg.solve(H[m:, m:], H[m:, :m])
         scaled = schur[np.ix_(index, index)] * np.outer(prior, prior)
         w, V = np.linalg.eigh(0.5 * (scaled + scaled.T))
-        free = w <= 1e-12 * max(w.max(), 1.0)
-        data_sigma = np.sqrt((V**2) @ np.where(free, 0.0, 1.0 / np.where(free, 1.0, w)))
-        data_sigma[np.abs(V[:, free]).max(axis=1, initial=0.0) > 1e-6] = np.inf
+        data_sigma = np.sqrt((V**2) @ (1.0 / np.maximum(w, FREE_INFORMATION)))
         weak = []
         for value, vector in zip(w, V.T, strict=True):
             if value >= self.params.undetermined_ratio**-2:
@@ -576,15 +582,17 @@ class _Problem:
             bias_imu = imu.acc_bias_m_s2 + imu.link_R_imu.T @ np.array([b[0], b[1], 0.0])
             imus.append(replace(imu, link_R_imu=Rz @ imu.link_R_imu, acc_bias_m_s2=bias_imu))
         mechanics = scaled_mechanics(robot.mechanics, result.atVector(C(0)))
+        block = {"nominal": replace(robot.nominal(), calibration=None).to_json(),
+                 "sigma": dict(zip(names, np.asarray(sigma).tolist(), strict=True)),
+                 "undetermined": undetermined,
+                 "gyro_bias_rad_s": [float(result.atVector(G(i))[0]) for i in range(self.n)],
+                 "rests": len(self.rests)}
         target, registration = robot.target, None
         if self.use_tracker:
             target = replace(robot.target, position_m=result.atVector(P(0)))
             if self.registration:
                 registration = result.atPose3(T(0)).matrix()
-        block = {"sigma": dict(zip(names, np.asarray(sigma).tolist(), strict=True)),
-                 "undetermined": undetermined,
-                 "gyro_bias_rad_s": [float(result.atVector(G(i))[0]) for i in range(self.n)],
-                 "rests": len(self.rests)}
+                block["tracker_start"] = self.initial.atPose3(T(0)).matrix().tolist()
         return replace(robot, imus=tuple(imus), mechanics=mechanics, target=target,
                        base_T_tracker=registration, calibration=block)
 

@@ -283,6 +283,14 @@ class RobotModel:
     def n_links(self) -> int:
         return int(self.link_lengths_m.size)
 
+    def nominal(self) -> RobotModel:
+        """The nominal description a calibrated one started from (``calibration.nominal``, the
+        recordings' robot part), or this one when it is not a calibration: the arm a simulated
+        plant of this description is built from."""
+        if self.calibration is None or "nominal" not in self.calibration:
+            return self
+        return RobotModel.from_json(self.calibration["nominal"])
+
     @cached_property
     def imu_positions_m(self) -> np.ndarray:
         """(n, 3) IMU origins, each in its own link frame [m]."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -43,7 +44,7 @@ def _bench(args: argparse.Namespace) -> int:
     paths = args.paths or [datasets_dir(args.datasets)]
     labels = args.estimators.split(",") if args.estimators else list(ESTIMATORS)
     bench(paths, labels, args.json, jobs=args.jobs, report_dir=args.report,
-          progress=not args.no_progress)
+          progress=not args.no_progress, robot_file=args.robot)
     return 0
 
 
@@ -51,13 +52,15 @@ def _simulate(args: argparse.Namespace) -> int:
     from controller.scenarios import robot_config, simulate
     from sensors.recording import save
 
-    if args.robot is None:
-        rec = simulate(args.scenario, seed=args.seed, payload_kg=args.payload)
-    else:
-        config = robot_config(load_robot(args.robot))
-        payload = config.mechanics.payload_kg if args.payload is None else args.payload
-        rec = simulate(args.scenario, seed=args.seed, payload_kg=payload, config=config,
-                       rig=f"robot file {args.robot.name}")
+    from sensors.plant.plant import PlantConfig
+
+    config = PlantConfig() if args.robot is None else robot_config(load_robot(args.robot))
+    if args.ideal:
+        config = replace(config, realism=None)
+    payload = args.payload if args.payload is not None or args.robot is None else config.mechanics.payload_kg
+    rec = simulate(args.scenario, seed=args.seed, payload_kg=payload, config=config,
+                   rig="default rig" if args.robot is None else f"robot file {args.robot.name}",
+                   rig_seed=args.rig_seed)
     folder = save(rec, args.out, compress=args.compress)
     print(f"{folder}: {rec.description}; {rec.duration_s:.1f} s")
     return 0
@@ -169,6 +172,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, help="processes across recordings (default: all cores)")
     p.add_argument("--report", type=Path, metavar="DIR", help="write DIR/report.md with figures")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--robot", type=Path, metavar="FILE",
+                   help="robot file (e.g. from flexsag calibrate) in place of every recording's own robot part")
     p.set_defaults(func=_bench)
 
     from controller.scenarios import SCENARIOS
@@ -182,6 +187,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot", type=Path, help="simulate the arm of this robot file (any number of "
                                               "links; scenarios random-slow and rest) instead of the "
                                               "paper's rig")
+    p.add_argument("--rig-seed", type=int, help="seed of the true rig: IMU mounts, mechanics, tracker frame, "
+                                                "turn-on biases (default: --seed); the same value is the "
+                                                "same arm and power-on")
+    p.add_argument("--ideal", action="store_true",
+                   help="the ideal rig: IMUs mounted exactly, nominal mechanics, tracker in the base frame")
     p.add_argument("--compress", action="store_true", help="write .csv.gz files")
     p.set_defaults(func=_simulate)
 

@@ -44,10 +44,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--block", type=float, default=0.1,
                    help="recorder block [s]: the most a crash can lose (default 0.1)")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--rig-seed", type=int, help="seed of the true rig: IMU mounts, mechanics, tracker frame, "
+                                                "turn-on biases (default: --seed); the same value is the "
+                                                "same arm and power-on")
+    p.add_argument("--ideal", action="store_true",
+                   help="the ideal rig: IMUs mounted exactly, nominal mechanics, tracker in the base frame")
     p.add_argument("--payload", type=float,
                    help="payload [kg] (default: the scenario's, or the robot file's)")
-    p.add_argument("--robot", type=Path, help="run the simulated arm of this robot file (any number of "
-                                              "links; scenarios random-slow and rest)")
+    p.add_argument("--robot", type=Path,
+                   help="robot file the estimator and the controller use; the simulated arm is its nominal "
+                        "description (a file from flexsag calibrate keeps the one it started from; any "
+                        "number of links: scenarios random-slow and rest)")
     p.set_defaults(func=run)
 
 
@@ -76,9 +83,12 @@ def run(args: argparse.Namespace) -> int:
     if args.fast and args.plant == "hil":
         raise ValueError("--fast: hardware-in-the-loop runs in real time only")
     scenario = SCENARIOS[args.scenario]
-    base = None if args.robot is None else robot_config(load_robot(args.robot))
+    described = None if args.robot is None else load_robot(args.robot)
+    base = None if described is None else robot_config(described)
     payload = args.payload if args.payload is not None or base is None else base.mechanics.payload_kg
     config = plant_config(args.scenario, payload, base)
+    config = replace(config, realism=None if args.ideal else config.realism,
+                     rig_seed=args.seed if args.rig_seed is None else args.rig_seed)
     moves = scenario.moves(args.seed, config.robot.n_links)
     duration = args.duration or scenario.duration_s or moves.end_s + 12.0
     if args.unbiased_accelerometers:
@@ -90,9 +100,9 @@ def run(args: argparse.Namespace) -> int:
         source = HilSource(config, q0, args.seed, duration, moves)
     compensate = not args.no_compensation
     try:  # a refused setting stops here, before anything is recorded
-        estimator = loop_estimator(args.estimator, source.robot, **parse_params(args.param))
-        controller = make_controller(source.robot, estimator, None, args.compensation, args.force,
-                                     compensate)
+        robot = source.robot if described is None else described  # a calibrated file: its values
+        estimator = loop_estimator(args.estimator, robot, **parse_params(args.param))
+        controller = make_controller(robot, estimator, None, args.compensation, args.force, compensate)
     except Exception:
         source.close()
         raise
@@ -100,14 +110,16 @@ def run(args: argparse.Namespace) -> int:
     description = (f"flexsag run --plant {args.plant}: {args.scenario} closed loop, estimator "
                    f"{args.estimator} {estimator.params}, compensation {mode}"
                    f"{', unbiased accelerometers' if args.unbiased_accelerometers else ''}, "
-                   f"payload {config.mechanics.payload_kg:g} kg, seed {args.seed}")
+                   f"payload {config.mechanics.payload_kg:g} kg, seed {args.seed}, "
+                   + ("ideal rig" if config.realism is None else f"rig seed {config.rig_seed}"))
     recorder = Recorder(args.record, source.robot,
                         (*source.streams, "reference", "commands", "estimates"),
                         estimate_std=estimator.provides_std, block_s=args.block,
                         source="simulated", description=description,
                         encoder_rate_hz=config.encoder.rate_hz,
-                        tracker_rate_hz=config.tracker.rate_hz,
-                        extra={"loop": {"estimator": args.estimator, "compensation": mode,
+                        tracker_rate_hz=config.tracker.rate_hz, tracker_frame=source.tracker_frame,
+                        truth_rig=source.truth_rig,
+                        extra={"loop": {"robot_file": None if args.robot is None else str(args.robot),"estimator": args.estimator, "compensation": mode,
                                         "unbiased_accelerometers": args.unbiased_accelerometers,
                                         "control_rate_hz": args.rate, "plant": args.plant,
                                         "scenario": args.scenario, "realtime": not args.fast}})

@@ -38,6 +38,11 @@ class TrueRig:
     turn_on_bias: np.ndarray
     rig_seed: int
 
+    @property
+    def tracker_frame(self) -> str:
+        """``tracker.frame`` of the rig's recordings."""
+        return "base" if self.base_T_tracker is None else "tracker"
+
     def robot(self, nominal: RobotModel) -> RobotModel:
         """The true rig as a robot description (what a perfect calibration would write)."""
         imus = tuple(replace(imu, link_R_imu=R, acc_bias_m_s2=bias)
@@ -89,7 +94,7 @@ class RigRealism:
         registration = None
         if self.tracker_frame:
             azimuth = rng.uniform(0.0, 2.0 * math.pi)
-            z_up = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # tracker z -> base y
+            z_up = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # tracker z -> base y
             tilt = Rotation.from_rotvec([*rng.normal(0.0, self.tracker_tilt_sigma_rad, 2), 0.0])
             registration = np.eye(4)
             registration[:3, :3] = tilt.as_matrix() @ z_up @ Rotation.from_rotvec([0, 0, azimuth]).as_matrix()

@@ -47,8 +47,9 @@ def arm_recording(request):
 def test_simulate_estimate_and_bench(arm_recording):
     n = arm_recording.robot.n_links
     assert arm_recording.robot.n_links == len(arm_recording.imus) == n
+    calibrated = arm_recording.with_robot(arm_recording.true_robot())  # a perfect calibration
     for name in ("complementary", "kalman", "smoother"):
-        row, _ = evaluate(arm_recording, name)
+        row, _ = evaluate(calibrated, name)
         deflection = np.degrees(row["deflection_rms_rad"]["settled"]) * 1e3
         reflector = row["reflector"]
         assert deflection.shape == (n,) and np.all(deflection < 60.0), (name, deflection)

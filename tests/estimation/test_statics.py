@@ -111,7 +111,8 @@ def test_distal_masses():
 
 def plant_equilibria(payload, poses=5, seed=1):
     robot, mech = paper_arm(payload)
-    plant = FlexiblePlant(PlantConfig(robot=robot, mechanics=mech), np.zeros(3), np.random.default_rng(0))
+    plant = FlexiblePlant(PlantConfig(robot=robot, mechanics=mech, realism=None), np.zeros(3),
+                          np.random.default_rng(0))
     for q in np.random.default_rng(seed).uniform(-np.pi / 2, np.pi / 2, (poses, 3)):
         theta, y = plant.static_inclinations(q)
         ev = plant.arm.evaluate(y, np.zeros_like(y))

@@ -41,7 +41,7 @@ def rigid_error(stiffness):
     """Max deviation of the noise-free accelerometers from eqs (7)-(11) on the commanded
     trajectory, below 20 Hz (the stiffer the arm, the higher its vibration), static sag removed."""
     mech = paper_mechanics().stiff(stiffness)
-    config = PlantConfig(mechanics=mech, imu_errors=PERFECT, gains=load_side_gains(mech))
+    config = PlantConfig(mechanics=mech, imu_errors=PERFECT, gains=load_side_gains(mech), realism=None)
     moves = MoveSequence([Q0, QF], [0.2], [1.0])
     plant, samples = run(config, moves, 1.6)
     t = np.array([s.t_imu_s for s in samples])
@@ -59,7 +59,7 @@ def test_very_stiff_links_converge_to_rigid_kinematics():
 
 
 def test_imu_inclination_at_rest_is_the_beam_slope():
-    config = PlantConfig(imu_errors=PERFECT)
+    config = PlantConfig(imu_errors=PERFECT, realism=None)
     plant, samples = run(config, MoveSequence([Q0], [], []), 0.05)
     s = samples[-1]
     acc_link = np.einsum("kij,kj->ki", plant.robot.link_R_imus, s.true_acc_m_s2)
@@ -102,7 +102,7 @@ def test_same_seed_same_bytes(short_recording, tmp_path):
 
 
 def test_drives_track_and_respect_torque_limits():
-    config = PlantConfig(imu_errors=PERFECT)
+    config = PlantConfig(imu_errors=PERFECT, realism=None)
     gains = dataclasses.replace(DriveGains.default(config.mechanics), torque_limit_N_m=(2500.0, 420.0, 500.0))
     config = dataclasses.replace(config, gains=gains)
     plant, samples = run(config, MoveSequence([Q0, QF], [0.2], [0.5]), 6.0)
