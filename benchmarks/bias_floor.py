@@ -11,7 +11,8 @@ accelerometer readings by the biases. From the pair:
   inclination of the shipped reading minus that of the twin's, through eq (4). No estimator
   that takes inclination at rest from the accelerometers can remove it (a bias and a sag of the
   same pose are indistinguishable); an estimator at the floor is exact but for it;
-* each estimator's settled static-deflection RMS per link on the shipped recording and on its
+* each estimator's settled static-deflection RMS per link, the arm known but for the bias
+  (``Recording.known_arm``: the true mounts and mechanics), on the shipped recording and on its
   twin (what is left without accelerometer bias: white noise, ringing, the estimator itself),
   and its settled reflector prediction by the paper's model and by the static shape;
 * the issues' at-rest checks (the Kalman and smoother issues: within 5 % of the complementary
@@ -70,6 +71,7 @@ def settled_rms(recording: Recording, error_rad: np.ndarray) -> np.ndarray:
 def estimator_settled(recording: Recording, name: str) -> tuple[np.ndarray, dict[str, float]]:
     """Settled static-deflection RMS per link [rad] of estimator ``name``'s batch run, and its
     settled reflector prediction RMS [m] by each model (``metrics.REFLECTOR_MODELS``)."""
+    recording = recording.known_arm()
     fb, truth, tracker = recording.frame_batch(), recording.truth, metrics.tracker_in_base(recording)
     estimates = estimation.create(name, recording.robot).run(fb)
     win = metrics.windows(fb.t, fb.qd)

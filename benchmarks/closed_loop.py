@@ -2,8 +2,8 @@
 estimator and compensation mode removes.
 
     python benchmarks/closed_loop.py [--scenarios LIST] [--estimators LIST] [--modes tool,paper]
-                                     [--unbiased] [--jobs N] [--seed N]
-                                     [--param ESTIMATOR.NAME=VALUE ...]
+                                     [--unbiased] [--jobs N] [--seed N] [--rig-seed N]
+                                     [--ideal | --robot FILE] [--param ESTIMATOR.NAME=VALUE ...]
 
 Each cell runs the live loop (``controller.loop.run_loop``, as fast as possible, ``SimSource``)
 on a scenario with each estimator at its closed-loop defaults (``loop_estimator``), plus the
@@ -13,42 +13,65 @@ move), its reduction against the uncompensated run, and, against the uncompensat
 error (the sag), the overshoot past the final value and the 2 % settling time after the last
 move (``response``). ``--unbiased`` zeroes the drawn accelerometer biases (the twin of
 ``benchmarks/bias_floor.py``): what remains is the estimators' and the model's own.
+
+The plant is the realistic rig of ``--rig-seed`` (default ``--seed``; ``sensors.plant.realism``),
+or with ``--ideal`` the ideal one; the estimator and the controller use the nominal robot part,
+or ``--robot FILE`` (e.g. from ``flexsag calibrate`` on a tour of the same rig seed).
 """
 
 from __future__ import annotations
 
 import argparse
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import replace
+from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
 import estimation
-from controller.loop import LoopTrace, SimSource, loop_estimator, run_loop
+from controller.loop import LoopTrace, SimSource, loop_estimator, make_controller, run_loop
 from controller.scenarios import SCENARIOS, plant_config
 from estimation.kinematics import target_position
+from estimation.robot import RobotModel
+from flexsag.cli import load_robot
 from flexsag.run_cli import parse_params
 from sensors.plant.plant import FlexiblePlant
 
 SETTLE_S = 10.0
 
 
+@dataclass(frozen=True)
+class Rig:
+    """The plant of a run: ``ideal``, or realistic from ``rig_seed`` (None: the run's seed);
+    ``robot``: the description the estimator and controller use (None: the nominal one)."""
+
+    ideal: bool = False
+    rig_seed: int | None = None
+    robot: RobotModel | None = None
+
+
 def closed_loop_trace(scenario: str, estimator: str | None, mode: str, unbiased: bool, seed: int,
-                      params: dict | None = None):
-    """(trace arrays, robot, moves) of one fast closed-loop run; ``estimator`` None: no
-    compensation (the complementary chain runs, unused)."""
+                      params: dict | None = None, rig: Rig = Rig()):
+    """(trace arrays with the tracker in the base frame, robot, moves) of one fast closed-loop
+    run; ``estimator`` None: no compensation (the complementary chain runs, unused)."""
     sc = SCENARIOS[scenario]
     moves = sc.moves(seed)
     config = plant_config(scenario)
+    config = replace(config, realism=None if rig.ideal else config.realism,
+                     rig_seed=seed if rig.rig_seed is None else rig.rig_seed)
     if unbiased:
         config = replace(config, imu_errors=replace(config.imu_errors, accelerometer_bias=False))
     source = SimSource(FlexiblePlant(config, moves(np.zeros(1))[0][0], np.random.default_rng(seed)))
-    est = loop_estimator(estimator or "complementary", source.robot, **(params or {}).get(estimator, {}))
+    robot = rig.robot or source.robot
+    est = loop_estimator(estimator or "complementary", robot, **(params or {}).get(estimator, {}))
     trace = LoopTrace()
     duration = sc.duration_s or moves.end_s + 12.0
     run_loop(source, est, moves, duration, compensate=estimator is not None, compensation=mode,
-             trace=trace)
-    return trace.arrays(), source.robot, moves
+             trace=trace, controller=None if estimator is None else make_controller(robot, est, None, mode))
+    arrays = trace.arrays()
+    if (T := source.truth_base_T_tracker) is not None:
+        arrays["tracker_m"] = arrays["tracker_m"] @ T[:3, :3].T + T[:3, 3]
+    return arrays, source.robot, moves
 
 
 def tracker_error(trace: dict, robot) -> tuple[np.ndarray, np.ndarray]:
@@ -77,8 +100,8 @@ def response(t: np.ndarray, error_m: np.ndarray, end_s: float, sag_m: np.ndarray
 
 
 def cell(scenario: str, estimator: str | None, mode: str, unbiased: bool, seed: int,
-         params: dict, sag_m: np.ndarray | None = None) -> dict:
-    trace, robot, moves = closed_loop_trace(scenario, estimator, mode, unbiased, seed, params)
+         params: dict, sag_m: np.ndarray | None = None, rig: Rig = Rig()) -> dict:
+    trace, robot, moves = closed_loop_trace(scenario, estimator, mode, unbiased, seed, params, rig)
     t, error = tracker_error(trace, robot)
     out = response(t, error, moves.end_s, np.zeros(3) if sag_m is None else sag_m)
     return {"scenario": scenario, "estimator": estimator or "none", "mode": mode if estimator else "off",
@@ -93,6 +116,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--unbiased", action="store_true", help="zero the accelerometer biases")
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--rig-seed", type=int, help="the realistic rig's seed (default --seed)")
+    parser.add_argument("--ideal", action="store_true", help="the ideal rig")
+    parser.add_argument("--robot", type=Path, help="robot file the estimator and controller use")
     parser.add_argument("--param", action="append", default=[], metavar="ESTIMATOR.NAME=VALUE",
                         help="an estimator parameter, e.g. complementary.lowpass_stages=1")
     args = parser.parse_args(argv)
@@ -115,15 +141,19 @@ def main(argv: list[str] | None = None) -> int:
         params.setdefault(owner, {}).update(parse_params([rest]))
     jobs = [(s, e, m) for s in scenarios for e in estimators for m in modes]
     count = len(scenarios)
+    rig = Rig(args.ideal, args.rig_seed, None if args.robot is None else load_robot(args.robot))
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         baselines = list(pool.map(cell, scenarios, [None] * count, ["tool"] * count,
-                                  [args.unbiased] * count, [args.seed] * count, [params] * count))
+                                  [args.unbiased] * count, [args.seed] * count, [params] * count,
+                                  [None] * count, [rig] * count))
         sag = {r["scenario"]: r["final_m"] for r in baselines}
         rows = baselines + list(pool.map(cell, *zip(*jobs, strict=True), [args.unbiased] * len(jobs),
                                          [args.seed] * len(jobs), [params] * len(jobs),
-                                         [sag[s] for s, _, _ in jobs]))
+                                         [sag[s] for s, _, _ in jobs], [rig] * len(jobs)))
     off = {r["scenario"]: r["settled_m"] for r in baselines}
-    print(f"closed loop, seed {args.seed}{', unbiased accelerometers' if args.unbiased else ''}"
+    print(f"closed loop, seed {args.seed}, " + ("ideal rig" if args.ideal else f"rig seed {args.rig_seed or args.seed}")
+          + (f", robot file {args.robot}" if args.robot else ", nominal robot")
+          + f"{', unbiased accelerometers' if args.unbiased else ''}"
           f"{', params ' + str(params) if params else ''}: settled tracker - FK(q_desired) RMS")
     print(f"{'scenario':14s} {'estimator':14s} {'mode':6s} {'settled mm':>10s} {'reduction':>10s} "
           f"{'overshoot':>10s} {'2% settle s':>11s}")

@@ -38,7 +38,7 @@ def wrong_mechanics(robot: RobotModel) -> RobotModel:
 
 def settled_by_fit(folder: Path, estimator: str) -> dict[tuple[str, str, str], float]:
     """(model, source, fit) -> settled reflector RMS [m]."""
-    rec = load(folder)
+    rec = load(folder).known_arm()  # "the plant's own model": the true mounts and mechanics
     frames, truth, tracker = rec.frame_batch(), rec.truth, metrics.tracker_in_base(rec)
     trk = metrics.tracker_window(frames, tracker.t_s, tracker.base_p_target_m,
                                  metrics.windows(frames.t, frames.qd))

@@ -29,7 +29,7 @@ MDEG_PER_RAD = np.degrees(1.0) * 1e3
 def floors(folder: Path) -> dict[str, np.ndarray | float]:
     """Settled RMS [m] of each model with the static and with the instantaneous true deflection,
     and the settled ringing per link [rad]."""
-    rec = load(folder)
+    rec = load(folder).known_arm()  # the model is the true arm's: what is left is the shape's
     frames, truth, tracker = rec.frame_batch(), rec.truth, metrics.tracker_in_base(rec)
     win = metrics.windows(frames.t, frames.qd)
     trk = metrics.tracker_window(frames, tracker.t_s, tracker.base_p_target_m, win)

@@ -81,6 +81,8 @@ class SimSource:
         self.plant = plant
         self.robot = replace(plant.robot, mechanics=plant.config.mechanics.to_recording())
         self.tracker_frame = "base" if plant.rig is None else plant.rig.tracker_frame
+        self.truth_base_T_tracker = None if plant.rig is None else plant.rig.base_T_tracker
+        """The simulated tracker's registration, for evaluation only (None: base frame)."""
         self.truth_rig = None if plant.rig is None else plant.rig.to_json(self.robot)
         self._truth = TruthSampler(plant, truth_rate_hz)
         n = self.robot.n_links

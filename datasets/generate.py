@@ -1,4 +1,4 @@
-"""Regenerate the shipped recordings bit for bit.
+"""Regenerate the shipped recordings, and the calibrated robot file of their rig, bit for bit.
 
     python datasets/generate.py            # rewrite every dataset beside this file
     python datasets/generate.py --check    # regenerate into a temporary folder and compare bytes
@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import argparse
 import filecmp
+import json
 import sys
 import tempfile
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 
-from controller.scenarios import SHIPPED_SIMULATIONS, rigid_paper_sim, simulate_shipped
+from controller.scenarios import SHIPPED_SIMULATIONS, rigid_paper_sim, simulate, simulate_shipped
 from sensors.recording import Recording, save
 
 HERE = Path(__file__).resolve().parent
@@ -28,8 +29,31 @@ DATASETS: dict[str, Callable[[], Recording]] = {
 every regenerated dataset stays in the repository's history."""
 
 
+CALIBRATION_RIG_SEED = 1
+CALIBRATED = f"calibrated-rig-{CALIBRATION_RIG_SEED}.json"
+"""The robot file ``flexsag calibrate --tracker`` writes from a ``calibration-tour`` of the rig of
+the shipped seed-1 recordings (the same arm and power-on; the tour itself is not shipped, it is
+simulated again here): ``flexsag bench --robot datasets/calibrated-rig-1.json PATH``."""
+
+
+def calibrated_robot() -> dict:
+    from flexsag.calibrate_cli import calibrate_recordings
+
+    with tempfile.TemporaryDirectory() as tmp:
+        tour = save(simulate("calibration-tour", seed=CALIBRATION_RIG_SEED + 1000,
+                             rig_seed=CALIBRATION_RIG_SEED), Path(tmp) / "calibration-tour")
+        cal = calibrate_recordings([tour], tracker=True)
+        cal.robot.calibration["recordings"] = [f"calibration-tour, seed {CALIBRATION_RIG_SEED + 1000}, "
+                                               f"rig seed {CALIBRATION_RIG_SEED}"]
+        return cal.robot.to_json()
+
+
 def generate(root: Path, names: list[str]) -> None:
     for name in names:
+        if name == CALIBRATED:
+            (root / name).write_text(json.dumps(calibrated_robot(), indent=2) + "\n")
+            print(f"{name}: written", flush=True)
+            continue
         folder = root / name
         if folder.exists():
             for old in folder.iterdir():
@@ -45,6 +69,10 @@ def check(names: list[str]) -> list[str]:
         generate(Path(tmp), names)
         for name in names:
             new = Path(tmp) / name
+            if name == CALIBRATED:
+                if new.read_bytes() != (HERE / name).read_bytes():
+                    bad.append(name)
+                continue
             files = sorted(p.name for p in new.iterdir())
             old_files = sorted(p.name for p in (HERE / name).iterdir()) if (HERE / name).is_dir() else []
             _, mismatch, errors = filecmp.cmpfiles(new, HERE / name, files, shallow=False)
@@ -55,12 +83,12 @@ def check(names: list[str]) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("names", nargs="*", default=list(DATASETS), help="datasets (default all)")
+    parser.add_argument("names", nargs="*", default=[*DATASETS, CALIBRATED], help="datasets (default all)")
     parser.add_argument("--check", action="store_true", help="compare instead of writing")
     args = parser.parse_args(argv)
-    unknown = sorted(set(args.names) - set(DATASETS))
+    unknown = sorted(set(args.names) - {*DATASETS, CALIBRATED})
     if unknown:
-        parser.error(f"unknown dataset(s) {unknown}; known: {sorted(DATASETS)}")
+        parser.error(f"unknown dataset(s) {unknown}; known: {sorted([*DATASETS, CALIBRATED])}")
     if args.check:
         bad = check(args.names)
         print("identical" if not bad else f"differ: {bad}")

@@ -29,6 +29,14 @@ def _info(args: argparse.Namespace) -> int:
     for name in ("reference", "tracker", "truth", "commands", "estimates"):
         stream = getattr(rec, name)
         print(f"  {name}: " + ("absent" if stream is None else f"{stream.t_s.size} samples"))
+    if rec.tracker is not None:
+        print(f"  tracker frame: {rec.tracker.frame}"
+              + ("" if rec.tracker.registered else " (registration not known: flexsag calibrate --tracker)"))
+    if rec.truth is not None and rec.truth.rig is not None:
+        print(f"  truth.rig: the true rig (rig seed {rec.truth.rig.get('rig_seed')}): mounts, mechanics, "
+              "turn-on biases, tracker registration")
+    if robot.calibration is not None:
+        print(f"  calibrated: {', '.join(robot.calibration.get('recordings', [])) or 'yes'}")
     if robot.mechanics is not None:
         m = robot.mechanics
         print(f"  mechanics: EI {[x.EI_N_m2 for x in m.links]} N m^2, payload {m.payload_kg} kg")

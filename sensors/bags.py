@@ -167,8 +167,10 @@ def import_bag(bag: str | Path, robot: RobotModel, imu_topics: Sequence[str] | N
     tracker = None
     if tracker_rows is not None:
         point = (lambda m: m.point) if tracker_type.endswith("PointStamped") else (lambda m: m.pose.position)
+        frame = "tracker" if tracker_rows and tracker_rows[0][1].header.frame_id == "tracker" else "base"
         tracker = TrackerStream(seconds(everything[-1]),
-                                np.array([[point(m).x, point(m).y, point(m).z] for _, m in tracker_rows]))
+                                np.array([[point(m).x, point(m).y, point(m).z] for _, m in tracker_rows]),
+                                frame, robot.base_T_tracker)
     reports = [_topic_report(topic, IMU_TYPE, t) for topic, t in zip(topics, stamps, strict=True)]
     reports.append(_topic_report(joint_states, JOINT_STATE_TYPE, joint_stamps))
     if tracker is not None:
@@ -242,10 +244,10 @@ def _reference_message(t_s: float, names, q, qd, qdd):
                                                     points=[point])
 
 
-def _point_message(t_s: float, p):
+def _point_message(t_s: float, p, frame: str):
     T = TYPESTORE.types
     return T["geometry_msgs/msg/PointStamped"](
-        header=_header(t_s, "base"), point=T["geometry_msgs/msg/Point"](x=float(p[0]), y=float(p[1]),
+        header=_header(t_s, frame), point=T["geometry_msgs/msg/Point"](x=float(p[0]), y=float(p[1]),
                                                                         z=float(p[2])))
 
 
@@ -303,8 +305,8 @@ def export_mcap(recording: Recording, path: str | Path, estimates=None) -> Path:
                 write(t, _joint_state(t, names, q))
             if (trk := recording.tracker) is not None:
                 write = channel("/tracker", TRACKER_TYPES[0])
-                for t, p in zip(trk.t_s, trk.base_p_target_m, strict=True):
-                    write(t, _point_message(t, p))
+                for t, p in zip(trk.t_s, trk.p_target_m, strict=True):
+                    write(t, _point_message(t, p, trk.frame))
             if (ref := recording.reference) is not None:
                 write = channel("/reference", "trajectory_msgs/msg/JointTrajectory")
                 for row in zip(ref.t_s, ref.q_rad, ref.qd_rad_s, ref.qdd_rad_s2, strict=True):

@@ -255,12 +255,23 @@ class Recording:
             tracker = tracker.with_registration(robot.base_T_tracker)
         return replace(self, robot=robot, tracker=tracker)
 
-    def true_robot(self) -> RobotModel | None:
+    def true_robot(self, acc_biases: bool = True) -> RobotModel | None:
         """The simulated rig as it really was (``TruthStream.rig``), as a robot description:
-        what a perfect calibration would write; None when the recording has no such truth."""
+        what a perfect calibration would write (without the accelerometers' turn-on biases
+        unless ``acc_biases``); None when the recording has no such truth."""
         if self.truth is None or self.truth.rig is None:
             return None
-        return RobotModel.from_json(self.truth.rig["robot"])
+        robot = RobotModel.from_json(self.truth.rig["robot"])
+        if acc_biases:
+            return robot
+        return replace(robot, imus=tuple(replace(m, acc_bias_m_s2=np.zeros(3)) for m in robot.imus))
+
+    def known_arm(self) -> Recording:
+        """This recording with the arm known but for the accelerometer biases: the true mounts
+        and mechanics of a simulated rig (``true_robot(acc_biases=False)``), else as it is. What
+        an estimator then gets wrong at rest is the bias's doing and its own."""
+        robot = self.true_robot(acc_biases=False)
+        return self if robot is None else self.with_robot(robot)
 
 
 def _interp_columns(t: np.ndarray, ts: np.ndarray, values: np.ndarray) -> np.ndarray:

@@ -20,7 +20,9 @@ def rigid_noisy():
 
 @pytest.fixture(scope="session")
 def paper_exp():
-    return load(DATASETS / "paper-exp-5s")
+    """``paper-exp-5s`` with the arm known but for the accelerometer biases
+    (``Recording.known_arm``: its true mounts and mechanics), as the estimator tests take it."""
+    return load(DATASETS / "paper-exp-5s").known_arm()
 
 
 @pytest.fixture(scope="session")
@@ -30,15 +32,16 @@ def paper_exp_unbiased():
     no estimator can tell from sag, so a comparison of estimators on it measures them."""
     from benchmarks.bias_floor import unbiased_twin
 
-    return unbiased_twin("paper-exp-5s")
+    return unbiased_twin("paper-exp-5s").known_arm()
 
 
 @pytest.fixture(scope="session")
 def fresh_paper_sims():
-    """Three fresh flexible-plant runs of the paper's 1 s move (seeds not in datasets/)."""
+    """Three fresh flexible-plant runs of the paper's 1 s move (seeds not in datasets/), the arm
+    known but for the accelerometer biases."""
     from controller.scenarios import simulate
 
-    return [simulate("paper-sim-1s", seed=seed) for seed in (11, 12, 13)]
+    return [simulate("paper-sim-1s", seed=seed).known_arm() for seed in (11, 12, 13)]
 
 
 def settled_nees(estimates, recording) -> np.ndarray:

@@ -1,6 +1,8 @@
 """Any arm, end to end: a 2-link and a 4-link robot file simulate, estimate, bench and run in
 closed loop; their kinematics against an independent computation."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -64,7 +66,7 @@ def test_closed_loop_reduces_the_settled_error(n):
     moves = SCENARIOS["rest"].moves(1, n)
     errors = {}
     for compensate in (False, True):
-        config = plant_config("rest", 3.0, robot_config(robot))
+        config = replace(plant_config("rest", 3.0, robot_config(robot)), realism=None)
         source = SimSource(FlexiblePlant(config, moves(np.zeros(1))[0][0], np.random.default_rng(2)))
         trace = LoopTrace()
         run_loop(source, loop_estimator("kalman", source.robot), moves, 10.0, compensate=compensate,

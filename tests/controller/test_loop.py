@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import warnings
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -23,7 +24,8 @@ def closed_loop(scenario: str, estimator: str, compensate: bool, duration_s: flo
                 faults=()):
     sc = SCENARIOS[scenario]
     moves = sc.moves(1)
-    plant = FlexiblePlant(plant_config(scenario), moves(np.zeros(1))[0][0], np.random.default_rng(3))
+    config = replace(plant_config(scenario), realism=None)  # the loop's mechanics, on the ideal rig
+    plant = FlexiblePlant(config, moves(np.zeros(1))[0][0], np.random.default_rng(3))
     source = SimSource(plant)
     if faults:
         source = FaultySource(source, list(faults))

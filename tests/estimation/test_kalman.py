@@ -205,7 +205,7 @@ def test_without_mechanics_the_estimator_learns_the_sag_at_rest(paper_exp):
 @pytest.mark.accuracy
 @pytest.mark.parametrize("name", FLEXIBLE)
 def test_motion_error_lower_than_complementary_on_every_link(name):
-    rec = load(DATASETS / name)
+    rec = load(DATASETS / name).known_arm()
     fb = rec.frame_batch()
     win = metrics.windows(fb.t, fb.qd)
     errors = {}

@@ -35,7 +35,7 @@ def recording() -> Recording:
     return Recording(robot=rec.robot,
                      imus=tuple(ImuStream(*_head(s.t_s, s.gyro_rad_s, s.acc_m_s2)) for s in rec.imus),
                      encoders=JointStream(*_head(rec.encoders.t_s, rec.encoders.q_rad)),
-                     tracker=TrackerStream(*_head(rec.tracker.t_s, rec.tracker.base_p_target_m)),
+                     tracker=TrackerStream(*_head(rec.tracker.t_s, rec.tracker.p_target_m), rec.tracker.frame),
                      source="measured")
 
 
@@ -88,13 +88,13 @@ def write_bag(path: Path, rec: Recording, kind: str, joint_names=None, imu_type=
             for t, q in zip(rec.encoders.t_s, rec.encoders.q_rad, strict=True)])
         point = T["geometry_msgs/msg/Point"]
         if tracker.endswith("PointStamped"):
-            rows = [(t, T[tracker](header=header(t, "base"), point=point(x=p[0], y=p[1], z=p[2])))
-                    for t, p in zip(rec.tracker.t_s, rec.tracker.base_p_target_m, strict=True)]
+            rows = [(t, T[tracker](header=header(t, rec.tracker.frame), point=point(x=p[0], y=p[1], z=p[2])))
+                    for t, p in zip(rec.tracker.t_s, rec.tracker.p_target_m, strict=True)]
         else:
             quat = T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)
-            rows = [(t, T[tracker](header=header(t, "base"), pose=T["geometry_msgs/msg/Pose"](
+            rows = [(t, T[tracker](header=header(t, rec.tracker.frame), pose=T["geometry_msgs/msg/Pose"](
                 position=point(x=p[0], y=p[1], z=p[2]), orientation=quat)))
-                    for t, p in zip(rec.tracker.t_s, rec.tracker.base_p_target_m, strict=True)]
+                    for t, p in zip(rec.tracker.t_s, rec.tracker.p_target_m, strict=True)]
         put("/tracker", tracker, rows)
     return path
 
@@ -107,7 +107,8 @@ def assert_same_streams(a: Recording, b: Recording, time_tol_s: float) -> None:
     np.testing.assert_allclose(b.encoders.t_s, a.encoders.t_s, rtol=0, atol=time_tol_s)
     np.testing.assert_array_equal(b.encoders.q_rad, a.encoders.q_rad)
     np.testing.assert_allclose(b.tracker.t_s, a.tracker.t_s, rtol=0, atol=time_tol_s)
-    np.testing.assert_array_equal(b.tracker.base_p_target_m, a.tracker.base_p_target_m)
+    np.testing.assert_array_equal(b.tracker.p_target_m, a.tracker.p_target_m)
+    assert b.tracker.frame == a.tracker.frame
 
 
 @pytest.mark.parametrize("kind", ["ros1", "sqlite3", "mcap"])
@@ -132,7 +133,7 @@ def test_pose_stamped_tracker_and_a_gap_is_reported(tmp_path, recording):
     bag = write_bag(tmp_path / "gap.mcap", gappy, "mcap", tracker="geometry_msgs/msg/PoseStamped")
     back, report = import_bag(bag, recording.robot)
     assert report.topics[0].gaps == 1 and report.topics[0].dropped == 10
-    np.testing.assert_array_equal(back.tracker.base_p_target_m, recording.tracker.base_p_target_m)
+    np.testing.assert_array_equal(back.tracker.p_target_m, recording.tracker.p_target_m)
 
 
 def test_export_then_import_is_the_recording(tmp_path):

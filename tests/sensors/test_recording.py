@@ -168,8 +168,22 @@ def test_tracker_frame_transform(folder, rigid_exact):
     (folder / "tracker.csv").write_text("\n".join(lines) + "\n")
     edit_json(folder, lambda m: m["tracker"].update(frame="tracker", base_T_tracker=T.tolist()))
     np.testing.assert_allclose(load(folder).tracker.base_p_target_m, base, atol=1e-12)
+    # without its registration a tracker-frame file loads, and says so where base positions are wanted
     edit_json(folder, lambda m: m["tracker"].pop("base_T_tracker"))
-    with pytest.raises(RecordingError, match="tracker.frame"):
+    unregistered = load(folder).tracker
+    assert not unregistered.registered
+    np.testing.assert_array_equal(unregistered.p_target_m, tracker_p)
+    with pytest.raises(RecordingError, match="laser tracker's frame and its registration is not known"):
+        unregistered.base_p_target_m
+    # a calibrated robot file brings the registration, and saving keeps frame and registration
+    robot = dataclasses.replace(rigid_exact.robot, base_T_tracker=T)
+    registered = load(folder).with_robot(robot)
+    np.testing.assert_allclose(registered.tracker.base_p_target_m, base, atol=1e-12)
+    again = load(save(registered, folder.parent / "again"))
+    assert again.tracker.frame == "tracker"
+    np.testing.assert_allclose(again.tracker.base_p_target_m, base, atol=1e-12)
+    edit_json(folder, lambda m: m["tracker"].update(frame="world"))
+    with pytest.raises(RecordingError, match="tracker.frame is 'world'"):
         load(folder)
 
 
