@@ -137,7 +137,8 @@ def registration_error(cal: Calibration, recording: Recording) -> tuple[float, f
     true_T = recording.true_robot().base_T_tracker
     T = cal.robot.base_T_tracker
     R = T[:3, :3].T @ true_T[:3, :3]
-    return float(np.linalg.norm(T[:3, 3] - true_T[:3, 3])), float(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+    angle = float(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+    return float(np.linalg.norm(T[:3, 3] - true_T[:3, 3])), angle
 
 
 def leave_one_rest_out(recording: Recording) -> np.ndarray:
@@ -177,7 +178,8 @@ def main(argv: list[str] | None = None) -> int:
                 replace(m, acc_bias_m_s2=np.zeros(3)) for m in twin.true_robot().imus)), name)
             worst[name] = np.maximum(worst[name], fixed)
             row = [np.round(x * MDEG_PER_RAD, 1).tolist() for x in (nominal, fixed, floor)]
-            print(f"{seed:>5} {name:<14}" + "".join(f"{str(x):>22}" for x in row) + f"{reflector * 1e3:>9.2f}")
+            cells = "".join(f"{str(x):>22}" for x in row)
+            print(f"{seed:>5} {name:<14}{cells}{reflector * 1e3:>9.2f}")
     for name in ESTIMATORS:
         print(f"worst calibrated, {name}: {np.round(worst[name] * MDEG_PER_RAD, 1).tolist()} mdeg")
 
@@ -189,7 +191,8 @@ def main(argv: list[str] | None = None) -> int:
             translation, rotation = registration_error(cal, rec)
             held_out = leave_one_rest_out(rec)
             print(f"{seed:>5}  registration {translation * 1e3:.3f} mm {math.degrees(rotation):.4f} deg; "
-                  f"held-out rests RMS {np.sqrt(np.mean(held_out**2)) * 1e3:.3f} mm, max {held_out.max() * 1e3:.3f} mm")
+                  f"held-out rests RMS {np.sqrt(np.mean(held_out**2)) * 1e3:.3f} mm, "
+                  f"max {held_out.max() * 1e3:.3f} mm")
 
     z_all = []
     for seed in sigma_seeds:
@@ -197,7 +200,8 @@ def main(argv: list[str] | None = None) -> int:
         for with_tracker in (False, True) if not args.no_tracker else (False,):
             z_all += list(z_scores(calibrated(rec, with_tracker), rec).values())
     z_all = np.abs(np.array(z_all))
-    print(f"\nhonest sigma: {np.mean(z_all <= 3) * 100:.1f} % of {z_all.size} identified values within 3 sigma "
+    print(f"\nhonest sigma: {np.mean(z_all <= 3) * 100:.1f} % of {z_all.size} identified values "
+          "within 3 sigma "
           f"of the truth over {len(sigma_seeds)} tours (RMS z {np.sqrt(np.mean(z_all**2)):.2f})")
     return 0
 

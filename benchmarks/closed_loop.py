@@ -151,7 +151,8 @@ def main(argv: list[str] | None = None) -> int:
                                          [args.seed] * len(jobs), [params] * len(jobs),
                                          [sag[s] for s, _, _ in jobs], [rig] * len(jobs)))
     off = {r["scenario"]: r["settled_m"] for r in baselines}
-    print(f"closed loop, seed {args.seed}, " + ("ideal rig" if args.ideal else f"rig seed {args.rig_seed or args.seed}")
+    plant = "ideal rig" if args.ideal else f"rig seed {args.rig_seed or args.seed}"
+    print(f"closed loop, seed {args.seed}, {plant}"
           + (f", robot file {args.robot}" if args.robot else ", nominal robot")
           + f"{', unbiased accelerometers' if args.unbiased else ''}"
           f"{', params ' + str(params) if params else ''}: settled tracker - FK(q_desired) RMS")

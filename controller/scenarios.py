@@ -214,6 +214,7 @@ def simulate_shipped(folder: str, config: PlantConfig | None = None, seed: int |
     return simulate(name, seed=shipped_seed if seed is None else seed, payload_kg=payload, config=config)
 
 
-__all__ = ["ANY_ARM", "CALIBRATION_TOUR_DEG", "calibration_tour", "PAPER_Q0_DEG", "PAPER_QF_DEG", "SCENARIOS", "SHIPPED_SIMULATIONS", "Scenario",
-           "joint_limits_deg", "paper_move", "paper_mechanics", "plant_config", "random_moves", "rest",
-           "rigid_paper_sim", "robot_config", "simulate", "simulate_shipped", "start_pose_deg"]
+__all__ = ["ANY_ARM", "CALIBRATION_TOUR_DEG", "PAPER_Q0_DEG", "PAPER_QF_DEG", "SCENARIOS",
+           "SHIPPED_SIMULATIONS", "Scenario", "calibration_tour", "joint_limits_deg", "paper_move",
+           "paper_mechanics", "plant_config", "random_moves", "rest", "rigid_paper_sim", "robot_config",
+           "simulate", "simulate_shipped", "start_pose_deg"]

@@ -41,7 +41,13 @@ from gtsam.symbol_shorthand import B, C, G, M, P, T, X
 
 from estimation import statics
 from estimation.interface import FrameBatch
-from estimation.kinematics import deflected_point_pose, link_axial, link_in_plane, target_position, unbiased_acc
+from estimation.kinematics import (
+    deflected_point_pose,
+    link_axial,
+    link_in_plane,
+    target_position,
+    unbiased_acc,
+)
 from estimation.robot import Mechanics, RobotModel
 from sensors.specs import STIM300, at960_sigma_m
 
@@ -81,12 +87,30 @@ class CalibrationParams:
     """A value whose posterior sigma exceeds this fraction of its prior's is undetermined."""
 
 
+def rest_weights(t_s: np.ndarray, t0_s: float, t1_s: float) -> np.ndarray:
+    """Hann weights over a rest [t0, t1] at stamps ``t_s``, summing to 1. A rest's means are taken
+    with them: the arm's residual ringing, a decaying sinusoid of a dozen periods in a rest, leaks
+    into a plain mean as its amplitude over 2 pi periods (several mg at an IMU after a fast move),
+    into a Hann-weighted one about a thousand times less."""
+    w = np.sin(np.pi * np.clip((np.asarray(t_s) - t0_s) / (t1_s - t0_s), 0.0, 1.0)) ** 2
+    return w / w.sum()
+
+
+HANN_GRID = np.linspace(0.0, 1.0, 2001)
+_HANN_W = rest_weights(HANN_GRID, 0.0, 1.0)
+HANN_SELF = float(_HANN_W @ np.minimum.outer(HANN_GRID, HANN_GRID) @ _HANN_W)
+"""E[min(u, v)] for u, v drawn with Hann weights on [0, 1]: the variance of a Hann-weighted mean
+over [a, a + L] of a unit Wiener process is a + L * HANN_SELF (a uniform mean's: a + L / 3)."""
+
+
 @dataclass(frozen=True)
 class Rest:
-    """One rest of one recording: its window [s], mean time, mean encoder angles (n,), per IMU
-    the mean specific force (n, 2) in the nominal link frame and its sample count, the mean gyro
-    integral about each joint axis (n,) [rad], the window length [s], and the tracker's mean
-    target position (3,) in its frame with its sample count (None without a tracker)."""
+    """One rest of one recording: its window [s], weighted mean time (``rest_weights``), mean
+    encoder angles (n,), per IMU the weighted mean specific force (n, 2) in the nominal link frame
+    and its effective averaging time (the sample period over sum w^2) [s], the weighted mean gyro
+    integral about each joint
+    axis (n,) [rad], and the tracker's weighted mean target position (3,) in its frame with its
+    effective sample count (None without a tracker)."""
 
     recording: int
     t0_s: float
@@ -94,10 +118,10 @@ class Rest:
     t_mean_s: float
     q_rad: np.ndarray
     f_link_m_s2: np.ndarray
-    samples: int
+    effective_s: float
     gyro_angle_rad: np.ndarray
     tracker_p_m: np.ndarray | None = None
-    tracker_samples: int = 0
+    tracker_samples: float = 0.0
 
 
 def find_rests(fb: FrameBatch, robot: RobotModel, recording: int = 0,
@@ -122,15 +146,19 @@ def find_rests(fb: FrameBatch, robot: RobotModel, recording: int = 0,
         ok = window & np.all(fb.valid, axis=1)
         if ok.sum() < 10:
             continue
-        f = f_link[ok].mean(axis=0)
-        trk_p, trk_n = None, 0
+        w = rest_weights(fb.t[ok], t0, t1)
+        f = w @ f_link[ok]
+        trk_p, trk_n = None, 0.0
         if tracker is not None:
-            inside = (tracker[0] >= t0) & (tracker[0] <= t1)
+            inside = (tracker[0] > t0) & (tracker[0] < t1)
             if inside.any():
-                trk_p, trk_n = tracker[1][inside].mean(axis=0), int(inside.sum())
-        rests.append(Rest(recording, float(t0), float(t1), float(fb.t[window].mean()),
-                          fb.q[window].mean(axis=0), np.stack([f.real, f.imag], axis=1), int(ok.sum()),
-                          gyro_angle[window].mean(axis=0), trk_p, trk_n))
+                w_trk = rest_weights(tracker[0][inside], t0, t1)
+                trk_p, trk_n = w_trk @ tracker[1][inside], float(1.0 / (w_trk @ w_trk))
+        w_all = rest_weights(fb.t[window], t0, t1)
+        rests.append(Rest(recording, float(t0), float(t1), float(w_all @ fb.t[window]),
+                          fb.q[window].mean(axis=0), np.stack([f.real, f.imag], axis=1),
+                          float(np.median(np.diff(fb.t[window])) / (w @ w)),
+                          w_all @ gyro_angle[window], trk_p, trk_n))
     return rests
 
 
@@ -222,14 +250,15 @@ def numeric_factor(noise, keys: list[int], residual: Callable[..., np.ndarray]) 
 
 
 def gyro_covariance(rests: Sequence[Rest], arw_rad_sqrt_s: float) -> np.ndarray:
-    """Covariance of the changes of window-mean gyro angle between consecutive rests, from angle
-    random walk: the mean over [a, b] of a Wiener process has variance a + (b - a) / 3 and
-    covariance with a later window's mean equal to the earlier window's mean time."""
+    """Covariance of the changes of the rests' Hann-weighted mean gyro angle between consecutive
+    rests, from angle random walk: the weighted mean over [a, a + L] of a Wiener process has
+    variance a + L * HANN_SELF and covariance with a later window's mean equal to the earlier
+    window's (weighted) mean time, the window's centre."""
     a = np.array([r.t0_s for r in rests])
     length = np.array([r.t1_s - r.t0_s for r in rests])
     centre = a + length / 2
     cov = np.minimum.outer(centre, centre)
-    np.fill_diagonal(cov, a + length / 3)
+    np.fill_diagonal(cov, a + length * HANN_SELF)
     D = np.diff(np.eye(len(rests)), axis=0)
     return arw_rad_sqrt_s**2 * (D @ cov @ D.T)
 
@@ -386,13 +415,14 @@ class _Problem:
         g = self.robot.gravity_m_s2
         previous: dict[int, int] = {}
         for r, rest in enumerate(self.rests):
-            sigma = math.hypot(spec.acc_sigma_m_s2 / math.sqrt(rest.samples), p.rest_floor_m_s2)
+            sigma = math.hypot(spec.acc_vrw_m_s_sqrt_s / math.sqrt(rest.effective_s), p.rest_floor_m_s2)
             for i in range(n):
                 key = X(r * n + i)
                 before = previous.get(rest.recording)
                 if before is None:
                     self.initial.insert(key, np.zeros(2))
-                    self._add(gtsam.PriorFactorVector(key, np.zeros(2), gtsam.noiseModel.Isotropic.Sigma(2, gm_sigma)),
+                    start = gtsam.noiseModel.Isotropic.Sigma(2, gm_sigma)
+                    self._add(gtsam.PriorFactorVector(key, np.zeros(2), start),
                               "bias_instability")
                 else:
                     dt = rest.t_mean_s - self.rests[before].t_mean_s
@@ -403,7 +433,8 @@ class _Problem:
                                              [X(before * n + i), key],
                                              lambda x0, x1, phi=phi: x1 - phi * x0), "bias_instability")
                 self._add(numeric_factor(gtsam.noiseModel.Isotropic.Sigma(2, sigma),
-                                         [C(0), B(i), M(i), key], self._acc_residual(r, i, g)), "accelerometer")
+                                         [C(0), B(i), M(i), key], self._acc_residual(r, i, g)),
+                          "accelerometer")
             previous[rest.recording] = r
         for k in sorted({r.recording for r in self.rests}):
             members = [r for r, rest in enumerate(self.rests) if rest.recording == k]
@@ -501,14 +532,16 @@ class _Problem:
             robot=self._robot(result, names, sigma, undetermined),
             values=dict(zip(names, values, strict=True)), sigma=dict(zip(names, sigma.tolist(), strict=True)),
             prior_sigma=dict(zip(names, prior.tolist(), strict=True)),
-            data_sigma=dict(zip(names, (data_sigma * prior).tolist(), strict=True)), undetermined=undetermined,
+            data_sigma=dict(zip(names, (data_sigma * prior).tolist(), strict=True)),
+            undetermined=undetermined,
             weak_combinations=weak, covariance=cov, residuals=self._residuals(result), rests=self.rests)
 
     def _data_only(self, result: gtsam.Values, keys: list[int], dims: list[int], index: list[int],
                    prior: np.ndarray, names: list[str]):
         """What the data alone say, in prior-sigma units: each value's 1-sigma from the data's
         information (the bias-instability states eliminated, no priors on identified values;
-        a direction with less information than ``FREE_INFORMATION`` counts as that), and the directions the data determine to
+        a direction with less information than ``FREE_INFORMATION`` counts as that), and the
+        directions the data determine to
         no better than ``undetermined_ratio`` prior sigmas, by their largest terms."""
         data = gtsam.NonlinearFactorGraph()
         for k in range(self.graph.size()):

@@ -287,7 +287,8 @@ class LinkSignals:
         """Arrays (T, n): omega, fx, fy, a_joint for a ``FrameBatch``."""
         with np.errstate(invalid="ignore"):
             joint = link_specific_force(self.robot, fb.q, fb.qd, fb.qdd, gravity=False)
-            f = link_in_plane(self.robot, unbiased_acc(self.robot, fb.acc)) - (joint if self.compensate else 0.0)
+            f = link_in_plane(self.robot, unbiased_acc(self.robot, fb.acc))
+            f = f - (joint if self.compensate else 0.0)
             omega = link_axial(self.robot, fb.gyro)
         return omega, f.real, f.imag, np.abs(joint)
 

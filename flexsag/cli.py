@@ -58,9 +58,8 @@ def _bench(args: argparse.Namespace) -> int:
 
 def _simulate(args: argparse.Namespace) -> int:
     from controller.scenarios import robot_config, simulate
-    from sensors.recording import save
-
     from sensors.plant.plant import PlantConfig
+    from sensors.recording import save
 
     config = PlantConfig() if args.robot is None else robot_config(load_robot(args.robot))
     if args.ideal:
@@ -181,7 +180,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report", type=Path, metavar="DIR", help="write DIR/report.md with figures")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--robot", type=Path, metavar="FILE",
-                   help="robot file (e.g. from flexsag calibrate) in place of every recording's own robot part")
+                   help="robot file (e.g. from flexsag calibrate) in place of every recording's own "
+                        "robot part")
     p.set_defaults(func=_bench)
 
     from controller.scenarios import SCENARIOS

@@ -119,7 +119,8 @@ def run(args: argparse.Namespace) -> int:
                         encoder_rate_hz=config.encoder.rate_hz,
                         tracker_rate_hz=config.tracker.rate_hz, tracker_frame=source.tracker_frame,
                         truth_rig=source.truth_rig,
-                        extra={"loop": {"robot_file": None if args.robot is None else str(args.robot),"estimator": args.estimator, "compensation": mode,
+                        extra={"loop": {"robot_file": None if args.robot is None else str(args.robot),
+                                        "estimator": args.estimator, "compensation": mode,
                                         "unbiased_accelerometers": args.unbiased_accelerometers,
                                         "control_rate_hz": args.rate, "plant": args.plant,
                                         "scenario": args.scenario, "realtime": not args.fast}})

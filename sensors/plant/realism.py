@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from estimation.robot import ImuMount, RobotModel
+from estimation.robot import RobotModel
 from sensors.plant.mechanics import ArmMechanics
 from sensors.specs import STIM300
 
@@ -86,10 +86,9 @@ class RigRealism:
         n = robot.n_links
         rotvec = rng.normal(0.0, self.mount_sigma_rad, (n, 3))
         link_R_imu = Rotation.from_rotvec(rotvec).as_matrix() @ robot.link_R_imus
-        true = replace(mechanics,
-                       EI_N_m2=tuple((np.array(mechanics.EI_N_m2) * _factor(rng, self.EI_sigma, n)).tolist()),
-                       joint_stiffness_N_m_rad=tuple((np.array(mechanics.joint_stiffness_N_m_rad)
-                                                      * _factor(rng, self.joint_stiffness_sigma, n)).tolist()),
+        EI = np.array(mechanics.EI_N_m2) * _factor(rng, self.EI_sigma, n)
+        k = np.array(mechanics.joint_stiffness_N_m_rad) * _factor(rng, self.joint_stiffness_sigma, n)
+        true = replace(mechanics, EI_N_m2=tuple(EI.tolist()), joint_stiffness_N_m_rad=tuple(k.tolist()),
                        payload_kg=float(mechanics.payload_kg * _factor(rng, self.payload_sigma, 1)[0]))
         registration = None
         if self.tracker_frame:

@@ -4,7 +4,6 @@ import shutil
 
 import numpy as np
 import pytest
-
 from scipy.spatial.transform import Rotation
 
 from controller.scenarios import CALIBRATION_TOUR_DEG
@@ -92,7 +91,8 @@ def test_noise_free_tour_recovers_biases_mounts_and_mechanics():
         assert v[f"imu{i + 1}.acc_bias_y_m_s2"] == pytest.approx(TRUE_BIAS[i, 1], abs=1e-6 * 3.7e-3)
         assert v[f"imu{i + 1}.mount_rad"] == pytest.approx(TRUE_MOUNT[i], abs=1e-6 * 3.5e-3)
         assert v[f"imu{i + 1}.gyro_bias_rad_s"] == pytest.approx(TRUE_GYRO_BIAS[i], abs=1e-6 * 1.9e-5)
-    got = np.array([v[f"link{i}.compliance"] for i in (1, 2, 3)] + [v[f"joint{i}.compliance"] for i in (1, 2, 3)]
+    got = np.array([v[f"link{i}.compliance"] for i in (1, 2, 3)]
+                   + [v[f"joint{i}.compliance"] for i in (1, 2, 3)]
                    + [v["payload_kg"]])
     np.testing.assert_allclose(got, TRUE_C, rtol=1e-6)
     assert cal.residuals["by_type"]["accelerometer"]["rms_whitened"] < 1e-3
@@ -101,8 +101,8 @@ def test_noise_free_tour_recovers_biases_mounts_and_mechanics():
     np.testing.assert_allclose(cal.robot.link_R_imus, true_link_R_imu(robot), atol=1e-8)
     f_link = np.einsum("kij,kj->ki", cal.robot.link_R_imus, frames.acc[0] - cal.robot.acc_biases_m_s2)
     incl = np.arctan2(f_link[:, 0], f_link[:, 1])
-    np.testing.assert_allclose(incl, RestModel(robot, np.radians(CALIBRATION_TOUR_DEG[:1])).evaluate(TRUE_C)[0][0],
-                               atol=1e-9)
+    first_rest = RestModel(robot, np.radians(CALIBRATION_TOUR_DEG[:1])).evaluate(TRUE_C)[0][0]
+    np.testing.assert_allclose(incl, first_rest, atol=1e-9)
     np.testing.assert_allclose(cal.robot.mechanics.links[0].EI_N_m2,
                                robot.mechanics.links[0].EI_N_m2 / TRUE_C[0], rtol=1e-6)
 
@@ -112,7 +112,7 @@ def test_a_single_rest_leaves_bias_and_mount_undetermined_a_tour_determines_them
     single = calibrate([synthetic_tour(robot, CALIBRATION_TOUR_DEG[:1], rest_s=20.0)], [robot], ["one rest"])
     for i in (1, 2, 3):
         assert f"imu{i}.mount_rad" in single.undetermined
-        assert f"imu{i}.acc_bias_x_m_s2" in single.undetermined or f"imu{i}.acc_bias_y_m_s2" in single.undetermined
+        assert {f"imu{i}.acc_bias_x_m_s2", f"imu{i}.acc_bias_y_m_s2"} & set(single.undetermined)
     assert single.weak_combinations
     tour = calibrate([synthetic_tour(robot, CALIBRATION_TOUR_DEG)], [robot], ["tour"])
     instability = STIM300.acc_bias_instability_m_s2 / 0.617  # what no averaging removes
@@ -156,8 +156,8 @@ def test_a_tracker_in_an_unknown_frame_is_rejected(tmp_path, paper_exp):
         load(folder)
 
 
-def test_gyro_covariance_is_that_of_window_means_of_a_wiener_process():
-    from estimation.calibration import Rest
+def test_gyro_covariance_is_that_of_weighted_window_means_of_a_wiener_process():
+    from estimation.calibration import Rest, rest_weights
 
     rng = np.random.default_rng(3)
     rests = [Rest(0, a, a + 2.0, a + 1.0, np.zeros(3), np.zeros((3, 2)), 1, np.zeros(3))
@@ -165,7 +165,7 @@ def test_gyro_covariance_is_that_of_window_means_of_a_wiener_process():
     h = 0.01
     t = np.arange(0, 11.0, h)
     walks = np.cumsum(rng.normal(0, math.sqrt(h), (4000, t.size)), axis=1)
-    means = np.stack([walks[:, (t >= r.t0_s) & (t <= r.t1_s)].mean(axis=1) for r in rests], axis=1)
+    means = np.stack([walks @ rest_weights(t, r.t0_s, r.t1_s) for r in rests], axis=1)
     empirical = np.cov(np.diff(means, axis=1).T)
     np.testing.assert_allclose(gyro_covariance(rests, 1.0), empirical, rtol=0.1, atol=0.03)
 

@@ -35,7 +35,8 @@ def recording() -> Recording:
     return Recording(robot=rec.robot,
                      imus=tuple(ImuStream(*_head(s.t_s, s.gyro_rad_s, s.acc_m_s2)) for s in rec.imus),
                      encoders=JointStream(*_head(rec.encoders.t_s, rec.encoders.q_rad)),
-                     tracker=TrackerStream(*_head(rec.tracker.t_s, rec.tracker.p_target_m), rec.tracker.frame),
+                     tracker=TrackerStream(*_head(rec.tracker.t_s, rec.tracker.p_target_m),
+                                           rec.tracker.frame),
                      source="measured")
 
 

@@ -174,7 +174,7 @@ def test_tracker_frame_transform(folder, rigid_exact):
     assert not unregistered.registered
     np.testing.assert_array_equal(unregistered.p_target_m, tracker_p)
     with pytest.raises(RecordingError, match="laser tracker's frame and its registration is not known"):
-        unregistered.base_p_target_m
+        _ = unregistered.base_p_target_m
     # a calibrated robot file brings the registration, and saving keeps frame and registration
     robot = dataclasses.replace(rigid_exact.robot, base_T_tracker=T)
     registered = load(folder).with_robot(robot)

@@ -28,7 +28,8 @@ def test_the_rig_is_drawn_with_the_stated_spreads():
     assert np.std(rotvec) == pytest.approx(math.radians(0.2), rel=0.1)
     nominal = paper_mechanics()
     ei = np.array([np.array(r.mechanics.EI_N_m2) / nominal.EI_N_m2 for r in rigs])
-    k = np.array([np.array(r.mechanics.joint_stiffness_N_m_rad) / nominal.joint_stiffness_N_m_rad for r in rigs])
+    k = np.array([np.array(r.mechanics.joint_stiffness_N_m_rad) / nominal.joint_stiffness_N_m_rad
+                  for r in rigs])
     payload = np.array([r.mechanics.payload_kg / nominal.payload_kg for r in rigs])
     for factor, sigma in ((ei, 0.15), (k, 0.15), (payload, 0.20)):
         assert np.mean(factor) == pytest.approx(1.0, abs=0.03)
