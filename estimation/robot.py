@@ -29,42 +29,35 @@ class ModelError(ValueError):
     """A robot description that is inconsistent; the message names the offending field."""
 
 
-def _vector3(value: Any, name: str) -> np.ndarray:
+def _finite(value: Any, shape: tuple[int, ...], name: str, expected: str) -> np.ndarray:
+    """``value`` as a float array of ``shape`` with finite entries, or a ``ModelError``."""
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ModelError(f"{name}: expected 3 numbers, got {value!r}") from exc
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
-        raise ModelError(f"{name}: expected 3 finite numbers, got {value!r}")
-    arr.setflags(write=False)
+        raise ModelError(f"{name}: expected {expected}, got {value!r}") from exc
+    if arr.shape != shape or not np.all(np.isfinite(arr)):
+        raise ModelError(f"{name}: expected {expected} of finite numbers, got {value!r}")
     return arr
 
 
+def _vector3(value: Any, name: str) -> np.ndarray:
+    return _read_only(_finite(value, (3,), name, "3 numbers"))
+
+
 def _rotation(value: Any, name: str) -> np.ndarray:
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ModelError(f"{name}: expected a 3x3 rotation matrix, got {value!r}") from exc
-    if arr.shape != (3, 3) or not np.all(np.isfinite(arr)):
-        raise ModelError(f"{name}: expected a 3x3 rotation matrix, got shape {arr.shape}")
+    arr = _finite(value, (3, 3), name, "a 3x3 rotation matrix")
     orthogonality = np.abs(arr @ arr.T - np.eye(3)).max()
     if orthogonality > _ROTATION_TOLERANCE or abs(np.linalg.det(arr) - 1.0) > _ROTATION_TOLERANCE:
         raise ModelError(
             f"{name}: not a rotation matrix (|R R^T - I| = {orthogonality:.2e}, "
             f"det = {np.linalg.det(arr):.6f}; expected orthonormal with det +1)"
         )
-    arr.setflags(write=False)
-    return arr
+    return _read_only(arr)
 
 
 def rigid_transform(value: Any, name: str) -> np.ndarray:
     """A rigid 4x4 transform (rotation block, translation, last row 0 0 0 1), read-only."""
-    try:
-        T = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ModelError(f"{name}: expected a 4x4 matrix, got {value!r}") from exc
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise ModelError(f"{name}: expected a 4x4 matrix of finite numbers, got shape {T.shape}")
+    T = _finite(value, (4, 4), name, "a 4x4 matrix")
     _rotation(T[:3, :3], f"{name} rotation block")
     if np.abs(T[3] - [0.0, 0.0, 0.0, 1.0]).max() > 0:
         raise ModelError(f"{name}: expected a rigid transform with last row 0 0 0 1, got {T[3].tolist()}")
