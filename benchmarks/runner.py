@@ -133,6 +133,7 @@ def evaluate(recording: Recording, label: str, frames=None,
     rate = recording.robot.imus[0].rate_hz
     row: dict[str, Any] = {
         "recording": str(recording.path), "estimator": label, "kind": kind,
+        "robot": "calibrated" if recording.robot.calibration is not None else "nominal",
         "params": _params(est), "frames": len(frames),
         "batch_frames_per_s": len(frames) / elapsed if elapsed > 0 else float("inf"),
         "streaming_us_per_frame": streaming_us_per_frame(lambda: factory(recording.robot), frames),
@@ -159,14 +160,25 @@ def evaluate(recording: Recording, label: str, frames=None,
     return row, estimates
 
 
+def rig_calibration(recording: Recording) -> Path | None:
+    """The calibrated robot file beside a simulated recording's folder for its rig,
+    ``calibrated-rig-<rig seed>.json`` (as ``datasets/`` ships one), or None."""
+    rig = recording.truth.rig if recording.truth is not None else None
+    if rig is None or recording.path is None:
+        return None
+    path = recording.path.parent / f"calibrated-rig-{rig['rig_seed']}.json"
+    return path if path.is_file() else None
+
+
 def bench_recording(folder: Path, labels: list[str], report_dir: Path | None = None,
                     robot_file: Path | None = None) -> list[dict]:
-    """Every label on one recording (one process), with its own robot part or that of
-    ``robot_file``; with ``report_dir``, its figures too."""
-    recording = load(folder)
-    if robot_file is not None:
-        from flexsag.cli import load_robot
+    """Every label on one recording (one process), with the robot part of ``robot_file``, else
+    its rig's calibration (``rig_calibration``), else its own; with ``report_dir``, its figures."""
+    from flexsag.cli import load_robot
 
+    recording = load(folder)
+    robot_file = robot_file or rig_calibration(recording)
+    if robot_file is not None:
         recording = recording.with_robot(load_robot(robot_file), str(robot_file))
     frames = recording.frame_batch()
     rows, results = [], {}
@@ -209,7 +221,7 @@ def _rate(r: dict[str, Any]) -> str:
     return f"{r['batch_frames_per_s'] / 1e6:.2f} M / {stream}"
 
 
-HEADER = ("recording", "estimator", "defl settled mdeg", "defl motion mdeg", "incl motion mdeg",
+HEADER = ("recording", "robot", "estimator", "defl settled mdeg", "defl motion mdeg", "incl motion mdeg",
           "refl settled mm paper/shape", "refl motion mm paper/shape", "floor settled mm paper/shape",
           "rigid settled mm", "batch frames/s / update", "x vqf")
 
@@ -219,7 +231,8 @@ def _cells(r: dict[str, Any]) -> tuple[str, ...]:
     i = r.get("inclination_rms_rad", {})
     f = r.get("reflector", {})
     nan3 = [float("nan")] * 3
-    return (Path(r["recording"]).name, r["estimator"], _mdeg(d.get("settled", nan3)),
+    return (Path(r["recording"]).name, r.get("robot", "nominal"), r["estimator"],
+            _mdeg(d.get("settled", nan3)),
             _mdeg(d.get("motion", nan3)), _mdeg(i.get("motion", nan3)),
             _both(f, "settled"), _both(f, "motion"), _both(f, "floor_settled"),
             _mm(f.get("rigid_settled_rms_m")), _rate(r),
@@ -238,6 +251,8 @@ def table(rows: list[dict[str, Any]]) -> str:
 def markdown(rows: list[dict[str, Any]], env: dict[str, Any]) -> str:
     """The report: what ran where, the table, and each recording's figures."""
     out = ["# flexsag bench report", "",
+           "Robot: the recording's own robot part (nominal) or a calibrated robot file (`--robot`, "
+           "or `calibrated-rig-<seed>.json` beside a simulated recording of that rig). "
            "Deflection errors: RMS per link against `truth.csv` `static_deflection` (mdeg, links "
            "1/2/3); settled = at rest >= 10 s after the last move. Reflector: prediction minus the "
            "tracker (mm) by the paper's model FK(q + dq_hat) / by the arm's static shape fitted to "

@@ -30,7 +30,7 @@ def test_parallel_equals_sequential_and_report(tmp_path, capsys):
     assert row["speed_vs_vqf_update_batch"]["vqf_link_samples_per_s"] > 0
     assert data["results"][2]["streaming_us_per_frame"] is None  # VQF peer: batch only
     report = (tmp_path / "rep" / "report.md").read_text()
-    assert "| rigid-sim-1s | complementary |" in report
+    assert "| rigid-sim-1s | nominal | complementary |" in report
     for line in report.splitlines():
         if line.startswith("!["):
             assert (tmp_path / "rep" / line.split("(")[1].rstrip(")")).is_file()
