@@ -1,7 +1,7 @@
 """What ``flexsag calibrate`` achieves on simulated rigs that are not ideal (issue: calibration).
 
     python benchmarks/calibration.py [--seeds 101-105] [--sigma-seeds 101-120] [--jobs 2]
-                                     [--cache DIR] [--no-tracker]
+                                     [--cache DIR] [--no-tracker] [--stable]
 
 Per rig seed s (the same arm and power-on: IMU mounts, mechanics, tracker frame, turn-on biases
 drawn by ``sensors.plant.realism``) it simulates ``calibration-tour`` (seed s) and
@@ -15,6 +15,9 @@ drawn by ``sensors.plant.realism``) it simulates ``calibration-tour`` (seed s) a
 * with the tracker: the registration error, and the leave-one-rest-out reflector prediction
   (each rest's tracker mean predicted by a calibration that did not see it);
 * over ``--sigma-seeds`` tours: the fraction of identified values within 3 sigma of the truth.
+
+``--stable`` simulates tour and experiment without the STIM300 bias instability (the twin that
+isolates what the instability between the tour and the experiment costs a calibration).
 
 Simulations are cached in ``--cache`` (default ``$TMPDIR/flexsag-calibration``): a tour takes about
 2.5 min of CPU, so 20 sigma seeds take about 25 min on two cores the first time.
@@ -43,6 +46,8 @@ from sensors.recording import Recording, load, save
 MDEG_PER_RAD = math.degrees(1.0) * 1e3
 ESTIMATORS = ("complementary", "kalman", "smoother")
 TWIN = PlantConfig(imu_errors=Stim300Errors(turn_on_bias=False))
+STABLE = PlantConfig(imu_errors=Stim300Errors(bias_instability=False))
+STABLE_TWIN = PlantConfig(imu_errors=Stim300Errors(bias_instability=False, turn_on_bias=False))
 
 
 def seeds(text: str) -> list[int]:
@@ -60,21 +65,24 @@ def cached(cache: Path, name: str, make) -> Recording:
     return load(folder)
 
 
-def tour(cache: Path, seed: int) -> Recording:
-    return cached(cache, f"tour-{seed}", lambda: simulate("calibration-tour", seed=seed, rig_seed=seed))
+def tour(cache: Path, seed: int, stable: bool = False) -> Recording:
+    return cached(cache, f"tour-{seed}{'-stable' if stable else ''}",
+                  lambda: simulate("calibration-tour", seed=seed, rig_seed=seed,
+                                   config=STABLE if stable else None))
 
 
-def experiment(cache: Path, seed: int, twin: bool = False) -> Recording:
-    return cached(cache, f"paper-exp-5s-{seed}{'-twin' if twin else ''}",
-                  lambda: simulate("paper-exp-5s", seed=seed + 1000, rig_seed=seed,
-                                   config=TWIN if twin else None))
+def experiment(cache: Path, seed: int, twin: bool = False, stable: bool = False) -> Recording:
+    config = {(False, False): None, (True, False): TWIN, (False, True): STABLE,
+              (True, True): STABLE_TWIN}[twin, stable]
+    return cached(cache, f"paper-exp-5s-{seed}{'-twin' if twin else ''}{'-stable' if stable else ''}",
+                  lambda: simulate("paper-exp-5s", seed=seed + 1000, rig_seed=seed, config=config))
 
 
-def recordings_for(cache: Path, seed: int, with_experiment: bool) -> int:
-    tour(cache, seed)
+def recordings_for(cache: Path, seed: int, with_experiment: bool, stable: bool = False) -> int:
+    tour(cache, seed, stable)
     if with_experiment:
-        experiment(cache, seed)
-        experiment(cache, seed, twin=True)
+        experiment(cache, seed, stable=stable)
+        experiment(cache, seed, twin=True, stable=stable)
     return seed
 
 
@@ -157,20 +165,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "flexsag-calibration")
     parser.add_argument("--no-tracker", action="store_true", help="skip the tracker targets")
+    parser.add_argument("--stable", action="store_true", help="no STIM300 bias instability (the twin)")
     args = parser.parse_args(argv)
     accuracy, sigma_seeds = seeds(args.seeds), seeds(args.sigma_seeds)
     args.cache.mkdir(parents=True, exist_ok=True)
     work = sorted(set(accuracy) | set(sigma_seeds))
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        list(pool.map(recordings_for, [args.cache] * len(work), work, [s in accuracy for s in work]))
+        list(pool.map(recordings_for, [args.cache] * len(work), work, [s in accuracy for s in work],
+                      [args.stable] * len(work)))
 
     print("settled static deflection on paper-exp-5s, RMS per link [mdeg]; reflector by the shape model [mm]")
     print(f"{'seed':>5} {'estimator':<14}{'nominal':>22}{'calibrated (tour)':>22}{'floor (twin)':>22}"
           f"{'refl mm':>9}")
     worst = {name: np.zeros(3) for name in ESTIMATORS}
     for seed in accuracy:
-        rec, twin = experiment(args.cache, seed), experiment(args.cache, seed, twin=True)
-        cal = calibrated(tour(args.cache, seed), False)
+        rec = experiment(args.cache, seed, stable=args.stable)
+        twin = experiment(args.cache, seed, twin=True, stable=args.stable)
+        cal = calibrated(tour(args.cache, seed, args.stable), False)
         for name in ESTIMATORS:
             nominal, _ = settled(rec, rec.robot, name)
             fixed, reflector = settled(rec, cal.robot, name)
@@ -186,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_tracker:
         print("\nwith the tracker: registration error, leave-one-rest-out reflector prediction")
         for seed in accuracy:
-            rec = tour(args.cache, seed)
+            rec = tour(args.cache, seed, args.stable)
             cal = calibrated(rec, True)
             translation, rotation = registration_error(cal, rec)
             held_out = leave_one_rest_out(rec)
@@ -196,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
 
     z_all = []
     for seed in sigma_seeds:
-        rec = tour(args.cache, seed)
+        rec = tour(args.cache, seed, args.stable)
         for with_tracker in (False, True) if not args.no_tracker else (False,):
             z_all += list(z_scores(calibrated(rec, with_tracker), rec).values())
     z_all = np.abs(np.array(z_all))
