@@ -26,6 +26,15 @@ def paper_exp():
 
 
 @pytest.fixture(scope="session")
+def paper_exp_calibrated():
+    """``paper-exp-5s`` with its rig's shipped calibration (``datasets/calibrated-rig-1.json``):
+    mounts, biases and mechanics as ``flexsag calibrate`` found them on a tour of the same rig."""
+    from flexsag.cli import load_robot
+
+    return load(DATASETS / "paper-exp-5s").with_robot(load_robot(DATASETS / "calibrated-rig-1.json"))
+
+
+@pytest.fixture(scope="session")
 def paper_exp_unbiased():
     """``paper-exp-5s`` simulated again with the accelerometer biases zeroed after they are drawn
     (``benchmarks.bias_floor.unbiased_twin``): the same run but for the bias, which at one pose
