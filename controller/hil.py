@@ -17,6 +17,7 @@ from controller.loop import SourceBlock
 from controller.trajectory import MoveSequence
 from sensors.plant.hil import PlantLink, start_process
 from sensors.plant.plant import PlantConfig, true_rig
+from sensors.plant.realism import recorded_truth
 from sensors.stim300.driver import Stim300Serial
 from sensors.stim300.live import LiveImuSource
 
@@ -38,8 +39,7 @@ class HilSource:
         config = replace(config, midpoint_passes=midpoint_passes)
         self.robot = replace(config.robot, mechanics=config.mechanics.to_recording())
         rig = true_rig(config, np.random.default_rng(seed))  # the plant process draws the same
-        self.tracker_frame = "base" if rig is None else rig.tracker_frame
-        self.truth_rig = None if rig is None else rig.to_json(self.robot)
+        self.tracker_frame, self.truth_rig = recorded_truth(rig, self.robot)
         self.moves = moves
         n = self.robot.n_links
         self.process, ports, tcp_port = start_process(config, q0_rad, seed, duration_s)

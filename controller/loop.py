@@ -27,6 +27,7 @@ from estimation.interface import Estimate, Estimator, Frame
 from estimation.robot import RobotModel
 from sensors.plant.drives import JointCommand
 from sensors.plant.plant import FlexiblePlant
+from sensors.plant.realism import recorded_truth
 from sensors.plant.record import TruthSampler
 from sensors.recorder import Recorder
 
@@ -80,10 +81,9 @@ class SimSource:
     def __init__(self, plant: FlexiblePlant, truth_rate_hz: float = 50.0) -> None:
         self.plant = plant
         self.robot = replace(plant.robot, mechanics=plant.config.mechanics.to_recording())
-        self.tracker_frame = "base" if plant.rig is None else plant.rig.tracker_frame
+        self.tracker_frame, self.truth_rig = recorded_truth(plant.rig, self.robot)
         self.truth_base_T_tracker = None if plant.rig is None else plant.rig.base_T_tracker
         """The simulated tracker's registration, for evaluation only (None: base frame)."""
-        self.truth_rig = None if plant.rig is None else plant.rig.to_json(self.robot)
         self._truth = TruthSampler(plant, truth_rate_hz)
         n = self.robot.n_links
         self._command = JointCommand(0.0, plant.motor_angles, np.zeros(n), np.zeros(n))

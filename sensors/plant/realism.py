@@ -58,6 +58,14 @@ class TrueRig:
                 "gyro_bias_rad_s": self.turn_on_bias[:, :3].tolist()}
 
 
+def recorded_truth(rig: TrueRig | None, nominal: RobotModel) -> tuple[str, dict | None]:
+    """What a recording of ``rig`` (None: the ideal rig) says of it: its ``tracker.frame`` and
+    its ``truth.rig`` (None for the ideal rig)."""
+    if rig is None:
+        return "base", None
+    return rig.tracker_frame, rig.to_json(nominal)
+
+
 def _factor(rng: np.random.Generator, sigma: float, size: int) -> np.ndarray:
     """Multiplicative errors 1 + sigma z, kept in [0.5, 1.5] (a part is never off by half)."""
     return np.clip(1.0 + sigma * rng.standard_normal(size), 0.5, 1.5)

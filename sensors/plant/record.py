@@ -10,6 +10,7 @@ from scipy.interpolate import CubicSpline
 
 from estimation.filters import deflection
 from sensors.plant.plant import FlexiblePlant, PlantConfig, PlantSample
+from sensors.plant.realism import recorded_truth
 from sensors.recording import (
     IMU_STORAGE_DECIMALS,
     TRACKER_STORAGE_DECIMALS,
@@ -103,17 +104,17 @@ def record(config: PlantConfig, trajectory: Trajectory, duration_s: float, seed:
     ref = [np.round(x, ANGLE_DECIMALS) for x in trajectory(enc_t)]
     angles = lambda x: np.round(np.asarray(x), ANGLE_DECIMALS)  # noqa: E731
     robot = replace(config.robot, mechanics=config.mechanics.to_recording())
-    registration = None if plant.rig is None else plant.rig.base_T_tracker
+    tracker_frame, truth_rig = recorded_truth(plant.rig, robot)
     return Recording(
         robot=robot,
         imus=tuple(ImuStream(imu_t, gyro[:, k], acc[:, k], status[:, k]) for k in range(n)),
         encoders=JointStream(enc_t, angles(enc)),
         reference=ReferenceStream(enc_t, *ref),
         tracker=(TrackerStream(np.array(trk_t), np.round(np.array(trk), TRACKER_STORAGE_DECIMALS),
-                               "base" if registration is None else "tracker")
+                               tracker_frame)
                  if trk else None),
         truth=TruthStream(truth_t, angles(incl), angles(deflection(incl, motor)), angles(static),
-                          None if plant.rig is None else plant.rig.to_json(robot)),
+                          truth_rig),
         source="simulated", description=description, encoder_rate_hz=config.encoder.rate_hz,
         tracker_rate_hz=config.tracker.rate_hz if trk else None,
         extra={"plant": {"seed": seed, "control_period_s": dt,
