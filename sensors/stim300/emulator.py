@@ -307,10 +307,18 @@ class Emulator:
                 due = int((time.monotonic() - start) * self.rate_hz) + 1 if self.realtime \
                     else self._sent + 64
                 if not self.pump(due):
+                    self._drain()
                     return
                 time.sleep(0.0005 if self.realtime else 0.0)
         finally:
             self._done.set()
+
+    def _drain(self) -> None:
+        """After the last datagram: keep writing what the pseudo-terminal could not take yet
+        (a reader that lags at the end must still get the tail), until stopped."""
+        while self._backlog and not self._stop.is_set():
+            time.sleep(0.0005)
+            self._write(b"")
 
     def pump(self, due: int) -> bool:
         """Send datagrams until ``due`` have gone out in total, then answer a pending ``C``;
@@ -364,6 +372,10 @@ class Emulator:
         reads."""
         if self.faults.active:
             data = damage_bytes(data, self.faults, self._rng)
+        self._write(data)
+
+    def _write(self, data: bytes) -> None:
+        """Append ``data`` to the backlog and write as much of it as the pseudo-terminal takes."""
         with self._lock:
             if self._master < 0:
                 self._counts["bytes_dropped"] += len(data) + len(self._backlog)
