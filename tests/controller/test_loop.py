@@ -4,6 +4,7 @@ faults, the recorder under kill -9."""
 import os
 import signal
 import subprocess
+import time
 import sys
 import warnings
 from dataclasses import replace
@@ -134,3 +135,36 @@ def test_controller_refuses_one_lowpass_section_that_would_ring_the_arm_up():
     # the tool mode low-passes an estimate's residual unless the estimator low-passes itself
     assert own_lowpass.params.residual_cutoff_hz is None
     assert make_controller(robot, create("kalman", robot), None).params.residual_cutoff_hz == 0.1
+
+
+class SlowEvery:
+    """An estimator's stand-in that takes ``delay_s`` on every ``every``-th frame (else passes
+    the wrapped estimator's estimate through)."""
+
+    def __init__(self, estimator, every: int, delay_s: float) -> None:
+        self.estimator, self.every, self.delay_s, self.count = estimator, every, delay_s, 0
+
+    def update(self, frame):
+        self.count += 1
+        if self.count % self.every == 0:
+            time.sleep(self.delay_s)
+        return self.estimator.update(frame)
+
+    def __getattr__(self, name):
+        return getattr(self.estimator, name)
+
+
+def test_real_time_counts_every_period_that_overran_its_deadline():
+    moves = SCENARIOS["paper-exp-5s"].moves(1)
+    config = replace(plant_config("paper-exp-5s"), realism=None)
+    source = SimSource(FlexiblePlant(config, moves(np.zeros(1))[0][0], np.random.default_rng(3)))
+    # two frames per period: every 200th frame is one 3 ms stall per 100 periods
+    estimator = SlowEvery(loop_estimator("complementary", source.robot), 200, 3e-3)
+    report = run_loop(source, estimator, moves, 1.0, realtime=True)
+    stalls = estimator.count // 200
+    assert stalls >= 9
+    # a 3 ms stall in a 1 ms period misses that deadline and at least the next (the loop
+    # catches up, it does not skip periods); lateness is measured, not assumed
+    assert report.deadline_misses >= 2 * stalls
+    assert report.worst_lateness_s >= 2e-3
+    assert report.budget_max_s >= 3e-3 and report.periods == 1000

@@ -64,7 +64,9 @@ def test_group_paces_every_emulator_at_the_rate_from_one_thread():
         os.close(fd)
     length = LAYOUTS[0x90].length
     assert received == [400 * length, 400 * length]
-    assert 0.15 < elapsed < 0.6  # 400 datagrams at 2 kHz: 0.2 s, paced, not burst
+    # 400 datagrams at 2 kHz take 0.2 s: paced, not burst (keeping pace under load is the HIL
+    # run's realtime check, tests/controller/test_hil.py)
+    assert elapsed > 0.15
 
 
 def _drain(fd: int, received: list[int], i: int) -> bool:
