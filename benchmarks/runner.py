@@ -133,7 +133,7 @@ def evaluate(recording: Recording, label: str, frames=None,
     rate = recording.robot.imus[0].rate_hz
     row: dict[str, Any] = {
         "recording": str(recording.path), "estimator": label, "kind": kind,
-        "robot": "calibrated" if recording.robot.calibration is not None else "nominal",
+        "robot": _robot_kind(recording.robot, est),
         "params": _params(est), "frames": len(frames),
         "batch_frames_per_s": len(frames) / elapsed if elapsed > 0 else float("inf"),
         "streaming_us_per_frame": streaming_us_per_frame(lambda: factory(recording.robot), frames),
@@ -158,6 +158,17 @@ def evaluate(recording: Recording, label: str, frames=None,
             recording.robot, frames, estimates, tracker.t_s, tracker.base_p_target_m, win, *(
                 (truth.t_s, truth.static_deflection_rad) if truth is not None else ()))
     return row, estimates
+
+
+def _robot_kind(robot: RobotModel, est: Any) -> str:
+    """The robot description a run used: ``calibrated`` (a robot file), ``nominal``, or the
+    nominal one calibrated online from the recording's rests (``online, N moves``)."""
+    if robot.calibration is not None:
+        return "calibrated"
+    online = getattr(est, "diagnostics", {}).get("calibration")
+    if online is not None and online["in_use_after_moves"] is not None:
+        return f"online, {online['in_use_after_moves']} moves"
+    return "nominal"
 
 
 def rig_calibration(recording: Recording) -> Path | None:

@@ -3,6 +3,7 @@ simulated flexible plant."""
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -138,13 +139,16 @@ SCENARIOS: dict[str, Scenario] = {
                             payload_kg=8.0),
     "random-slow": Scenario("two seeded rest-to-rest moves of 3-5 s within the joint limits, 2-3 s rests, "
                             "12 s rest at the end", random_moves, 0.0),
+    "random-work": Scenario("eight seeded rest-to-rest moves of 3-5 s within the joint limits, 5-8 s "
+                            "rests, 12 s rest at the end: ordinary work, what the smoother calibrates "
+                            "itself on", functools.partial(random_moves, count=8, rest_s=(5.0, 8.0)), 0.0),
     "rest": Scenario("the start pose held for 15 s", rest, 15.0),
     "calibration-tour": Scenario(
         f"{len(CALIBRATION_TOUR_DEG)} rests of {TOUR_REST_S:g} s spreading each link's inclination, "
         f"joined by {TOUR_MOVE_S:g} s moves (for flexsag calibrate)", calibration_tour,
         len(CALIBRATION_TOUR_DEG) * TOUR_REST_S + (len(CALIBRATION_TOUR_DEG) - 1) * TOUR_MOVE_S),
 }
-ANY_ARM = ("random-slow", "rest")
+ANY_ARM = ("random-slow", "random-work", "rest")
 """Scenarios defined for an arm of any number of links."""
 
 

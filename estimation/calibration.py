@@ -66,6 +66,9 @@ class CalibrationParams:
     """Shortest rest used."""
     settle_s: float = 1.5
     """Skipped at the start of each rest (the arm rings down after a move)."""
+    max_rest_s: float = 10.0
+    """A rest ends this long after its still stretch began: what a longer one adds is white
+    noise below the bias instability, and a stream uses the rest while the arm still stands."""
     acc_bias_correlation_s: float = 200.0
     """Correlation time of the accelerometer bias instability (as ``sensors.models`` draws it)."""
     rest_floor_m_s2: float = 1e-4
@@ -128,38 +131,103 @@ def find_rests(fb: FrameBatch, robot: RobotModel, recording: int = 0,
                params: CalibrationParams = CalibrationParams(),
                tracker: tuple[np.ndarray, np.ndarray] | None = None) -> list[Rest]:
     """The rests of one recording's frames: every stretch of at least ``min_rest_s`` where all
-    joints are slower than ``rest_rate_rad_s``, less its first ``settle_s``; samples with an
-    invalid IMU are left out. ``tracker``: (t_s, p_m) of the tracker in its frame."""
-    still = np.all(np.abs(fb.qd) < params.rest_rate_rad_s, axis=1)
+    joints are slower than ``rest_rate_rad_s``, from ``settle_s`` after its start to its end or
+    ``max_rest_s`` after its start; samples with an invalid IMU are left out. ``tracker``:
+    (t_s, p_m) of the tracker in its frame. ``RestCollector`` finds the same in a stream."""
+    still = is_still(fb.qd, params)
     edges = np.flatnonzero(np.diff(np.r_[0, still.astype(int), 0]))
-    omega = link_axial(robot, fb.gyro)
-    dt = np.diff(fb.t, prepend=fb.t[0])
-    gyro_angle = np.cumsum(0.5 * (omega + np.vstack([omega[:1], omega[:-1]])) * dt[:, None], axis=0)
-    f_link = link_in_plane(robot, unbiased_acc(robot, fb.acc))
+    gyro_angle, f_link, acc_ok, _ = rest_signals(robot, fb.t, fb.qd, fb.gyro, fb.acc, fb.valid)
     rests = []
     for start, stop in zip(edges[::2], edges[1::2], strict=True):
-        t0 = fb.t[start] + params.settle_s
-        t1 = fb.t[stop - 1]
-        if t1 - t0 < params.min_rest_s - params.settle_s or fb.t[stop - 1] - fb.t[start] < params.min_rest_s:
+        window = rest_length(fb.t[start:stop], params)
+        if window is None:
             continue
-        window = (fb.t >= t0) & (fb.t <= t1)
-        ok = window & np.all(fb.valid, axis=1)
-        if ok.sum() < 10:
-            continue
-        w = rest_weights(fb.t[ok], t0, t1)
-        f = w @ f_link[ok]
-        trk_p, trk_n = None, 0.0
-        if tracker is not None:
-            inside = (tracker[0] > t0) & (tracker[0] < t1)
-            if inside.any():
-                w_trk = rest_weights(tracker[0][inside], t0, t1)
-                trk_p, trk_n = w_trk @ tracker[1][inside], float(1.0 / (w_trk @ w_trk))
-        w_all = rest_weights(fb.t[window], t0, t1)
-        rests.append(Rest(recording, float(t0), float(t1), float(w_all @ fb.t[window]),
-                          fb.q[window].mean(axis=0), np.stack([f.real, f.imag], axis=1),
-                          float(np.median(np.diff(fb.t[window])) / (w @ w)),
-                          w_all @ gyro_angle[window], trk_p, trk_n))
+        inside = slice(start, start + window)
+        rest = rest_of_window(recording, fb.t[inside], fb.q[inside], f_link[inside], gyro_angle[inside],
+                              acc_ok[inside], fb.t[start] + params.settle_s, params, tracker)
+        if rest is not None:
+            rests.append(rest)
     return rests
+
+
+def is_still(qd_rad_s: np.ndarray, params: CalibrationParams) -> np.ndarray:
+    """Per frame: every joint slower than ``rest_rate_rad_s`` (reference rates, or the encoders'
+    derivative)."""
+    return np.all(np.abs(qd_rad_s) < params.rest_rate_rad_s, axis=-1)
+
+
+def rest_signals(robot: RobotModel, t_s, qd_rad_s, gyro_rad_s, acc_m_s2, valid,
+                 carry: tuple[float, np.ndarray, np.ndarray] | None = None):
+    """What rests are made of, per frame (N frames): the gyro angle about each joint axis (N, n)
+    [rad] (``integrate_gyro`` of ``axial_rate``, continuing ``carry``), the in-plane specific
+    force in the link frames less the calibrated biases (N, n) complex [m/s^2], where it is
+    usable (N, n) (valid and finite), and the carry for the next frames."""
+    acc = np.asarray(acc_m_s2, float)
+    acc_ok = np.asarray(valid, bool) & np.all(np.isfinite(acc), axis=-1)
+    force = link_in_plane(robot, unbiased_acc(robot, np.where(acc_ok[..., None], acc, 0.0)))
+    omega = axial_rate(robot, gyro_rad_s, qd_rad_s, valid)
+    angle = integrate_gyro(t_s, omega, carry)
+    return angle, force, acc_ok, (float(t_s[-1]), omega[-1], angle[-1])
+
+
+def axial_rate(robot: RobotModel, gyro_rad_s: np.ndarray, qd_rad_s: np.ndarray,
+               valid: np.ndarray) -> np.ndarray:
+    """The gyro rate about each joint axis (N, n) [rad/s]; where an IMU sample is invalid or not
+    finite, the encoder chain's rate (the sum of the joint rates up to that link) stands in."""
+    gyro = np.asarray(gyro_rad_s, float)
+    ok = np.asarray(valid, bool) & np.all(np.isfinite(gyro), axis=-1)
+    omega = link_axial(robot, np.where(ok[..., None], gyro, 0.0))
+    return np.where(ok, omega, np.cumsum(qd_rad_s, axis=-1))
+
+
+def integrate_gyro(t_s: np.ndarray, omega_rad_s: np.ndarray, carry: tuple[float, np.ndarray,
+                   np.ndarray] | None = None) -> np.ndarray:
+    """The gyro angle about each joint axis (N, n) [rad]: the trapezoid integral of ``omega``
+    (N, n) over ``t_s``, from zero at the first frame, or continuing ``carry`` = (t, omega,
+    angle) of the frame before."""
+    t = np.asarray(t_s, float)
+    omega = np.asarray(omega_rad_s, float)
+    if carry is None:
+        t_prev, omega_prev, start = t[:1], omega[:1], np.zeros(omega.shape[1])
+    else:
+        t_prev, omega_prev, start = np.atleast_1d(carry[0]), carry[1][None], carry[2]
+    dt = np.diff(np.r_[t_prev, t])
+    previous = np.vstack([omega_prev, omega[:-1]])
+    return start + np.cumsum(0.5 * (omega + previous) * dt[:, None], axis=0)
+
+
+def rest_length(t_still_s: np.ndarray, params: CalibrationParams) -> int | None:
+    """How many frames of a still stretch (its stamps) a rest uses, up to ``max_rest_s`` from
+    its start; None if the stretch is shorter than ``min_rest_s``."""
+    if t_still_s[-1] - t_still_s[0] < params.min_rest_s:
+        return None
+    return int(np.searchsorted(t_still_s, t_still_s[0] + params.max_rest_s, side="right"))
+
+
+def rest_of_window(recording: int, t_s, q_rad, f_link, gyro_angle_rad, valid, t0_s: float,
+                   params: CalibrationParams,
+                   tracker: tuple[np.ndarray, np.ndarray] | None = None) -> Rest | None:
+    """The ``Rest`` of a still stretch's frames (stamps, encoder angles, in-plane specific force
+    in the link frames, gyro angle, the force's usability per IMU), its window from ``t0_s``
+    (the stretch's start plus ``settle_s``) to the last frame; None with fewer than 10 valid
+    samples in it."""
+    t1 = float(t_s[-1])
+    window = t_s >= t0_s
+    ok = window & np.all(valid, axis=1)
+    if ok.sum() < 10 or t1 <= t0_s:
+        return None
+    w = rest_weights(t_s[ok], t0_s, t1)
+    f = w @ f_link[ok]
+    trk_p, trk_n = None, 0.0
+    if tracker is not None:
+        inside = (tracker[0] > t0_s) & (tracker[0] < t1)
+        if inside.any():
+            w_trk = rest_weights(tracker[0][inside], t0_s, t1)
+            trk_p, trk_n = w_trk @ tracker[1][inside], float(1.0 / (w_trk @ w_trk))
+    w_all = rest_weights(t_s[window], t0_s, t1)
+    return Rest(recording, float(t0_s), t1, float(w_all @ t_s[window]), q_rad[window].mean(axis=0),
+                np.stack([f.real, f.imag], axis=1), float(np.median(np.diff(t_s[window])) / (w @ w)),
+                w_all @ gyro_angle_rad[window], trk_p, trk_n)
 
 
 # -- the arm's model at the rests -------------------------------------------------------------
@@ -370,6 +438,17 @@ def calibrate(batches: Sequence[FrameBatch], robots: Sequence[RobotModel], names
         rests += found
     problem = _Problem(robot, rests, params, use_tracker, registration, hold_out_rest)
     return problem.solve(_value_names(robot, use_tracker, registration))
+
+
+def calibrate_rests(robot: RobotModel, rests: Sequence[Rest],
+                    params: CalibrationParams = CalibrationParams()) -> Calibration:
+    """The IMU-only calibration over rests already found (``find_rests`` on recordings,
+    ``RestCollector`` on a stream) of one arm and power-on, in the nominal ``robot``'s frames."""
+    if robot.mechanics is None:
+        raise CalibrationError("the robot part has no mechanics (the static shape needs them)")
+    if not rests:
+        raise CalibrationError("no rest: nothing to calibrate on")
+    return _Problem(robot, list(rests), params, False, False).solve(_value_names(robot, False, False))
 
 
 class _Problem:
@@ -631,5 +710,7 @@ class _Problem:
 
 
 __all__ = ["Calibration", "CalibrationError", "CalibrationParams", "Rest", "RestModel", "calibrate",
-           "find_rests", "gyro_covariance", "kabsch", "mechanics_vector", "numeric_factor",
+           "axial_rate", "calibrate_rests", "find_rests", "gyro_covariance", "integrate_gyro",
+           "is_still", "kabsch", "mechanics_vector", "numeric_factor", "rest_length", "rest_of_window",
+           "rest_signals",
            "scaled_mechanics"]

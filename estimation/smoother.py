@@ -32,6 +32,13 @@ nonlinear. Online, ``gtsam.IncrementalFixedLagSmoother`` (ISAM2 with wildfire th
 lagged estimates equal batch) returns the newest keyframe, carried to the frame by the gyro, and
 ``deflection_std`` from the marginal covariance of d. ``run`` solves the whole recording at once
 with Levenberg-Marquardt and interpolates between keyframes (acausal).
+
+Given a robot without calibration, the smoother calibrates it from ordinary motion
+(``SmootherParams.online_calibration``, ``estimation.online_calibration``): the rests the stream
+passes through feed the IMU-only problem of ``flexsag calibrate``, solved again after each rest
+in a child process; at the next rest the smoother starts again on the solution (the mounting
+rotations, biases and mechanics; the prior of beta narrowed to the solution's 1-sigma). A
+calibrated robot (``flexsag calibrate``) narrows beta's prior the same way.
 """
 
 from __future__ import annotations
@@ -47,8 +54,10 @@ from typing import Any
 import gtsam
 import numpy as np
 
+from estimation.calibration import find_rests
 from estimation.interface import Estimate, Estimates, Estimator, Frame, as_frame_batch
 from estimation.kinematics import LinkSignals
+from estimation.online_calibration import OnlineCalibration
 from estimation.robot import RobotModel
 from estimation.statics import sag_matrix
 
@@ -137,6 +146,15 @@ class SmootherParams:
     """Subtract the joint-induced acceleration of eqs (7)-(11) from the accelerometer."""
     sample_period_s: float | None = None
     """Nominal IMU period for the per-sample accelerometer noise [s]; None: 1 / rate of IMU 1."""
+    online_calibration: bool = True
+    """Given a robot without calibration (``RobotModel.calibration`` None) but with mechanics,
+    calibrate it from the rests of ordinary motion (``estimation.online_calibration``): online,
+    each solve runs in a worker process and the smoother starts again on its result at the next
+    rest (from that rest's accelerometer); ``run`` solves over the recording's rests first.
+    ``diagnostics["calibration"]`` reports after how many moves each value was determined."""
+    online_background: bool = True
+    """Online, solve the calibration in a worker process (the stream never waits); False: in
+    ``update`` at once (reproducible; a solve takes 0.1-1 s, so not for a live loop)."""
 
     def __post_init__(self) -> None:
         for name, value in self.__dict__.items():
@@ -221,6 +239,8 @@ class SmootherState:
     interval: Any
     z_prev: tuple
     disturbance: tuple
+    online: Any = None
+    """The online calibration (``OnlineCalibration.snapshot``) and the solution in use."""
 
 
 def key(k: int, link: int, kind: int, n: int) -> int:
@@ -252,12 +272,26 @@ class FactorGraphSmoother(Estimator):
         ts = params.sample_period_s or 1.0 / robot.imus[0].rate_hz
         self._acc_var = (params.acc_vrw_m_s_sqrt_s**2 / ts) / self._g**2  # per sample [rad^2]
         self._gyro_var = params.gyro_arw_rad_sqrt_s**2 / ts  # per sample [rad^2/s^2]
-        self._signals = LinkSignals(robot, params.compensate)
-        self._model = sag_matrix(robot) if robot.mechanics is not None else None
-        self._model_rows = self._model.tolist() if self._model is not None else None
+        self.nominal = robot
+        """The robot given; ``robot`` is the one in use (its online calibration, once adopted)."""
+        self._calibrates = (params.online_calibration and robot.calibration is None
+                            and robot.mechanics is not None)
         self._invalid = [0] * self.n
         self._rejected = 0
         self.reset()
+
+    def _use_robot(self, robot: RobotModel) -> None:
+        """Read frames and model the sag with ``robot``; the prior of the turn-on bias beta
+        narrows to a calibration's 1-sigma (plus the bias instability since)."""
+        self.robot = robot
+        self._signals = LinkSignals(robot, self.params.compensate)
+        self._model = sag_matrix(robot) if robot.mechanics is not None else None
+        self._model_rows = self._model.tolist() if self._model is not None else None
+        p = self.params
+        sigma = (robot.calibration or {}).get("sigma", {})
+        names = [[f"imu{i + 1}.acc_bias_{a}_m_s2" for a in "xy"] for i in range(self.n)]
+        self._beta_sigma = [[(math.hypot(sigma[k], p.acc_bias_instability_m_s2) if k in sigma
+                              else p.acc_bias_m_s2) / self._g for k in row] for row in names]
 
     # -- model ---------------------------------------------------------------------------------
 
@@ -287,16 +321,18 @@ class FactorGraphSmoother(Estimator):
         for i in range(n):
             theta0 = kf.z[i] if kf.z[i] is not None else sum(kf.q[:i + 1]) + sum(model[:i + 1])
             sd = math.hypot(p.static_initial_rad, p.static_model_error * model[i])
-            priors = [(key(k, i, THETA, n), theta0, 0.1),
-                      (key(k, i, BIAS, n), 0.0, p.gyro_bias_initial_rad_s),
-                      (key(k, i, DEFLECTION, n), 0.0, sd)]
-            priors += [(acc_bias_key(i, axis), 0.0, p.acc_bias_m_s2 / self._g) for axis in (0, 1)]
+            start = [(theta0, 0.1), (0.0, p.gyro_bias_initial_rad_s), (0.0, sd)]
+            if self._warm is not None:  # a restart on a new calibration: from the estimate
+                start = self._warm[i]
+            priors = [(key(k, i, kind, n), *start[kind]) for kind in (THETA, BIAS, DEFLECTION)]
+            priors += [(acc_bias_key(i, axis), 0.0, self._beta_sigma[i][axis]) for axis in (0, 1)]
             for k_, mean, sigma in priors:
                 graph.add(gtsam.PriorFactorDouble(k_, mean, _sigma(sigma)))
                 values.insert(k_, mean)
             values.insert(key(k, i, ACC_BIAS, n), 0.0)
-            self._tie_acc_bias(graph, k, i, theta0)
-            first.append([theta0, 0.0, 0.0, 0.0])
+            self._tie_acc_bias(graph, k, i, start[THETA][0])
+            first.append([start[THETA][0], start[BIAS][0], start[DEFLECTION][0], 0.0])
+        self._warm = None
         return first
 
     def _tie_acc_bias(self, graph: gtsam.NonlinearFactorGraph, k: int, i: int, theta: float) -> None:
@@ -429,7 +465,7 @@ class FactorGraphSmoother(Estimator):
 
     def _frames_to_keyframes(self, t: float, ok, omega, fx, fy, a_joint, q, qd, qdd) -> Keyframe | None:
         """Feed one frame; a finished keyframe or None."""
-        first = not math.isfinite(self._t_prev)
+        first = self._interval is None
         dt = 0.0 if first else t - self._t_prev
         self._t_prev = t
         if first:
@@ -444,14 +480,25 @@ class FactorGraphSmoother(Estimator):
     # -- state ---------------------------------------------------------------------------------
 
     def reset(self) -> None:
+        """Forget the stream, and an online calibration with it (back to the robot given)."""
         self._t_prev = -math.inf
         self._q_prev: list[float] = [0.0] * self.n
-        self._interval = None
         self._k = 0  # index of the next keyframe
-        self._times: dict[int, float] = {}  # keyframe index -> time, inside the lag window
         self._estimate: list[list[float]] | None = None
         self._std = [math.nan] * self.n
         self._std_t = -math.inf
+        self._use_robot(self.nominal)
+        self._online = (OnlineCalibration(self.nominal, background=self.params.online_background)
+                        if self._calibrates else None)
+        self._adopted_solve = 0  # the online solve in use (its count; 0: none)
+        self._adopted_moves: int | None = None
+        self._restart()
+
+    def _restart(self) -> None:
+        """Start the graph again at the next frame (its first keyframe's priors)."""
+        self._warm: list | None = None  # that keyframe's priors, if not the defaults
+        self._interval = None
+        self._times: dict[int, float] = {}  # keyframe index -> time, inside the lag window
         self._z_prev: list[float | None] = [None] * self.n
         self._disturbance = [0.0] * self.n
         self._smoother = None
@@ -480,7 +527,9 @@ class FactorGraphSmoother(Estimator):
                              self._k,
                              None if self._estimate is None else tuple(map(tuple, self._estimate)),
                              tuple(self._std), self._std_t, copy.deepcopy(self._interval),
-                             tuple(self._z_prev), tuple(self._disturbance))
+                             tuple(self._z_prev), tuple(self._disturbance),
+                             None if self._online is None else (self._online.snapshot(), self._adopted_solve,
+                                                                 self._adopted_moves, self.robot))
 
     @state.setter
     def state(self, value: SmootherState) -> None:
@@ -516,15 +565,24 @@ class FactorGraphSmoother(Estimator):
         self._interval = copy.deepcopy(value.interval)
         self._z_prev = list(value.z_prev)
         self._disturbance = list(value.disturbance)
+        if value.online is not None:
+            online, self._adopted_solve, self._adopted_moves, robot = value.online
+            self._online = copy.deepcopy(online)
+            self._use_robot(robot)
 
     @property
     def diagnostics(self) -> dict[str, Any]:
         """Read-only: ``invalid_samples`` per link (status, NaN, zero force: the accelerometer
         not used), ``rejected_frames`` (non-increasing time), the newest keyframe's
-        ``gyro_bias_rad_s`` per link and the keyframe count."""
+        ``gyro_bias_rad_s`` per link and the keyframe count; with an online calibration its
+        ``OnlineCalibration.report`` as ``calibration``, with ``in_use_after_moves`` (the
+        moves of the solution the smoother runs on, None before one)."""
         bias = [e[BIAS] for e in self._estimate] if self._estimate else [math.nan] * self.n
-        return {"invalid_samples": np.array(self._invalid), "rejected_frames": self._rejected,
-                "gyro_bias_rad_s": np.array(bias), "keyframes": self._k}
+        out = {"invalid_samples": np.array(self._invalid), "rejected_frames": self._rejected,
+               "gyro_bias_rad_s": np.array(bias), "keyframes": self._k}
+        if self._online is not None:
+            out["calibration"] = {**self._online.report(), "in_use_after_moves": self._adopted_moves}
+        return out
 
     # -- online ----------------------------------------------------------------------------------
 
@@ -556,6 +614,8 @@ class FactorGraphSmoother(Estimator):
         if not frame.t > self._t_prev:  # counted and answered with the last estimate, flagged invalid
             self._rejected += 1
             return self._last_estimate(frame.t)
+        if self._online is not None:
+            self._calibrate_online(frame)
         q, qd, qdd = frame.q.tolist(), frame.qd.tolist(), frame.qdd.tolist()
         signals = self._signals.frame(q, qd, qdd, frame.gyro.tolist(), frame.acc.tolist())
         kf = self._frames_to_keyframes(frame.t, frame.valid.tolist(), *signals, q, qd, qdd)
@@ -563,6 +623,65 @@ class FactorGraphSmoother(Estimator):
             self._online_keyframe(kf)
         self._q_prev = q
         return self._newest(frame.t, np.asarray(frame.valid, bool).copy())
+
+    def _calibrate_online(self, frame: Frame) -> None:
+        """Feed the online calibration; a newer solution is adopted once the arm has stood still
+        for ``settle_s``."""
+        online = self._online
+        online.add(frame)
+        if online.solves != self._adopted_solve and online.collector.still_for_s >= online.params.settle_s:
+            self._adopt(frame)
+
+    def _adopt(self, frame: Frame | None = None) -> None:
+        """Run on the newest online solution (the MAP estimate: what the rests leave
+        undetermined stays near its prior, the nominal value). The graph starts again; with a
+        ``frame`` (online) from the current estimate read with the new robot (``_warm_start``),
+        so that the estimate continues without a transient."""
+        calibration = self._online.latest
+        before = None
+        if frame is not None and self._smoother is not None:
+            before = self._current(frame)
+        self._adopted_solve = self._online.solves
+        self._adopted_moves = self._online.latest_moves
+        self._use_robot(calibration.robot)
+        self._restart()
+        if before is not None:
+            self._warm = self._warm_start(frame, calibration, *before)
+
+    def _current(self, frame: Frame):
+        """At ``frame``: the accelerometer's inclination per link as the robot in use reads it,
+        the estimate (theta, b, d) carried to the frame and its marginal 1-sigma."""
+        q, qd, qdd = frame.q.tolist(), frame.qd.tolist(), frame.qdd.tolist()
+        _, fx, fy, _ = self._signals.frame(q, qd, qdd, frame.gyro.tolist(), frame.acc.tolist())
+        estimate = self._newest(frame.t, np.ones(self.n, bool))
+        k, n = self._k - 1, self.n
+        mean = [[float(estimate.inclination[i]), self._estimate[i][BIAS], self._estimate[i][DEFLECTION]]
+                for i in range(n)]
+        sd = [[math.sqrt(self._smoother.marginalCovariance(key(k, i, kind, n))[0, 0])
+               for kind in (THETA, BIAS, DEFLECTION)] for i in range(n)]
+        return [math.atan2(x, y) for x, y in zip(fx, fy, strict=True)], mean, sd
+
+    def _warm_start(self, frame: Frame, calibration, z_before: list[float], mean, sd):
+        """Per link (mean, 1-sigma) of theta, b and d for the first keyframe of the graph on the
+        robot now in use: theta shifted by how much it reads ``frame``'s inclination differently
+        (its mount and bias), that change's 1-sigma from the calibration added to the marginal;
+        d from the shifted chain less q and the new pose model."""
+        q, qd, qdd = frame.q.tolist(), frame.qd.tolist(), frame.qdd.tolist()
+        _, fx, fy, _ = self._signals.frame(q, qd, qdd, frame.gyro.tolist(), frame.acc.tolist())
+        model = self._model_floats(q)
+        sigma, n = calibration.sigma, self.n
+        theta, offset_sd = [], []
+        for i in range(n):
+            theta.append(mean[i][THETA] + math.atan2(fx[i], fy[i]) - z_before[i])
+            bias_sd = math.hypot(sigma[f"imu{i + 1}.acc_bias_x_m_s2"], sigma[f"imu{i + 1}.acc_bias_y_m_s2"])
+            offset_sd.append(math.hypot(sigma[f"imu{i + 1}.mount_rad"], bias_sd / self._g))
+        out = []
+        for i in range(n):
+            d = theta[i] - (theta[i - 1] if i else 0.0) - q[i] - model[i]
+            d_sd = math.hypot(sd[i][DEFLECTION], offset_sd[i], offset_sd[i - 1] if i else 0.0)
+            out.append([(theta[i], math.hypot(sd[i][THETA], offset_sd[i])),
+                        (mean[i][BIAS], sd[i][BIAS]), (d, d_sd)])
+        return out
 
     def _newest(self, t: float, valid: np.ndarray) -> Estimate:
         """The newest keyframe's estimate carried to the last frame (at the last joint angles) by
@@ -587,7 +706,7 @@ class FactorGraphSmoother(Estimator):
     def keyframes(self, source: Any) -> tuple[list[Keyframe], np.ndarray]:
         """The keyframes of a recording (and each frame's keyframe interval index)."""
         fb = as_frame_batch(source)
-        self.reset()
+        self._restart()
         columns = [fb.valid.tolist(), *(x.tolist() for x in self._signals.batch(fb)),
                    fb.q.tolist(), fb.qd.tolist(), fb.qdd.tolist()]
         out, index = [], np.empty(len(fb), dtype=int)
@@ -613,6 +732,12 @@ class FactorGraphSmoother(Estimator):
         if not len(fb):
             z = np.zeros((0, self.n))
             return Estimates(np.zeros(0), z, z.copy(), z.copy(), np.zeros((0, self.n), bool))
+        self.reset()
+        if self._online is not None:  # acausal: the whole recording's rests, then the solve on them
+            self._online = OnlineCalibration(self.nominal)
+            self._online.add_rests(find_rests(fb, self.nominal, params=self._online.params))
+            if self._online.latest is not None:
+                self._adopt()
         keyframes, _ = self.keyframes(fb)
         graph, values = self.batch_graph(keyframes)
         result = gtsam.LevenbergMarquardtOptimizer(graph, values, gtsam.LevenbergMarquardtParams()).optimize()

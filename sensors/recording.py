@@ -262,6 +262,9 @@ class Recording:
         if self.truth is None or self.truth.rig is None:
             return None
         robot = RobotModel.from_json(self.truth.rig["robot"])
+        # a description of the arm as it is: calibrated, from the truth (estimators that would
+        # calibrate an uncalibrated robot online leave it alone)
+        robot = replace(robot, calibration={"nominal": self.robot.nominal().to_json(), "source": "truth"})
         if acc_biases:
             return robot
         return replace(robot, imus=tuple(replace(m, acc_bias_m_s2=np.zeros(3)) for m in robot.imus))

@@ -8,6 +8,8 @@ the recording, ``benchmarks/calibration.py``)."""
 import numpy as np
 import pytest
 
+import estimation
+from benchmarks import metrics
 from benchmarks.calibration import true_values
 from benchmarks.runner import evaluate
 from benchmarks.shipped import datasets_dir
@@ -53,10 +55,15 @@ def test_the_calibration_finds_the_rig_within_its_sigma(calibrated, paper_exp):
 def test_calibrated_arm_on_the_rigs_paper_exp(estimator, calibrated):
     rec = load(datasets_dir() / "paper-exp-5s")
     row, _ = evaluate(rec.with_robot(calibrated), estimator)
-    nominal, _ = evaluate(rec, estimator)
     mdeg = np.degrees(row["deflection_rms_rad"]["settled"]) * 1e3
     assert np.all(mdeg <= SETTLED_MDEG[estimator]), mdeg
-    # the calibration is the point: without it the mounts and biases cost ten times more
-    calibrated_rad, nominal_rad = (np.array(r["deflection_rms_rad"]["settled"]) for r in (row, nominal))
+    # the calibration is the point: without it (nor the smoother's online one) the mounts and
+    # biases cost ten times more
+    params = {"online_calibration": False} if estimator == "smoother" else {}
+    fb = rec.frame_batch()
+    nominal = estimation.create(estimator, rec.robot, **params).run(fb)
+    nominal_rad = metrics.deflection_errors(nominal, rec.truth.t_s, rec.truth.static_deflection_rad,
+                                            metrics.windows(fb.t, fb.qd))["settled"]
+    calibrated_rad = np.array(row["deflection_rms_rad"]["settled"])
     assert np.all(calibrated_rad < 0.25 * nominal_rad), (calibrated_rad, nominal_rad)
     assert row["reflector"]["shape_settled_rms_m"] <= 1.0e-3

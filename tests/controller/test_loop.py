@@ -4,8 +4,8 @@ faults, the recorder under kill -9."""
 import os
 import signal
 import subprocess
-import time
 import sys
+import time
 import warnings
 from dataclasses import replace
 

@@ -1,0 +1,300 @@
+"""Calibration from ordinary motion, while a stream runs (issue 14, item 4).
+
+The same IMU-only problem as ``flexsag calibrate`` (``estimation.calibration``: per IMU the
+in-plane accelerometer bias, the mount about the joint axis and the gyro bias; the compliance
+scales and the payload), over the rests a stream passes through on its own: every stretch where
+the joints stand still long enough is a rest, every stretch between two is a move whose gyro
+integral ties the rests' inclinations together. ``RestCollector`` finds the rests of a stream as
+``find_rests`` finds them in the whole recording; ``OnlineCalibration`` solves again after each
+new rest from the second on, and reports after how many moves each value was first determined
+(by ``Calibration.undetermined``: its data-only 1-sigma below half its prior's).
+
+Rests at poses alike leave the bias and the mount of a link undetermined (both are angles at one
+inclination); the report says so instead of pinning them to their priors silently. The solve is
+the batch problem of ``calibrate_rests``: a few hundred ms for a dozen rests here, so online it
+runs in a child process (``background=True``, ``SolverProcess``), never in the caller's
+control period.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import copy
+import os
+import pickle
+import subprocess
+import sys
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from estimation.calibration import (
+    Calibration,
+    CalibrationParams,
+    Rest,
+    calibrate_rests,
+    is_still,
+    rest_length,
+    rest_of_window,
+    rest_signals,
+)
+from estimation.interface import Frame
+from estimation.robot import RobotModel
+
+
+@dataclass
+class _Stretch:
+    """The still stretch the stream is in: its first stamp and its frames' columns so far
+    (stamps, encoder angles, in-plane force in the link frames, gyro angle, validity), and
+    whether it passed ``max_rest_s`` (its rest is out; the rest of it is not kept)."""
+
+    t0_s: float
+    columns: list[tuple[np.ndarray, ...]] = field(default_factory=list)
+    full: bool = False
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        return tuple(np.concatenate(c) for c in zip(*self.columns, strict=True))
+
+
+class RestCollector:
+    """The rests of a frame stream: ``add`` frames in time order, ``flush`` at the end. Frames
+    are processed ``chunk`` at a time (vectorised); a still stretch's frames are kept until it
+    ends or reaches ``max_rest_s``. The rests equal ``find_rests`` on the whole recording."""
+
+    def __init__(self, robot: RobotModel, params: CalibrationParams | None = None,
+                 recording: int = 0, chunk: int = 64) -> None:
+        self.robot, self.recording, self.chunk = robot, recording, chunk
+        self.params = params or CalibrationParams()
+        self.rests: list[Rest] = []
+        self._pending: list[Frame] = []
+        self._carry: tuple[float, np.ndarray, np.ndarray] | None = None
+        self._stretch: _Stretch | None = None
+        self._t_last = -np.inf
+
+    @property
+    def still_for_s(self) -> float:
+        """How long the arm had stood still at the newest processed frame [s] (0 in motion)."""
+        return 0.0 if self._stretch is None else self._t_last - self._stretch.t0_s
+
+    def add(self, frame: Frame) -> list[Rest]:
+        """Take one frame; the rests it completes (usually none)."""
+        self._pending.append(frame)
+        return self._process() if len(self._pending) >= self.chunk else []
+
+    def flush(self) -> list[Rest]:
+        """Process what is buffered and end the open still stretch (the stream's end)."""
+        new = self._process()
+        closed = self._close()
+        self.rests += closed
+        return new + closed
+
+    def _process(self) -> list[Rest]:
+        frames, self._pending = self._pending, []
+        if not frames:
+            return []
+        t = np.array([f.t for f in frames])
+        q = np.stack([f.q for f in frames])
+        qd = np.stack([f.qd for f in frames])
+        angle, force, valid, self._carry = rest_signals(
+            self.robot, t, qd, np.stack([f.gyro for f in frames]), np.stack([f.acc for f in frames]),
+            np.stack([f.valid for f in frames]), self._carry)
+        still = is_still(qd, self.params)
+        self._t_last = float(t[-1])
+        changes = np.flatnonzero(np.diff(still.astype(int))) + 1
+        new: list[Rest] = []
+        for a, b in zip(np.r_[0, changes], np.r_[changes, len(t)], strict=True):
+            if not still[a]:
+                new += self._close()
+                continue
+            if self._stretch is None:
+                self._stretch = _Stretch(float(t[a]))
+            if not self._stretch.full:
+                self._stretch.columns.append((t[a:b], q[a:b], force[a:b], angle[a:b], valid[a:b]))
+                if t[b - 1] > self._stretch.t0_s + self.params.max_rest_s:
+                    new += self._emit()
+                    self._stretch.full = True
+        self.rests += new
+        return new
+
+    def _close(self) -> list[Rest]:
+        """End the still stretch (motion or the stream's end): its rest, if it is one."""
+        if self._stretch is None:
+            return []
+        out = [] if self._stretch.full else self._emit()
+        self._stretch = None
+        return out
+
+    def _emit(self) -> list[Rest]:
+        t, q, force, angle, valid = self._stretch.arrays()
+        length = rest_length(t, self.params)
+        if length is None:
+            return []
+        inside = slice(0, length)
+        rest = rest_of_window(self.recording, t[inside], q[inside], force[inside], angle[inside],
+                              valid[inside], t[0] + self.params.settle_s, self.params)
+        return [] if rest is None else [rest]
+
+
+class SolverProcess:
+    """``calibrate_rests`` in a child Python (``python -m estimation.online_calibration``), fed
+    by pickle over its standard input and output, one request at a time: the caller's process
+    (its GIL, its control period) never runs a solve, and no ``multiprocessing`` start method
+    re-imports the caller's main script. The child ends when this process closes its input."""
+
+    def __init__(self) -> None:
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+        self._process = subprocess.Popen([sys.executable, "-m", "estimation.online_calibration"],
+                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
+        self._lock = threading.Lock()
+
+    def submit(self, *args) -> concurrent.futures.Future:
+        """Start ``calibrate_rests(*args)`` in the child; its result arrives in the future."""
+        future: concurrent.futures.Future = concurrent.futures.Future()
+
+        def exchange() -> None:
+            try:
+                with self._lock:
+                    pickle.dump(args, self._process.stdin)
+                    self._process.stdin.flush()
+                    ok, value = pickle.load(self._process.stdout)
+            except (OSError, EOFError, pickle.UnpicklingError) as error:
+                future.set_exception(RuntimeError(f"the calibration process failed: {error!r}"))
+                return
+            if ok:
+                future.set_result(value)
+            else:
+                future.set_exception(value)
+        threading.Thread(target=exchange, name="online-calibration", daemon=True).start()
+        return future
+
+    def close(self) -> None:
+        self._process.stdin.close()
+        self._process.wait(timeout=10)
+
+
+def _serve() -> None:
+    """The child's loop: a pickled argument tuple in, (True, Calibration) or (False, error) out."""
+    stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
+    while True:
+        try:
+            args = pickle.load(stdin)
+        except EOFError:
+            return
+        try:
+            answer = (True, calibrate_rests(*args))
+        except Exception as error:  # handed back to the caller's future, raised there
+            answer = (False, error)
+        pickle.dump(answer, stdout)
+        stdout.flush()
+
+
+class OnlineCalibration:
+    """Calibration of the nominal ``robot`` from the rests a stream passes through (module
+    docstring). ``latest`` is the newest solution (None before two rests); ``report()`` what it
+    determines. ``background``: solve in a child process, ``poll`` picks the result up (a
+    rest that arrives during a solve is taken into the next one); else solve at once."""
+
+    def __init__(self, robot: RobotModel, params: CalibrationParams | None = None,
+                 background: bool = False) -> None:
+        self.robot, self.background = robot, background
+        self.params = params or CalibrationParams()
+        self.collector = RestCollector(robot, self.params)
+        self.latest: Calibration | None = None
+        self.latest_moves = 0
+        """Moves (rests - 1) in the data of ``latest``."""
+        self.solves = 0
+        self.determined_after: dict[str, int] = {}
+        """Per value, the moves after which a solve first determined it."""
+        self._solver: SolverProcess | None = None
+        self._future: concurrent.futures.Future | None = None
+        self._future_moves = 0
+        self._stale = False
+
+    def add(self, frame: Frame) -> None:
+        """Take one frame (a new rest starts a solve), and pick up a finished solve."""
+        if self.collector.add(frame):
+            self._rests_changed()
+        if self._future is not None:
+            self.poll()
+
+    def add_rests(self, rests: Sequence[Rest]) -> None:
+        """Take rests found elsewhere (``find_rests`` on a recording), one by one, as if they had
+        arrived in a stream: a solve after each from the second on."""
+        for rest in rests:
+            self.collector.rests.append(rest)
+            self._rests_changed()
+
+    def finish(self) -> Calibration | None:
+        """End of the stream: the last rest closed and every solve waited for."""
+        if self.collector.flush():
+            self._rests_changed()
+        while self._future is not None:
+            self._future.result()
+            self.poll()
+        return self.latest
+
+    def poll(self) -> bool:
+        """Pick up a finished background solve (and start the next if rests came meanwhile);
+        True if ``latest`` changed. A failed solve raises here."""
+        if self._future is None or not self._future.done():
+            return False
+        future, self._future = self._future, None
+        self._accept(future.result(), self._future_moves)
+        if self._stale:
+            self._stale = False
+            self._submit()
+        return True
+
+    def report(self) -> dict:
+        """Rests and moves seen, solves, the values the newest solve determines and leaves
+        undetermined, and ``determined_after_moves`` per value (None: not yet)."""
+        undetermined = [] if self.latest is None else list(self.latest.undetermined)
+        names = [] if self.latest is None else list(self.latest.values)
+        return {"rests": len(self.collector.rests), "moves": max(len(self.collector.rests) - 1, 0),
+                "solves": self.solves, "determined": [n for n in names if n not in undetermined],
+                "undetermined": undetermined,
+                "determined_after_moves": {n: self.determined_after.get(n) for n in names}}
+
+    def snapshot(self) -> OnlineCalibration:
+        """A copy for ``Estimator.state`` (a running solve is waited for first)."""
+        while self._future is not None:
+            self._future.result()
+            self.poll()
+        solver, self._solver = self._solver, None
+        try:
+            return copy.deepcopy(self)
+        finally:
+            self._solver = solver
+
+    def _rests_changed(self) -> None:
+        if len(self.collector.rests) < 2:
+            return
+        if not self.background:
+            moves = len(self.collector.rests) - 1
+            self._accept(calibrate_rests(self.robot, self.collector.rests, self.params), moves)
+        elif self._future is None:
+            self._submit()
+        else:
+            self._stale = True
+
+    def _submit(self) -> None:
+        if self._solver is None:
+            self._solver = SolverProcess()
+        self._future_moves = len(self.collector.rests) - 1
+        self._future = self._solver.submit(self.robot, list(self.collector.rests), self.params)
+
+    def _accept(self, calibration: Calibration, moves: int) -> None:
+        self.latest, self.latest_moves = calibration, moves
+        self.solves += 1
+        for name in calibration.values:
+            if name not in calibration.undetermined:
+                self.determined_after.setdefault(name, moves)
+
+
+__all__ = ["OnlineCalibration", "RestCollector", "SolverProcess"]
+
+
+if __name__ == "__main__":
+    _serve()

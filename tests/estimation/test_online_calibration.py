@@ -1,0 +1,178 @@
+"""Calibration from ordinary motion: the stream's rests, the solve after each, and the smoother
+that runs on it (issue 14, item 4)."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from controller.scenarios import CALIBRATION_TOUR_DEG
+from estimation import create
+from estimation.calibration import CalibrationParams, RestModel, calibrate_rests, find_rests
+from estimation.interface import FrameBatch
+from estimation.online_calibration import OnlineCalibration, RestCollector
+from tests.estimation.synthetic import TRUE_BIAS, TRUE_C, TRUE_MOUNT, nominal_robot, synthetic_tour
+
+POSES_DEG = CALIBRATION_TOUR_DEG[:6]
+SMOOTHER = {"keyframe_hz": 10.0}
+"""Smoother settings of these tests: fewer keyframes than the default 40 Hz, for speed."""
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return nominal_robot()
+
+
+@pytest.fixture(scope="module")
+def tour(robot):
+    return synthetic_tour(robot, POSES_DEG, rest_s=6.0, move_s=3.0)
+
+
+def damaged(frames: FrameBatch, seed: int) -> FrameBatch:
+    """The frames with 2 % of the IMU samples NaN or flagged invalid, a rest held for 25 s."""
+    rng = np.random.default_rng(seed)
+    gyro, acc, valid = frames.gyro.copy(), frames.acc.copy(), frames.valid.copy()
+    hit = rng.random(valid.shape) < 0.02
+    gyro[hit & (rng.random(valid.shape) < 0.5)] = np.nan
+    acc[hit & (rng.random(valid.shape) < 0.5)] = np.nan
+    valid[hit & (rng.random(valid.shape) < 0.5)] = False
+    held = np.flatnonzero(frames.t < 25.0)  # stretch the first rest: beyond max_rest_s
+    t = np.r_[frames.t[held], frames.t + 25.0]
+    pick = np.r_[np.zeros(held.size, int), np.arange(len(frames))]
+    return FrameBatch(t, frames.q[pick], frames.qd[pick], frames.qdd[pick], gyro[pick], acc[pick],
+                      valid[pick])
+
+
+def test_a_stream_finds_the_rests_the_whole_recording_has(robot, tour):
+    frames = damaged(tour, 1)
+    batch = find_rests(frames, robot)
+    collector = RestCollector(robot, chunk=37)
+    for k in range(len(frames)):
+        collector.add(frames.frame(k))
+    collector.flush()
+    assert len(batch) == len(POSES_DEG) and len(collector.rests) == len(batch)
+    assert batch[0].t1_s - batch[0].t0_s == pytest.approx(10.0 - 1.5, abs=0.02)  # max_rest_s
+    for a, b in zip(batch, collector.rests, strict=True):
+        for name in ("t0_s", "t1_s", "t_mean_s", "q_rad", "f_link_m_s2", "effective_s", "gyro_angle_rad"):
+            np.testing.assert_allclose(getattr(b, name), getattr(a, name), rtol=1e-12, atol=1e-12,
+                                       err_msg=name)
+        assert np.all(np.isfinite(a.f_link_m_s2)) and np.all(np.isfinite(a.gyro_angle_rad))
+
+
+def test_the_solve_after_each_rest_says_after_how_many_moves_a_value_is_determined(robot, tour):
+    online = OnlineCalibration(robot)
+    for k in range(len(tour)):
+        online.add(tour.frame(k))
+    online.finish()
+    report = online.report()
+    assert report["rests"] == len(POSES_DEG) and report["moves"] == len(POSES_DEG) - 1
+    assert report["solves"] == len(POSES_DEG) - 1
+    after = report["determined_after_moves"]
+    for i in range(3):  # the biases and mounts of every IMU are determined within these moves
+        for name in ("acc_bias_x_m_s2", "acc_bias_y_m_s2", "mount_rad"):
+            assert after[f"imu{i + 1}.{name}"] is not None, (i, name, after)
+        for name, true in (("mount_rad", TRUE_MOUNT[i]), ("acc_bias_x_m_s2", TRUE_BIAS[i, 0]),
+                           ("acc_bias_y_m_s2", TRUE_BIAS[i, 1])):
+            key = f"imu{i + 1}.{name}"
+            assert abs(online.latest.values[key] - true) < 3 * online.latest.sigma[key], key
+    # a value is determined once only: later solves never move it to an earlier move count
+    assert all(1 <= m <= report["moves"] for m in after.values() if m is not None)
+    # rests where links 1 and 2 keep their inclination (joint 3 moves) determine neither bias
+    # nor mount of their IMUs, and the report says so
+    alike = OnlineCalibration(robot)
+    frames = synthetic_tour(robot, [POSES_DEG[0], np.add(POSES_DEG[0], (0.0, 0.0, 30.0))])
+    for k in range(len(frames)):
+        alike.add(frames.frame(k))
+    alike.finish()
+    assert alike.report()["moves"] == 1
+    assert all(alike.report()["determined_after_moves"][f"imu{i}.mount_rad"] is None for i in (1, 2))
+
+
+def test_a_background_solve_gives_what_the_callers_solve_gives(robot):
+    frames = synthetic_tour(robot, POSES_DEG[:3])
+    results = []
+    for background in (False, True):
+        online = OnlineCalibration(robot, background=background)
+        for k in range(len(frames)):
+            online.add(frames.frame(k))
+        results.append(online.finish())
+    assert results[1].values == pytest.approx(results[0].values, rel=1e-12, abs=1e-15)
+    assert results[1].undetermined == results[0].undetermined
+
+
+def static_deflection(robot, poses_deg):
+    """The true static deflection dq (rests, n) of the synthetic arm at its rests [rad]."""
+    poses = np.radians(poses_deg)
+    theta = RestModel(robot, poses).evaluate(TRUE_C)[0]
+    return np.diff(theta, axis=1, prepend=0.0) - poses
+
+
+def last_rest_error(smoother, frames, truth, stream: bool) -> np.ndarray:
+    """RMS static-deflection error over the stream's last 2 s (inside its last rest) [rad]."""
+    if stream:
+        deflection = np.array([smoother.update(frames.frame(k)).deflection for k in range(len(frames))])
+    else:
+        deflection = smoother.run(frames).deflection
+    last = frames.t > frames.t[-1] - 2.0
+    return np.sqrt(np.mean((deflection[last] - truth) ** 2, axis=0))
+
+
+@pytest.fixture(scope="module")
+def exact_robot(robot, tour):
+    """The exact calibration of the synthetic arm (noise-free data, priors widened away)."""
+    return calibrate_rests(robot, find_rests(tour, robot), CalibrationParams(prior_widening=1e5)).robot
+
+
+@pytest.fixture(scope="module")
+def exact(robot, tour, exact_robot):
+    """The smoother's error in the last rest on the exact calibration, streamed: what the
+    online calibration is to reach [rad]."""
+    truth = static_deflection(robot, POSES_DEG)[-1]
+    return last_rest_error(create("smoother", exact_robot, **SMOOTHER), tour, truth, stream=True)
+
+
+def test_the_smoother_calibrates_itself_from_ordinary_motion(robot, tour, exact):
+    truth = static_deflection(robot, POSES_DEG)[-1]
+    errors = {}
+    for online in (False, True):
+        smoother = create("smoother", robot, online_calibration=online, online_background=False, **SMOOTHER)
+        errors[online] = last_rest_error(smoother, tour, truth, stream=True)
+        report = smoother.diagnostics.get("calibration")
+    # nominal: the mounts (0.15-0.3 deg) and biases are read as deflection
+    assert np.all(errors[False] > np.radians(0.15)), np.degrees(errors[False])
+    # online: a twentieth of that, as far as the exact calibration takes this smoother on a
+    # stream without dynamics (its absolute accuracy: benchmarks/online_calibration.py)
+    assert np.all(errors[True] < 0.05 * errors[False]), np.degrees([errors[True], errors[False]])
+    assert np.all(errors[True] < 0.05 * errors[False].min() + exact), np.degrees([errors[True], exact])
+    # in a stream the last rest is still open at its end: its own solve has not come yet
+    assert report["moves"] == len(POSES_DEG) - 2
+    assert report["in_use_after_moves"] == len(POSES_DEG) - 2
+
+
+def test_batch_runs_on_the_whole_recordings_calibration_and_a_calibrated_robot_is_left_alone(
+        robot, tour, exact_robot):
+    truth = static_deflection(robot, POSES_DEG)[-1]
+    smoother = create("smoother", robot, **SMOOTHER)
+    error = last_rest_error(smoother, tour, truth, stream=False)
+    calibration = smoother.diagnostics["calibration"]
+    assert calibration["in_use_after_moves"] == calibration["moves"] == len(POSES_DEG) - 1
+    assert np.all(error < np.radians(0.15)), np.degrees(error)  # nominal: 0.2-0.5 deg
+    exact_batch = last_rest_error(create("smoother", exact_robot, **SMOOTHER), tour, truth, stream=False)
+    assert np.all(error < exact_batch + np.radians(3e-3)), np.degrees([error, exact_batch])
+    calibrated = replace(robot, calibration={"nominal": robot.to_json()})
+    assert "calibration" not in create("smoother", calibrated).diagnostics
+
+
+def test_state_round_trips_with_the_online_calibration(robot):
+    frames = synthetic_tour(robot, POSES_DEG[:3], rest_s=6.0, move_s=3.0)
+    cut = int(np.searchsorted(frames.t, 20.0))  # inside the third rest, after the first solve
+    a = create("smoother", robot, online_background=False, **SMOOTHER)
+    for k in range(cut):
+        a.update(frames.frame(k))
+    b = create("smoother", robot, online_background=False, **SMOOTHER)
+    b.state = a.state
+    for k in range(cut, len(frames)):
+        ea, eb = a.update(frames.frame(k)), b.update(frames.frame(k))
+        # the window's graph is saved linearised (as in test_smoother): equal to rounding
+        np.testing.assert_allclose(eb.deflection, ea.deflection, rtol=0, atol=1e-12)
+    assert a.diagnostics["calibration"] == b.diagnostics["calibration"]
