@@ -13,7 +13,7 @@ the recordings' nominal robot part:
 * streamed (``update`` frame by frame, the solves in the child process as in a live loop) on
   ``random-work``: after how many moves each value is first determined, the solve in use at the
   end, the settled error over the last rest, and the time per ``update`` (p99, max) with the
-  solves running beside it.
+  solves running beside it; the same without the online calibration beside it.
 
 Simulations are cached in ``--cache`` (default ``$TMPDIR/flexsag-calibration``, shared with
 ``benchmarks/calibration.py``); a ``random-work`` run takes about 70 s of CPU.
@@ -66,9 +66,9 @@ def batch_rows(recording: Recording) -> dict[str, np.ndarray]:
     return {label: settled_rms(recording, est.run(fb)) for label, est in runs.items()}
 
 
-def streamed(recording: Recording) -> dict:
+def streamed(recording: Recording, online: bool = True) -> dict:
     fb = recording.frame_batch()
-    smoother = estimation.create("smoother", recording.robot)
+    smoother = estimation.create("smoother", recording.robot, online_calibration=online)
     out, seconds = [], np.empty(len(fb))
     for k in range(len(fb)):
         frame = fb.frame(k)
@@ -76,14 +76,14 @@ def streamed(recording: Recording) -> dict:
         out.append(smoother.update(frame))
         seconds[k] = time.perf_counter() - tic
     return {"settled_last_rest": settled_rms(recording, Estimates.stack(out), LAST_REST_S),
-            "report": smoother.diagnostics["calibration"],
+            "report": smoother.diagnostics.get("calibration"),
             "update_p99_s": float(np.percentile(seconds, 99)), "update_max_s": float(seconds.max())}
 
 
 def one_seed(cache: Path, seed: int) -> dict:
     rec_work, rec_exp = work(cache, seed), experiment(cache, seed)
     return {"seed": seed, "work": batch_rows(rec_work), "exp": batch_rows(rec_exp),
-            "stream": streamed(rec_work)}
+            "stream": streamed(rec_work), "stream_nominal": streamed(rec_work, online=False)}
 
 
 def _mdeg(v) -> str:
@@ -114,10 +114,12 @@ def main(argv: list[str] | None = None) -> int:
     print("streamed on random-work (solves in the child process):")
     names = list(results[0]["stream"]["report"]["determined_after_moves"])
     for r in results:
-        s = r["stream"]
-        print(f"  rig {r['seed']}: last rest {_mdeg(s['settled_last_rest'])} mdeg, solve in use after "
-              f"{s['report']['in_use_after_moves']} of {s['report']['moves']} moves, update p99 "
-              f"{s['update_p99_s'] * 1e6:.0f} us max {s['update_max_s'] * 1e3:.1f} ms")
+        s, off = r["stream"], r["stream_nominal"]
+        print(f"  rig {r['seed']}: last rest {_mdeg(s['settled_last_rest'])} mdeg (nominal "
+              f"{_mdeg(off['settled_last_rest'])}), solve in use after {s['report']['in_use_after_moves']} "
+              f"of {s['report']['moves']} moves; update p99 {s['update_p99_s'] * 1e6:.0f} us, max "
+              f"{s['update_max_s'] * 1e3:.1f} ms (nominal {off['update_p99_s'] * 1e6:.0f} us, "
+              f"{off['update_max_s'] * 1e3:.1f} ms)")
     print("  determined after moves (per rig):")
     for name in names:
         after = [r["stream"]["report"]["determined_after_moves"][name] for r in results]

@@ -57,13 +57,8 @@ from estimation.interface import Estimate, Estimates, Estimator, Frame, as_frame
 from estimation.kinematics import LinkSignals
 from estimation.robot import RobotModel
 from estimation.statics import sag_matrix
+from sensors.specs import STIM300
 
-_G0 = 9.80665
-# Safran STIM300 datasheet (TS1524 rev.30), 10 g accelerometers
-_GYRO_ARW = math.radians(0.15) / 60.0  # 0.15 deg/sqrt(h)
-_GYRO_BIAS_INSTABILITY = math.radians(0.3) / 3600.0  # 0.3 deg/h
-_ACC_VRW = 0.07 / 60.0  # 0.07 m/s/sqrt(h)
-_ACC_TURN_ON = 0.75e-3 / 2.0 * _G0  # +-0.75 mg switch-on repeatability, read as 2 sigma
 DOWNWEIGHTED = 100.0
 """An accelerometer sample whose noise variance is this many times the white noise' (weight
 below 1 %) counts as down-weighted in the diagnostics."""
@@ -75,16 +70,16 @@ class KalmanParams:
     Gauss-Markov bias of stationary sigma s and correlation time T is modelled as a random walk
     of density s sqrt(2 / T)."""
 
-    gyro_arw_rad_sqrt_s: float = _GYRO_ARW
+    gyro_arw_rad_sqrt_s: float = STIM300.gyro_arw_rad_sqrt_s
     """Gyro angle random walk [rad/sqrt(s)]: theta's process noise density."""
-    gyro_bias_rw_rad_s_sqrt_s: float = _GYRO_BIAS_INSTABILITY * math.sqrt(2.0 / 1000.0)
+    gyro_bias_rw_rad_s_sqrt_s: float = STIM300.gyro_bias_instability_rad_s * math.sqrt(2.0 / 1000.0)
     """Gyro bias random walk [rad/s/sqrt(s)] (bias instability, T = 1000 s)."""
     gyro_bias_initial_rad_s: float = 1e-4
     """Prior 1-sigma of the gyro bias [rad/s] (about 20 deg/h, five times the 4 deg/h
     repeatability)."""
-    acc_vrw_m_s_sqrt_s: float = _ACC_VRW
+    acc_vrw_m_s_sqrt_s: float = STIM300.acc_vrw_m_s_sqrt_s
     """Accelerometer velocity random walk [m/s/sqrt(s)]; per sample VRW / sqrt(T_s)."""
-    acc_bias_m_s2: float = _ACC_TURN_ON
+    acc_bias_m_s2: float = STIM300.acc_bias_run_to_run_m_s2
     """Accelerometer turn-on bias 1-sigma [m/s^2]: the floor of deflection_std at rest."""
     compensation_error: float = 0.1
     """Relative error of the joint-induced acceleration compensation [-] (reference vs actual

@@ -60,13 +60,7 @@ from estimation.kinematics import LinkSignals
 from estimation.online_calibration import OnlineCalibration
 from estimation.robot import RobotModel
 from estimation.statics import sag_matrix
-
-_G0 = 9.80665
-# Safran STIM300 datasheet (TS1524 rev.30), 10 g accelerometers
-_GYRO_ARW = math.radians(0.15) / 60.0  # 0.15 deg/sqrt(h)
-_GYRO_BIAS_INSTABILITY = math.radians(0.3) / 3600.0  # 0.3 deg/h
-_ACC_VRW = 0.07 / 60.0  # 0.07 m/s/sqrt(h)
-_ACC_TURN_ON = 0.75e-3 / 2.0 * _G0  # +-0.75 mg switch-on repeatability, read as 2 sigma
+from sensors.specs import STIM300
 
 THETA, BIAS, DEFLECTION, ACC_BIAS = range(4)
 """Variable kinds per link and keyframe."""
@@ -85,17 +79,17 @@ class SmootherParams:
     std_period_s: float = 0.1
     """Online, the marginal covariance of d (about 1.5 ms per link here) is refreshed at this
     period and held in between [s]."""
-    gyro_arw_rad_sqrt_s: float = _GYRO_ARW
+    gyro_arw_rad_sqrt_s: float = STIM300.gyro_arw_rad_sqrt_s
     """Gyro angle random walk [rad/sqrt(s)]."""
-    gyro_bias_rw_rad_s_sqrt_s: float = _GYRO_BIAS_INSTABILITY * math.sqrt(2.0 / 1000.0)
+    gyro_bias_rw_rad_s_sqrt_s: float = STIM300.gyro_bias_instability_rad_s * math.sqrt(2.0 / 1000.0)
     """Gyro bias random walk [rad/s/sqrt(s)] (bias instability as Gauss-Markov, T = 1000 s)."""
     gyro_bias_initial_rad_s: float = 1e-4
     """Prior 1-sigma of the gyro bias [rad/s]."""
-    acc_vrw_m_s_sqrt_s: float = _ACC_VRW
+    acc_vrw_m_s_sqrt_s: float = STIM300.acc_vrw_m_s_sqrt_s
     """Accelerometer velocity random walk [m/s/sqrt(s)]; per sample VRW / sqrt(T_s)."""
-    acc_bias_m_s2: float = _ACC_TURN_ON
+    acc_bias_m_s2: float = STIM300.acc_bias_run_to_run_m_s2
     """Accelerometer turn-on bias 1-sigma per in-plane axis [m/s^2]: the prior of beta, g * beta."""
-    acc_bias_instability_m_s2: float = 0.04e-3 * _G0
+    acc_bias_instability_m_s2: float = STIM300.acc_bias_instability_m_s2
     """Accelerometer bias instability [m/s^2] (0.04 mg): how far gamma may stray from the
     turn-on bias' projection at each keyframe."""
     compensation_error: float = 0.1

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from sensors.recording import IMU_COLUMNS, write_table
+from sensors.specs import G0_M_S2
 
 
 def _int(text: str) -> int:
@@ -159,7 +160,7 @@ def _read(args: argparse.Namespace) -> int:
             if now - last_print >= 0.5:
                 last_print = now
                 acc = "-" if sample.acc_m_s2 is None else np.array2string(
-                    sample.acc_m_s2 / 9.80665, precision=5)
+                    sample.acc_m_s2 / G0_M_S2, precision=5)
                 print(f"t={sample.t_s:.4f} s  n={count}  gyro [deg/s] "
                       f"{np.array2string(np.degrees(sample.gyro_rad_s), precision=4)}  acc [g] {acc}  "
                       f"status {sample.status!r}  counter {sample.counter}", flush=True)

@@ -18,8 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-G0_M_S2 = 9.80665
-"""The STIM300's g (its m/s units use g0 = 9.80665)."""
+from sensors.specs import G0_M_S2, STIM300, STIM300_BY_RANGE
 
 INTERNAL_RATE_HZ = 2000.0
 """Internal sample rate; the counter advances once per internal sample."""
@@ -187,12 +186,12 @@ class AccUnit(enum.IntEnum):
     INTEGRATED_VELOCITY_M_S = 4
 
 
-ACC_RANGES_G = (5, 10, 30, 80)
-_ACC_LSB_G = {5: 2.0**-20, 10: 2.0**-19, 30: 2.0**-18, 80: 2.0**-16}
+ACC_RANGES_G = tuple(STIM300_BY_RANGE)
+_ACC_LSB_G = {range_g: spec.acc_lsb_g for range_g, spec in STIM300_BY_RANGE.items()}
 _ACC_INCREMENT_LSB_M_S = {5: 2.0**-23, 10: 2.0**-22, 30: 2.0**-21, 80: 2.0**-19}
 INCL_LSB_G = 2.0**-22
 _INCL_INCREMENT_LSB_M_S = 2.0**-25
-GYRO_RATE_LSB_DEG_S = 2.0**-14
+GYRO_RATE_LSB_DEG_S = STIM300.gyro_lsb_deg_s
 GYRO_ANGLE_LSB_DEG = 2.0**-21
 TEMPERATURE_LSB_C = 2.0**-8
 AUX_LSB_V = 5.0 / 2**24

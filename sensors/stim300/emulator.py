@@ -24,6 +24,7 @@ from typing import NamedTuple
 import numpy as np
 
 from sensors.recording import ImuStream
+from sensors.specs import stim300_spec
 from sensors.stim300.codec import (
     DEFAULT_SCALING,
     LAYOUTS,
@@ -36,9 +37,6 @@ from sensors.stim300.codec import (
 )
 from sensors.stim300.init import Configuration
 
-GYRO_SATURATION_RAD_S = np.radians(480.0)
-"""The gyro output saturates at +-480 deg/s with the overload bit set."""
-INCL_OVERLOAD_M_S2 = 1.87 * 9.80665
 BACKLOG_BYTES = 262144
 """Bytes an emulator holds back while the pseudo-terminal is full (~3.4 s of 0x93 at 2 kHz)."""
 """Inclinometer overload flag threshold (+-1.87 g)."""
@@ -61,12 +59,13 @@ def to_datagram(datagram_id: int, gyro_rad_s: np.ndarray, acc_m_s2: np.ndarray, 
     layout = LAYOUTS[datagram_id]
     status = dict.fromkeys(layout.blocks, Status(0))
     field_max_acc = (2**23 - 1) * scaling.acc
-    gyro, status["gyro"] = _limit(gyro_rad_s, GYRO_SATURATION_RAD_S, GYRO_SATURATION_RAD_S)
+    spec = stim300_spec(scaling.acc_range_g)
+    gyro, status["gyro"] = _limit(gyro_rad_s, spec.gyro_saturation_rad_s, spec.gyro_saturation_rad_s)
     acc = incl = None
     if layout.acc:
-        acc, status["acc"] = _limit(acc_m_s2, 1.1 * scaling.acc_range_g * 9.80665, field_max_acc)
+        acc, status["acc"] = _limit(acc_m_s2, spec.acc_overload_m_s2, field_max_acc)
     if layout.incl:
-        incl, status["incl"] = _limit(acc_m_s2, INCL_OVERLOAD_M_S2, (2**23 - 1) * scaling.incl)
+        incl, status["incl"] = _limit(acc_m_s2, spec.incl_overload_m_s2, (2**23 - 1) * scaling.incl)
     temps = None
     if layout.temperature:
         temps = {b[:-5]: np.full(3, temperature_c) for b in layout.blocks if b.endswith("_temp")}
@@ -95,14 +94,14 @@ class BatchEncoder:
         self._body = np.frombuffer(template[:layout.body_length], np.uint8)
         o = layout.offsets
         field_max = 2**23 - 1
-        g0 = 9.80665
         # per inertial block in wire order: offset, scale, overload flag and clip levels; the
         # accelerometers and inclinometers both read the specific force
-        blocks = [("gyro", scaling.gyro, GYRO_SATURATION_RAD_S, GYRO_SATURATION_RAD_S)]
+        spec = stim300_spec(scaling.acc_range_g)
+        blocks = [("gyro", scaling.gyro, spec.gyro_saturation_rad_s, spec.gyro_saturation_rad_s)]
         if layout.acc:
-            blocks.append(("acc", scaling.acc, 1.1 * scaling.acc_range_g * g0, field_max * scaling.acc))
+            blocks.append(("acc", scaling.acc, spec.acc_overload_m_s2, field_max * scaling.acc))
         if layout.incl:
-            blocks.append(("incl", scaling.incl, INCL_OVERLOAD_M_S2, field_max * scaling.incl))
+            blocks.append(("incl", scaling.incl, spec.incl_overload_m_s2, field_max * scaling.incl))
         self._n_blocks = len(blocks)
         self._scale = np.array([[b[1]] for b in blocks])
         self._flag_at = np.array([[b[2]] for b in blocks])

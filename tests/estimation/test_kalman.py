@@ -18,6 +18,7 @@ from estimation.kalman import (
     specific_force_model,
 )
 from sensors.recording import load
+from sensors.specs import G0_M_S2
 from tests.conftest import settled_nees
 from tests.estimation.test_complementary import damaged
 
@@ -113,7 +114,7 @@ def test_accelerometer_burst_moves_settled_estimate_less_than_3_sigma(paper_exp)
     fb = paper_exp.frame_batch()
     k0, k1 = np.searchsorted(fb.t, [22.0, 22.2])
     acc = fb.acc.copy()
-    acc[k0:k1] += 5.0 * 9.80665 * np.array([0.6, 0.0, 0.8])
+    acc[k0:k1] += 5.0 * G0_M_S2 * np.array([0.6, 0.0, 0.8])
     reference = KalmanEstimator(paper_exp.robot)
     base = reference.run(fb)
     est = KalmanEstimator(paper_exp.robot)

@@ -13,6 +13,7 @@ from sensors.plant.mechanics import paper_mechanics
 from sensors.plant.plant import FlexiblePlant, PlantConfig
 from sensors.plant.realism import RigRealism
 from sensors.plant.record import record
+from sensors.specs import G0_M_S2
 
 Q0 = np.radians([90.0, -90.0, -45.0])
 
@@ -35,7 +36,7 @@ def test_the_rig_is_drawn_with_the_stated_spreads():
         assert np.mean(factor) == pytest.approx(1.0, abs=0.03)
         assert np.std(factor) == pytest.approx(sigma, rel=0.12)
     acc = np.array([r.turn_on_bias[:, 3:] for r in rigs])
-    assert np.std(acc) == pytest.approx(0.375e-3 * 9.80665, rel=0.1)
+    assert np.std(acc) == pytest.approx(0.375e-3 * G0_M_S2, rel=0.1)
     # the tracker stands where the tracker model says, z up, any azimuth
     T = rigs[0].base_T_tracker
     np.testing.assert_allclose(T[:3, 3], (5.0, 1.0, 3.0))

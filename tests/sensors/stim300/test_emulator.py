@@ -6,9 +6,9 @@ import time
 import numpy as np
 import pytest
 
+from sensors.specs import STIM300
 from sensors.stim300.codec import LAYOUTS, Scaling, decode, encode
 from sensors.stim300.emulator import (
-    GYRO_SATURATION_RAD_S,
     BatchEncoder,
     Emulator,
     EmulatorGroup,
@@ -27,7 +27,7 @@ def test_batch_encoder_equals_encode_of_to_datagram_bit_for_bit(datagram_id):
     for counter in (0, 7, 255, 300):
         # ordinary values, values on the LSB rounding edge, and saturating ones
         gyro = rng.normal(0.0, 2.0, (4, 3))
-        gyro[1] = [GYRO_SATURATION_RAD_S * 1.01, -GYRO_SATURATION_RAD_S * 2, 0.5]
+        gyro[1] = [STIM300.gyro_saturation_rad_s * 1.01, -STIM300.gyro_saturation_rad_s * 2, 0.5]
         acc = rng.normal(0.0, 30.0, (4, 3))
         acc[2] = np.array([0.5, -1.5, 2.5]) * scaling.acc  # exact half LSBs: ties to even
         acc[3] = [200.0, -0.0, 9.81]
