@@ -11,7 +11,7 @@ import numpy as np
 
 from estimation import filters
 from estimation.inclination import inclination, inclination_scalar
-from estimation.interface import Estimate, Estimates, Estimator, Frame, as_frame_batch
+from estimation.interface import Estimate, Estimates, Estimator, Frame, FrameBatch
 from estimation.kinematics import (
     link_acc_bias,
     link_axial,
@@ -207,13 +207,14 @@ class ComplementaryEstimator(Estimator):
         ok = fb.valid & np.isfinite(theta_acc) & np.isfinite(omega)
         return omega, theta_acc, ok
 
-    def run(self, source: Any) -> Estimates:
-        """Vectorised causal run over a recording or ``FrameBatch``; equals repeated ``update``
-        from the current state (the state is advanced to the end). Works in blocks of
-        ``BLOCK_FRAMES`` to twice that, each continuing from the state the one before left."""
-        fb = as_frame_batch(source)
-        if len(fb) and not fb.t[0] > self._t_prev:
-            raise ValueError(f"run: first time stamp {fb.t[0]} is not after the state's {self._t_prev}")
+    @property
+    def last_time_s(self) -> float:
+        return self._t_prev
+
+    def _run(self, fb: FrameBatch) -> Estimates:
+        """Vectorised causal run (``Estimator.run``); equals repeated ``update`` from the current
+        state (the state is advanced to the end). Works in blocks of ``BLOCK_FRAMES`` to twice
+        that, each continuing from the state the one before left."""
         edges = np.linspace(0, len(fb), max(1, len(fb) // BLOCK_FRAMES) + 1).astype(int)
         return Estimates.concatenate([self._run_block(fb.slice(start, stop))
                                       for start, stop in zip(edges[:-1], edges[1:], strict=True)])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -76,8 +77,7 @@ class FrameBatch:
         q = np.asarray(self.q, dtype=float)
         if t.ndim != 1 or q.ndim != 2 or q.shape[0] != t.shape[0]:
             raise ValueError(f"FrameBatch: expected t (T,) and q (T, n), got {t.shape}, {q.shape}")
-        if t.size > 1 and not np.all(np.diff(t) > 0):
-            raise ValueError("FrameBatch.t: time stamps must strictly increase")
+        check_time_order(t, where="FrameBatch.t")
         size, n = q.shape
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "q", q)
@@ -154,6 +154,22 @@ class Estimates:
         )
 
 
+def check_time_order(t_s: np.ndarray, after_s: float = -math.inf, where: str = "run") -> None:
+    """A ``ValueError`` naming the first frame whose stamp is not after the one before (time
+    stamps strictly increase), or the first frame if it is not after ``after_s``."""
+    t = np.asarray(t_s, float)
+    if not t.size:
+        return
+    if not t[0] > after_s:
+        raise ValueError(f"{where}: frame 0 at t = {t[0]!r} s is not after the state's last frame "
+                         f"at {after_s!r} s (reset() to start over)")
+    bad = np.flatnonzero(~(np.diff(t) > 0))
+    if bad.size:
+        k = int(bad[0]) + 1
+        raise ValueError(f"{where}: frame {k} at t = {t[k]!r} s is not after frame {k - 1} at "
+                         f"{t[k - 1]!r} s (time stamps must strictly increase)")
+
+
 def as_frame_batch(source: Any) -> FrameBatch:
     """A ``FrameBatch`` from a batch, or from anything with ``frame_batch()`` (a Recording)."""
     if isinstance(source, FrameBatch):
@@ -165,7 +181,11 @@ def as_frame_batch(source: Any) -> FrameBatch:
 
 class Estimator(ABC):
     """The estimator protocol: ``update`` (streaming, causal), ``run`` (whole recording),
-    ``reset``, and ``state`` (a snapshot that round-trips exactly)."""
+    ``reset``, and ``state`` (a snapshot that round-trips exactly).
+
+    Time: ``update`` answers a frame not after the last one with the last estimate, flagged
+    invalid, and counts it (``diagnostics["rejected_frames"]``); ``run`` refuses such frames
+    with a ``ValueError`` (see ``run``). ``last_time_s`` is the state's newest stamp."""
 
     name: ClassVar[str]
     Params: ClassVar[type]
@@ -179,8 +199,25 @@ class Estimator(ABC):
     @abstractmethod
     def update(self, frame: Frame) -> Estimate: ...
 
+    def run(self, source: Any, **options: Any) -> Estimates:
+        """Every frame of a recording or ``FrameBatch``, continuing from the current state: a
+        fresh estimator starts at the first frame, one that has seen frames (``update``, an
+        earlier ``run``, a restored ``state``) continues after them, as repeated ``update``
+        would; ``reset()`` first to start over. The frames' stamps must increase and the first
+        must be after ``last_time_s``: anything else is a ``ValueError`` naming the frame. An
+        estimator whose batch is acausal (the smoother) runs from a fresh state only, and says
+        so. ``options`` go to the estimator's own ``_run``."""
+        fb = as_frame_batch(source)
+        check_time_order(fb.t, self.last_time_s)
+        return self._run(fb, **options)
+
     @abstractmethod
-    def run(self, source: Any) -> Estimates: ...
+    def _run(self, fb: FrameBatch, **options: Any) -> Estimates: ...
+
+    @property
+    @abstractmethod
+    def last_time_s(self) -> float:
+        """The newest frame's stamp the state has seen [s] (-inf when fresh)."""
 
     @abstractmethod
     def reset(self) -> None: ...

@@ -53,7 +53,7 @@ from typing import Any
 import numpy as np
 from scipy.stats import chi2
 
-from estimation.interface import Estimate, Estimates, Estimator, Frame, as_frame_batch
+from estimation.interface import Estimate, Estimates, Estimator, Frame, FrameBatch
 from estimation.kinematics import LinkSignals
 from estimation.robot import RobotModel
 from estimation.statics import sag_matrix
@@ -456,13 +456,14 @@ class KalmanEstimator(Estimator):
         signals = self._signals.frame(q, qd, qdd, frame.gyro.tolist(), frame.acc.tolist())
         return self._step(frame.t, frame.valid.tolist(), *signals, q, qd, qdd)
 
-    def run(self, source: Any, smooth: bool = False) -> Estimates:
-        """Forward filter over a recording or ``FrameBatch`` (equals repeated ``update``), from
-        the current state; ``smooth=True`` replaces the static deflection and its 1-sigma by the
-        backward pass over the static blocks (``smooth_static``; acausal)."""
-        fb = as_frame_batch(source)
-        if len(fb) and not fb.t[0] > self._t_prev:
-            raise ValueError(f"run: first time stamp {fb.t[0]} is not after the state's {self._t_prev}")
+    @property
+    def last_time_s(self) -> float:
+        return self._t_prev
+
+    def _run(self, fb: FrameBatch, smooth: bool = False) -> Estimates:
+        """Forward filter (``Estimator.run``; equals repeated ``update`` from the current state);
+        ``smooth=True`` replaces the static deflection and its 1-sigma by the backward pass over
+        the static blocks (``smooth_static``; acausal)."""
         columns = [fb.valid.tolist(), *(x.tolist() for x in self._signals.batch(fb)),
                    fb.q.tolist(), fb.qd.tolist(), fb.qdd.tolist()]
         self._history, self._frames = ([], []) if smooth else (None, None)

@@ -55,7 +55,7 @@ import gtsam
 import numpy as np
 
 from estimation.calibration import find_rests
-from estimation.interface import Estimate, Estimates, Estimator, Frame, as_frame_batch
+from estimation.interface import Estimate, Estimates, Estimator, Frame, FrameBatch, as_frame_batch
 from estimation.kinematics import LinkSignals
 from estimation.online_calibration import OnlineCalibration
 from estimation.robot import RobotModel
@@ -130,8 +130,9 @@ class SmootherParams:
     relinearize_threshold: float = 1e-4
     """ISAM2 relinearizes variables whose estimate moved by more than this [rad, rad/s]."""
     factorization: str = "QR"
-    """ISAM2's factorization, "QR" or "CHOLESKY" (Cholesky declares the bias chain, a random
-    walk of ~1e-8 rad/s per keyframe under a 1e-4 rad/s prior, indeterminate)."""
+    """ISAM2's and the batch solve's factorization, "QR" or "CHOLESKY" (Cholesky declares the
+    bias chain, a random walk of ~1e-8 rad/s per keyframe under a 1e-4 rad/s prior,
+    indeterminate)."""
     static_rest_speed_rad_s: float = 1e-3
     """The chain factor ties theta to the static deflection only in keyframe intervals whose
     joint speed (norm) stays below this [rad/s]; in motion the dynamic deflection dominates and
@@ -719,10 +720,19 @@ class FactorGraphSmoother(Estimator):
             guess = self._factors(keyframes[k], k, guess, graph, values)
         return graph, values
 
-    def run(self, source: Any) -> Estimates:
+    @property
+    def last_time_s(self) -> float:
+        return self._t_prev
+
+    def _run(self, fb: FrameBatch) -> Estimates:
         """Full batch solve over the recording (Levenberg-Marquardt), acausal: per frame the
-        keyframe estimates interpolated in time, the inclination carried by the gyro."""
-        fb = as_frame_batch(source)
+        keyframe estimates interpolated in time, the inclination carried by the gyro. From a
+        fresh state only (``Estimator.run``); afterwards the state is fresh again but for the
+        last frame's stamp (``update`` continues after it, starting a new window)."""
+        if math.isfinite(self._t_prev):
+            raise ValueError(f"run: the smoother's batch solve is acausal and starts from a fresh "
+                             f"state, this one has seen frames up to t = {self._t_prev!r} s: reset() "
+                             "first, or continue with update")
         if not len(fb):
             z = np.zeros((0, self.n))
             return Estimates(np.zeros(0), z, z.copy(), z.copy(), np.zeros((0, self.n), bool))
@@ -734,7 +744,9 @@ class FactorGraphSmoother(Estimator):
                 self._adopt()
         keyframes, _ = self.keyframes(fb)
         graph, values = self.batch_graph(keyframes)
-        result = gtsam.LevenbergMarquardtOptimizer(graph, values, gtsam.LevenbergMarquardtParams()).optimize()
+        lm = gtsam.LevenbergMarquardtParams()
+        lm.setLinearSolverType(f"MULTIFRONTAL_{self.params.factorization}")
+        result = gtsam.LevenbergMarquardtOptimizer(graph, values, lm).optimize()
         n = self.n
         tk = np.array([kf.t for kf in keyframes])
         est = np.array([[[result.atDouble(key(k, i, kind, n)) for kind in range(4)] for i in range(n)]
@@ -746,11 +758,15 @@ class FactorGraphSmoother(Estimator):
         return Estimates(fb.t.copy(), inclination, deflection, interp(std), fb.valid.copy())
 
     def _batch_std(self, graph, result, count: int) -> np.ndarray:
-        """Marginal 1-sigma of d at every keyframe (K, n)."""
-        marginals = gtsam.Marginals(graph, result)
-        n = self.n
-        return np.array([[math.sqrt(marginals.marginalCovariance(key(k, i, DEFLECTION, n))[0, 0])
-                          for i in range(n)] for k in range(count)])
+        """Marginal 1-sigma of d at every keyframe (K, n), from the Bayes tree of the linearised
+        graph, eliminated and marginalised by QR (``gtsam.Marginals`` uses Cholesky, which
+        declares the bias chain of a short recording indeterminate)."""
+        linear = graph.linearize(result)
+        qr = gtsam.EliminateQR
+        tree = linear.eliminateMultifrontal(gtsam.Ordering.ColamdGaussianFactorGraph(linear), qr)
+        information = [[tree.marginalFactor(key(k, i, DEFLECTION, self.n), qr).information()[0, 0]
+                        for i in range(self.n)] for k in range(count)]
+        return 1.0 / np.sqrt(information)
 
 
 def _sigma(s: float) -> gtsam.noiseModel.Base:
