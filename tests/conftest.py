@@ -1,11 +1,12 @@
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from benchmarks.shipped import datasets_dir
 from sensors.recording import load
 
-DATASETS = Path(__file__).resolve().parent.parent / "datasets"
+DATASETS = datasets_dir()
+"""The shipped recordings, found as ``flexsag bench`` finds them; every test reads them from here."""
 
 
 @pytest.fixture(scope="session")

@@ -12,16 +12,15 @@ RMS in mm) times 1.4, rounded up; they replace those of 2026-12-12, measured on 
 other bias draws. The datasets are seeded, so a failure means the code changed what it computes.
 """
 
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from benchmarks.runner import evaluate
 from sensors.recording import load
+from tests.conftest import DATASETS
 
 pytestmark = pytest.mark.accuracy
-DATASETS = Path(__file__).resolve().parents[2] / "datasets"
 
 THRESHOLDS = {
     # (estimator, recording): (settled deflection mdeg per link, settled reflector mm)

@@ -12,12 +12,12 @@ import estimation
 from benchmarks import metrics
 from benchmarks.calibration import true_values
 from benchmarks.runner import evaluate
-from benchmarks.shipped import datasets_dir
 from flexsag.cli import load_robot
 from sensors.recording import load
+from tests.conftest import DATASETS
 
 pytestmark = pytest.mark.accuracy
-CALIBRATED = datasets_dir() / "calibrated-rig-1.json"
+CALIBRATED = DATASETS / "calibrated-rig-1.json"
 SETTLED_MDEG = {"complementary": (5.0, 6.0, 11.0),  # 2.9/4.0/7.5
                 "kalman": (4.0, 2.0, 13.0),  # 2.3/0.9/8.9
                 "smoother": (1.0, 8.0, 13.0)}  # 0.5/5.2/8.7
@@ -53,7 +53,7 @@ def test_the_calibration_finds_the_rig_within_its_sigma(calibrated, paper_exp):
 
 @pytest.mark.parametrize("estimator", sorted(SETTLED_MDEG))
 def test_calibrated_arm_on_the_rigs_paper_exp(estimator, calibrated):
-    rec = load(datasets_dir() / "paper-exp-5s")
+    rec = load(DATASETS / "paper-exp-5s")
     row, _ = evaluate(rec.with_robot(calibrated), estimator)
     mdeg = np.degrees(row["deflection_rms_rad"]["settled"]) * 1e3
     assert np.all(mdeg <= SETTLED_MDEG[estimator]), mdeg

@@ -1,6 +1,5 @@
 """Peer baselines: VQF as an inclination source, and the accelerometer-only complementary."""
 
-from pathlib import Path
 
 import numpy as np
 
@@ -9,8 +8,7 @@ from benchmarks.peers import VqfPeer, compensated_acc, up_in_imu
 from estimation.inclination import inclination
 from estimation.kinematics import link_angles, link_in_plane
 from sensors.recording import load
-
-DATASETS = Path(__file__).resolve().parents[2] / "datasets"
+from tests.conftest import DATASETS
 
 
 def test_up_in_imu_known_rotations():

@@ -1,6 +1,5 @@
 import dataclasses
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,10 +18,9 @@ from estimation.kalman import (
 )
 from sensors.recording import load
 from sensors.specs import G0_M_S2
-from tests.conftest import settled_nees
+from tests.conftest import DATASETS, settled_nees
 from tests.estimation.test_complementary import damaged
 
-DATASETS = Path(__file__).resolve().parents[2] / "datasets"
 FLEXIBLE = ["paper-exp-5s", "paper-sim-1s", "paper-sim-1s-payload-10kg", "joint3-2s",
             "fast-joint3", "random-slow"]
 

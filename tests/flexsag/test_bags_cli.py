@@ -1,14 +1,12 @@
 """``flexsag export`` and ``flexsag import`` end to end: a recording to MCAP and back."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 
 from flexsag.cli import main
 from sensors.recording import load
-
-DATASETS = Path(__file__).resolve().parents[2] / "datasets"
+from tests.conftest import DATASETS
 
 
 def test_export_then_import_from_the_command_line(tmp_path, capsys):

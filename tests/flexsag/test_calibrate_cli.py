@@ -2,11 +2,9 @@
 
 import json
 
-from benchmarks.shipped import datasets_dir
 from estimation.robot import RobotModel
 from flexsag.cli import main
-
-DATASETS = datasets_dir()
+from tests.conftest import DATASETS
 
 
 def test_calibrate_writes_a_robot_file_that_says_what_it_could_not_determine(tmp_path, capsys):

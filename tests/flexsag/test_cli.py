@@ -1,11 +1,9 @@
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 from flexsag.cli import main
-
-DATASETS = Path(__file__).resolve().parents[2] / "datasets"
+from tests.conftest import DATASETS
 
 
 def test_help_runs_as_module():
@@ -32,7 +30,7 @@ def test_bench_json(tmp_path, capsys):
     # compensation removes the joint-induced error during motion (paper Figs 17-18)
     assert all(c < u / 10 for c, u in zip(comp["inclination_rms_rad"]["motion"],
                                           uncomp["inclination_rms_rad"]["motion"], strict=True))
-    assert comp["batch_frames_per_s"] > 0
+    assert 0 < comp["frames"] / comp["batch_frames_per_s"] < 60.0  # a rate of the run: its seconds
 
 
 def test_errors_are_reported_not_raised(tmp_path, capsys):

@@ -11,8 +11,7 @@ from sensors.stim300 import Scaling
 from sensors.stim300.codec import G0_M_S2, encode
 from sensors.stim300.driver import Stim300Serial
 from sensors.stim300.emulator import datagrams_from_stream, to_datagram
-
-DATASETS = Path(__file__).resolve().parents[2] / "datasets"
+from tests.conftest import DATASETS
 
 
 def test_decode_capture_to_imu_csv(tmp_path, capsys):

@@ -17,8 +17,8 @@ import estimation
 from estimation.kinematics import point_position
 from sensors.bags import SHAPE_POINTS_PER_LINK, SHAPE_RATE_HZ, BagError, export_mcap, import_bag
 from sensors.recording import ImuStream, JointStream, Recording, TrackerStream, load
+from tests.conftest import DATASETS
 
-DATASETS = Path(__file__).resolve().parents[2] / "datasets"
 SECONDS = 0.5
 ORIGIN_S = 1_765_000_000  # a wall-clock epoch, as a real bag's stamps are
 
