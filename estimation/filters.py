@@ -51,8 +51,13 @@ def wrap_angle(angle_rad):
 
 
 def unwrap_from(angle_rad: np.ndarray, previous_rad: float) -> np.ndarray:
-    """Unwrap a (T,) angle series so no step exceeds pi, continuing from ``previous_rad``."""
-    return previous_rad + np.cumsum(wrap_angle(np.diff(angle_rad, prepend=previous_rad)))
+    """Unwrap a (T,) angle series so no step exceeds pi, continuing from ``previous_rad``: each
+    sample plus the whole turns counted up to it (integers, summed exactly), so a series
+    unwrapped in pieces equals it unwrapped whole, to the bit."""
+    angle = np.asarray(angle_rad, dtype=float)
+    before = np.concatenate([[previous_rad], angle[:-1]])
+    turns = np.cumsum(np.rint((before - angle) / _TWO_PI))
+    return angle + _TWO_PI * turns
 
 
 def lowpass_coefficient(cutoff_hz: float, sample_period_s: float) -> float:

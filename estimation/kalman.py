@@ -152,7 +152,8 @@ class KalmanParams:
 
 @dataclass(frozen=True)
 class KalmanState:
-    """Snapshot: last time stamp; per link (arrays over links) the started flag, theta, gyro
+    """Snapshot: last time stamp; per link (arrays over links) the started flag, the time since
+    it started, theta, gyro
     bias, the 2x2 covariance as [P_tt, P_tb, P_bb] (n, 3), the static residual's slow mean and
     ringing power, the accelerometer disturbance power; the static coefficients (n, 2n), their
     covariance (n, 2n, 2n), the last S and var S; the open block's start time, its speed^2 dt
@@ -161,6 +162,7 @@ class KalmanState:
 
     t_prev: float
     started: np.ndarray
+    running_s: np.ndarray
     theta: np.ndarray
     bias: np.ndarray
     P: np.ndarray
@@ -178,7 +180,7 @@ class KalmanState:
     block_sums: np.ndarray
 
 
-_LIST_FIELDS = ("started", "theta", "bias", "P", "ringing_mean", "ringing_power",
+_LIST_FIELDS = ("started", "running_s", "theta", "bias", "P", "ringing_mean", "ringing_power",
                 "disturbance2", "coef", "static", "static_var", "window_q0", "block_sums")
 """State fields kept as Python lists (per-frame arithmetic in floats); the rest are arrays."""
 
@@ -218,6 +220,7 @@ class KalmanEstimator(Estimator):
         p, n = self.params, self.n
         self._t_prev = -math.inf
         self._started = [False] * n
+        self._running_s = [0.0] * n  # time since each link's filter started
         self._theta = [0.0] * n
         self._bias = [0.0] * n
         self._P = [[1.0, 0.0, p.gyro_bias_initial_rad_s**2] for _ in range(n)]
@@ -348,6 +351,7 @@ class KalmanEstimator(Estimator):
             self._started[i] = True
             self._theta[i] = math.atan2(fx, fy)
             return True
+        self._running_s[i] += dt
         self._predict(i, dt, omega if gyro_ok else None, qd_cum)
         used = False
         if acc_ok:
@@ -359,7 +363,9 @@ class KalmanEstimator(Estimator):
             self._downweighted[i] += used and r >= DOWNWEIGHTED * self._acc_var
             residual = self._theta[i] - q_cum - _dot(self._coef[i], phi)
             ringing2 = self._track_ringing(i, dt, residual)
-            if at_rest:
+            # theta - Q measures S once the filter has settled from its first sample: one
+            # averaging window after its start (the window before is its own start-up transient)
+            if at_rest and self._running_s[i] >= p.static_average_s:
                 r_static = self._P[i][0] + self._ringing_colored * (p.dynamic_rest_rad**2 + ringing2)
                 self._accumulate_static(i, residual, r_static, phi)
         return used

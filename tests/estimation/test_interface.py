@@ -28,9 +28,7 @@ def test_run_continues_from_the_state_or_says_why_not(name, paper_exp, frames):
         assert est.last_time_s == -np.inf
         return
     second = est.run(frames.slice(1500))
-    # as repeated update: equal but for the rounding of the vectorised blocks' boundaries
-    np.testing.assert_allclose(np.r_[first.deflection, second.deflection], whole.deflection,
-                               rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(np.r_[first.deflection, second.deflection], whole.deflection)
     # after a reset, the same recording from its start
     est.reset()
     np.testing.assert_array_equal(est.run(frames).deflection, whole.deflection)
@@ -51,3 +49,23 @@ def test_time_runs_forward_only(name, paper_exp, frames):
     answer = est.update(frames.frame(5))
     assert not answer.valid.any() and np.all(np.isfinite(answer.deflection))
     assert est.diagnostics["rejected_frames"] == 1
+
+
+@pytest.mark.parametrize("name", ["kalman", "smoother"])
+def test_start_up_at_rest_under_load_begins_at_the_sag(name, paper_exp_unbiased):
+    """paper-exp-5s sags from t = 0 by 0.24-0.79 deg per link (its twin without accelerometer
+    bias, so that only the start-up is measured). Streamed, the estimator is within 50 mdeg of
+    that by 0.25 s and stays there: no ramp from zero, no first samples carried for seconds.
+    (The Kalman's static stage took its first window while theta was still settling from its
+    first sample: 86 mdeg off at 0.5 s. The complementary chain carries its first sample
+    through the 0.1 Hz low-pass, 0.2-0.7 deg for seconds; its fix is not on main, see the
+    branch issue-18-startup.)"""
+    rec = paper_exp_unbiased
+    fb = rec.frame_batch().slice(0, 9000)  # 4.5 s, the move starts at 5 s
+    truth = rec.truth.static_deflection_rad[0]
+    assert np.all(np.abs(truth) > np.radians(0.2))
+    est = create(name, rec.robot)
+    deflection = np.array([est.update(fb.frame(k)).deflection for k in range(len(fb))])
+    after = fb.t >= fb.t[0] + 0.25
+    error = np.abs(deflection[after] - truth).max(axis=0)
+    assert np.all(error < np.radians(0.05)), np.degrees(error) * 1e3
