@@ -67,7 +67,7 @@ def _params(est: Any) -> dict[str, Any]:
 def streaming_us_per_frame(make: Callable[[], Any], frames) -> float | None:
     """Mean ``update`` time over the first ``STREAMING_FRAMES`` frames [us]; None for batch-only."""
     est = make()
-    if not hasattr(est, "update"):
+    if not est.streams:
         return None
     count = min(STREAMING_FRAMES, len(frames))
     batch = frames.slice(0, count)
@@ -80,7 +80,7 @@ def streaming_us_per_frame(make: Callable[[], Any], frames) -> float | None:
 def vqf_update_batch(recording: Recording, frames) -> Callable[[], Any]:
     """A call of ``VQF.updateBatch`` over every IMU of the recording (its input prepared once)."""
     ts = float(np.median(np.diff(frames.t)))
-    acc = compensated_acc(recording.robot, frames)
+    acc = compensated_acc(recording.robot, frames.q, frames.qd, frames.qdd, frames.acc)
     return lambda: [vqf_quaternions(frames.gyro[:, k], acc[:, k], ts, online=True)
                     for k in range(recording.robot.n_links)]
 

@@ -161,13 +161,13 @@ def check_time_order(t_s: np.ndarray, after_s: float = -math.inf, where: str = "
     if not t.size:
         return
     if not t[0] > after_s:
-        raise ValueError(f"{where}: frame 0 at t = {t[0]!r} s is not after the state's last frame "
-                         f"at {after_s!r} s (reset() to start over)")
+        raise ValueError(f"{where}: frame 0 at t = {float(t[0])!r} s is not after the state's last "
+                         f"frame at {float(after_s)!r} s (reset() to start over)")
     bad = np.flatnonzero(~(np.diff(t) > 0))
     if bad.size:
         k = int(bad[0]) + 1
-        raise ValueError(f"{where}: frame {k} at t = {t[k]!r} s is not after frame {k - 1} at "
-                         f"{t[k - 1]!r} s (time stamps must strictly increase)")
+        raise ValueError(f"{where}: frame {k} at t = {float(t[k])!r} s is not after frame {k - 1} at "
+                         f"{float(t[k - 1])!r} s (time stamps must strictly increase)")
 
 
 def as_frame_batch(source: Any) -> FrameBatch:
@@ -191,6 +191,8 @@ class Estimator(ABC):
     Params: ClassVar[type]
     provides_std: ClassVar[bool] = False
     """Whether ``Estimate.deflection_std`` is filled (else None)."""
+    streams: bool = True
+    """Whether ``update`` works (an acausal-only estimator raises there and says so)."""
 
     def __init__(self, robot: RobotModel, params: Any) -> None:
         self.robot = robot

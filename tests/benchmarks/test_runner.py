@@ -36,7 +36,7 @@ def test_parallel_equals_sequential_and_report(tmp_path, capsys):
     speed = row["speed_vs_vqf_update_batch"]
     assert speed["ratio"] == pytest.approx(speed["link_samples_per_s"] / speed["vqf_link_samples_per_s"])
     assert speed["link_samples_per_s"] == pytest.approx(3 * row["batch_frames_per_s"])  # 3 links
-    assert data["results"][2]["streaming_us_per_frame"] is None  # VQF peer: batch only
+    assert data["results"][2]["streaming_us_per_frame"] is not None  # the VQF peer streams too
     report = (tmp_path / "rep" / "report.md").read_text()
     assert "| rigid-sim-1s | nominal | complementary |" in report
     for line in report.splitlines():
