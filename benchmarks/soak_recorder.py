@@ -1,0 +1,108 @@
+"""Soak of the recorder under ``kill -9`` (issue: foundations, item 9).
+
+    python benchmarks/soak_recorder.py [--kills 50] [--block 0.05] [--seed 1]
+
+Each round starts a child that records as the live loop does (three 2 kHz IMUs, encoders and
+commands at 1 kHz, through ``sensors.recorder.Recorder``, as fast as it can) and reports every
+block it has written; the parent kills it with SIGKILL after a random 0.3-2.0 s and loads the
+folder. Checked per round: once a block is reported the folder loads (a row cut mid-write is
+dropped with a warning) and every stream reaches the last block reported (at most the block
+being filled is lost); a child killed before its first block leaves a folder that ``load``
+refuses with a message naming what is missing, counted apart. Printed: rounds, blocks
+reported, rows cut mid-write, the worst loss beyond the reported block.
+``tests/benchmarks/test_soak_recorder.py`` runs the short form (3 kills).
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from estimation.robot import paper_rig
+from sensors.recorder import Recorder
+from sensors.recording import RecordingError, TruncatedRowWarning, load
+
+IMU_RATE_HZ = 2000.0
+PERIOD_S = 1e-3
+
+
+def child(folder: Path, block_s: float) -> None:
+    """Record until killed; print ``block T`` after each block is on disk."""
+    robot = paper_rig()
+    recorder = Recorder(folder, robot, ("commands",), block_s=block_s, source="simulated")
+    rng = np.random.default_rng(0)
+    n, k = robot.n_links, 0
+    while True:
+        t = k * PERIOD_S
+        for j in range(2):
+            for i in range(n):
+                recorder.write(f"imu{i + 1}", t + j / IMU_RATE_HZ, rng.normal(0, 0.01, 3),
+                               rng.normal(0, 9.8, 3), 0)
+        recorder.write("encoders", t, rng.normal(0, 1, n))
+        recorder.write("commands", t, rng.normal(0, 1, n))
+        if recorder.tick(t):
+            print(f"block {t!r}", flush=True)
+        k += 1
+
+
+def one_kill(folder: Path, block_s: float, delay_s: float) -> dict:
+    process = subprocess.Popen([sys.executable, "-m", "benchmarks.soak_recorder", "--child", str(folder),
+                                "--block", str(block_s)], stdout=subprocess.PIPE, text=True)
+    time.sleep(delay_s)
+    process.kill()
+    out, _ = process.communicate()
+    reported = [float(line.split()[1]) for line in out.splitlines() if line.startswith("block ")]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", TruncatedRowWarning)
+        try:
+            rec = load(folder)
+        except RecordingError as error:
+            if reported:  # a block was on disk: the folder must load
+                raise
+            # killed before its first block: nothing was promised, the error says what is missing
+            return {"blocks": 0, "cut_rows": 0, "reached": True, "beyond_s": -np.inf, "started": False,
+                    "error": str(error).split(" in /")[0]}
+    last = min(s.t_s[-1] if s.t_s.size else -np.inf for s in (*rec.imus, rec.encoders, rec.commands))
+    t_reported = reported[-1] if reported else -np.inf
+    return {"blocks": len(reported), "cut_rows": len(caught), "started": True,
+            "reached": bool(last >= t_reported - 2 * PERIOD_S), "beyond_s": float(t_reported - last)}
+
+
+def soak(kills: int, block_s: float, seed: int) -> list[dict]:
+    rng = np.random.default_rng(seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        return [one_kill(Path(tmp) / f"run{k}", block_s, float(rng.uniform(0.3, 2.0))) for k in range(kills)]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--kills", type=int, default=50)
+    parser.add_argument("--block", type=float, default=0.05)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--child", type=Path, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.child is not None:
+        child(args.child, args.block)
+        return 0
+    rounds = soak(args.kills, args.block, args.seed)
+    failed = [k for k, r in enumerate(rounds) if not r["reached"]]
+    started = sum(r["started"] for r in rounds)
+    early = sorted({r["error"] for r in rounds if not r["started"]})
+    print(f"{len(rounds)} kills ({len(rounds) - started} before the first block: {early}); blocks reported "
+          f"{sum(r['blocks'] for r in rounds)}; rows cut mid-write {sum(r['cut_rows'] for r in rounds)}; "
+          f"every folder loaded; rounds missing a reported block: {failed or 'none'}")
+    worst = max(r["beyond_s"] for r in rounds)
+    print(f"worst: the last reported block minus the last row on disk {worst:.4f} s "
+          "(<= 0: nothing reported was lost)")
+    return 0 if not failed else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
