@@ -165,7 +165,7 @@ def _robot_kind(robot: RobotModel, est: Any) -> str:
     nominal one calibrated online from the recording's rests (``online, N moves``)."""
     if robot.calibration is not None:
         return "calibrated"
-    online = getattr(est, "diagnostics", {}).get("calibration")
+    online = est.diagnostics.get("calibration")
     if online is not None and online["in_use_after_moves"] is not None:
         return f"online, {online['in_use_after_moves']} moves"
     return "nominal"

@@ -230,9 +230,7 @@ class OnlineCalibration:
         """End of the stream: the last rest closed and every solve waited for."""
         if self.collector.flush():
             self._rests_changed()
-        while self._future is not None:
-            self._future.result()
-            self.poll()
+        self._wait()
         return self.latest
 
     def poll(self) -> bool:
@@ -259,14 +257,18 @@ class OnlineCalibration:
 
     def snapshot(self) -> OnlineCalibration:
         """A copy for ``Estimator.state`` (a running solve is waited for first)."""
-        while self._future is not None:
-            self._future.result()
-            self.poll()
+        self._wait()
         solver, self._solver = self._solver, None
         try:
             return copy.deepcopy(self)
         finally:
             self._solver = solver
+
+    def _wait(self) -> None:
+        """Until no solve is running (one queued behind it included)."""
+        while self._future is not None:
+            self._future.result()
+            self.poll()
 
     def _rests_changed(self) -> None:
         if len(self.collector.rests) < 2:

@@ -144,11 +144,11 @@ class SmootherParams:
     online_calibration: bool = True
     """Given a robot without calibration (``RobotModel.calibration`` None) but with mechanics,
     calibrate it from the rests of ordinary motion (``estimation.online_calibration``): online,
-    each solve runs in a worker process and the smoother starts again on its result at the next
-    rest (from that rest's accelerometer); ``run`` solves over the recording's rests first.
+    each solve runs in a child process and the smoother continues on its result from the next
+    rest (warm-started from its own estimate); ``run`` solves over the recording's rests first.
     ``diagnostics["calibration"]`` reports after how many moves each value was determined."""
     online_background: bool = True
-    """Online, solve the calibration in a worker process (the stream never waits); False: in
+    """Online, solve the calibration in a child process (the stream never waits); False: in
     ``update`` at once (reproducible; a solve takes 0.1-1 s, so not for a live loop)."""
 
     def __post_init__(self) -> None:
@@ -643,31 +643,36 @@ class FactorGraphSmoother(Estimator):
         if before is not None:
             self._warm = self._warm_start(frame, calibration, *before)
 
+    def _acc_inclinations(self, frame: Frame) -> list[float]:
+        """The accelerometers' inclination per link in ``frame`` as the robot in use reads it
+        (eq 5 of the compensated specific force) [rad]."""
+        _, fx, fy, _ = self._signals.frame(frame.q.tolist(), frame.qd.tolist(), frame.qdd.tolist(),
+                                           frame.gyro.tolist(), frame.acc.tolist())
+        return [math.atan2(x, y) for x, y in zip(fx, fy, strict=True)]
+
     def _current(self, frame: Frame):
         """At ``frame``: the accelerometer's inclination per link as the robot in use reads it,
         the estimate (theta, b, d) carried to the frame and its marginal 1-sigma."""
-        q, qd, qdd = frame.q.tolist(), frame.qd.tolist(), frame.qdd.tolist()
-        _, fx, fy, _ = self._signals.frame(q, qd, qdd, frame.gyro.tolist(), frame.acc.tolist())
         estimate = self._newest(frame.t, np.ones(self.n, bool))
         k, n = self._k - 1, self.n
         mean = [[float(estimate.inclination[i]), self._estimate[i][BIAS], self._estimate[i][DEFLECTION]]
                 for i in range(n)]
         sd = [[math.sqrt(self._smoother.marginalCovariance(key(k, i, kind, n))[0, 0])
                for kind in (THETA, BIAS, DEFLECTION)] for i in range(n)]
-        return [math.atan2(x, y) for x, y in zip(fx, fy, strict=True)], mean, sd
+        return self._acc_inclinations(frame), mean, sd
 
     def _warm_start(self, frame: Frame, calibration, z_before: list[float], mean, sd):
         """Per link (mean, 1-sigma) of theta, b and d for the first keyframe of the graph on the
         robot now in use: theta shifted by how much it reads ``frame``'s inclination differently
         (its mount and bias), that change's 1-sigma from the calibration added to the marginal;
         d from the shifted chain less q and the new pose model."""
-        q, qd, qdd = frame.q.tolist(), frame.qd.tolist(), frame.qdd.tolist()
-        _, fx, fy, _ = self._signals.frame(q, qd, qdd, frame.gyro.tolist(), frame.acc.tolist())
+        q = frame.q.tolist()
         model = self._model_floats(q)
+        z_after = self._acc_inclinations(frame)
         sigma, n = calibration.sigma, self.n
         theta, offset_sd = [], []
         for i in range(n):
-            theta.append(mean[i][THETA] + math.atan2(fx[i], fy[i]) - z_before[i])
+            theta.append(mean[i][THETA] + z_after[i] - z_before[i])
             bias_sd = math.hypot(sigma[f"imu{i + 1}.acc_bias_x_m_s2"], sigma[f"imu{i + 1}.acc_bias_y_m_s2"])
             offset_sd.append(math.hypot(sigma[f"imu{i + 1}.mount_rad"], bias_sd / self._g))
         out = []
