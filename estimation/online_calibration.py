@@ -205,6 +205,9 @@ class OnlineCalibration:
         self.latest_moves = 0
         """Moves (rests - 1) in the data of ``latest``."""
         self.solves = 0
+        self.failures: list[str] = []
+        """Solves that raised (a degenerate set of rests, a dead child process): their errors;
+        ``latest`` stays the last good solution."""
         self.determined_after: dict[str, int] = {}
         """Per value, the moves after which a solve first determined it."""
         self._solver: SolverProcess | None = None
@@ -235,15 +238,15 @@ class OnlineCalibration:
 
     def poll(self) -> bool:
         """Pick up a finished background solve (and start the next if rests came meanwhile);
-        True if ``latest`` changed. A failed solve raises here."""
+        True if ``latest`` changed (a failed solve is counted in ``failures``)."""
         if self._future is None or not self._future.done():
             return False
         future, self._future = self._future, None
-        self._accept(future.result(), self._future_moves)
+        accepted = self._accept(future.result, self._future_moves)
         if self._stale:
             self._stale = False
             self._submit()
-        return True
+        return accepted
 
     def report(self) -> dict:
         """Rests and moves seen, solves, the values the newest solve determines and leaves
@@ -251,7 +254,8 @@ class OnlineCalibration:
         undetermined = [] if self.latest is None else list(self.latest.undetermined)
         names = [] if self.latest is None else list(self.latest.values)
         return {"rests": len(self.collector.rests), "moves": max(len(self.collector.rests) - 1, 0),
-                "solves": self.solves, "determined": [n for n in names if n not in undetermined],
+                "solves": self.solves, "failed_solves": len(self.failures),
+                "determined": [n for n in names if n not in undetermined],
                 "undetermined": undetermined,
                 "determined_after_moves": {n: self.determined_after.get(n) for n in names}}
 
@@ -267,15 +271,15 @@ class OnlineCalibration:
     def _wait(self) -> None:
         """Until no solve is running (one queued behind it included)."""
         while self._future is not None:
-            self._future.result()
+            concurrent.futures.wait([self._future])
             self.poll()
 
     def _rests_changed(self) -> None:
         if len(self.collector.rests) < 2:
             return
         if not self.background:
-            moves = len(self.collector.rests) - 1
-            self._accept(calibrate_rests(self.robot, self.collector.rests, self.params), moves)
+            rests = list(self.collector.rests)
+            self._accept(lambda: calibrate_rests(self.robot, rests, self.params), len(rests) - 1)
         elif self._future is None:
             self._submit()
         else:
@@ -287,12 +291,20 @@ class OnlineCalibration:
         self._future_moves = len(self.collector.rests) - 1
         self._future = self._solver.submit(self.robot, list(self.collector.rests), self.params)
 
-    def _accept(self, calibration: Calibration, moves: int) -> None:
+    def _accept(self, solve, moves: int) -> bool:
+        """Take the result of ``solve()`` as ``latest``; a solve that raises is recorded in
+        ``failures`` and the stream goes on (a calibration must not stop the estimator)."""
+        try:
+            calibration = solve()
+        except (RuntimeError, ValueError, ArithmeticError) as error:
+            self.failures.append(f"after {moves} moves: {type(error).__name__}: {error}")
+            return False
         self.latest, self.latest_moves = calibration, moves
         self.solves += 1
         for name in calibration.values:
             if name not in calibration.undetermined:
                 self.determined_after.setdefault(name, moves)
+        return True
 
 
 __all__ = ["OnlineCalibration", "RestCollector", "SolverProcess"]

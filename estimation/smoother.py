@@ -747,6 +747,10 @@ class FactorGraphSmoother(Estimator):
             self._online.add_rests(find_rests(fb, self.nominal, params=self._online.params))
             if self._online.latest is not None:
                 self._adopt()
+            # a stream that continues after this batch integrates its gyro from its own start:
+            # its rests are those of another recording of the same arm (no gyro factor across)
+            self._online.collector.recording += 1
+            self._online.background = self.params.online_background
         keyframes, _ = self.keyframes(fb)
         graph, values = self.batch_graph(keyframes)
         lm = gtsam.LevenbergMarquardtParams()

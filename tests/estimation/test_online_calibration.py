@@ -176,3 +176,33 @@ def test_state_round_trips_with_the_online_calibration(robot):
         # the window's graph is saved linearised (as in test_smoother): equal to rounding
         np.testing.assert_allclose(eb.deflection, ea.deflection, rtol=0, atol=1e-12)
     assert a.diagnostics["calibration"] == b.diagnostics["calibration"]
+
+
+def test_a_stream_after_a_batch_run_keeps_calibrating_on_its_own_gyro_origin(robot, tour):
+    cut = int(np.searchsorted(tour.t, 26.0))  # in the move after the third rest
+    smoother = create("smoother", robot, online_background=False, **SMOOTHER)
+    smoother.run(tour.slice(0, cut))
+    assert smoother.diagnostics["calibration"]["rests"] == 3
+    for k in range(cut, len(tour)):
+        smoother.update(tour.frame(k))
+    report = smoother.diagnostics["calibration"]
+    assert report["rests"] == 5 and report["in_use_after_moves"] == 4
+    latest = smoother._online.latest
+    for i in range(3):  # the rests of the stream join those of the batch, not its gyro angles
+        key = f"imu{i + 1}.mount_rad"
+        assert abs(latest.values[key] - TRUE_MOUNT[i]) < 3 * latest.sigma[key], key
+
+
+def test_a_solve_that_fails_is_counted_and_the_stream_goes_on(robot, tour, monkeypatch):
+    import estimation.online_calibration as online_module
+
+    def failing(*args):
+        raise RuntimeError("static_shape: second-order iteration did not converge")
+
+    monkeypatch.setattr(online_module, "calibrate_rests", failing)
+    smoother = create("smoother", robot, online_background=False, **SMOOTHER)
+    estimates = [smoother.update(tour.frame(k)) for k in range(len(tour))]
+    report = smoother.diagnostics["calibration"]
+    assert report["failed_solves"] == report["moves"] > 0 and report["solves"] == 0
+    assert report["in_use_after_moves"] is None  # the nominal robot, still estimating
+    assert np.all(np.isfinite([e.deflection for e in estimates]))
