@@ -44,15 +44,14 @@ deflection, not the inclination, is the output that matters.
 
 from __future__ import annotations
 
-import itertools
 import math
-import operator
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from scipy.stats import chi2
 
+from estimation import kalman_frames as F
 from estimation.interface import Estimate, Estimates, Estimator, Frame, FrameBatch
 from estimation.kinematics import LinkSignals
 from estimation.robot import RobotModel
@@ -153,12 +152,11 @@ class KalmanParams:
 @dataclass(frozen=True)
 class KalmanState:
     """Snapshot: last time stamp; per link (arrays over links) the started flag, the time since
-    it started, theta, gyro
-    bias, the 2x2 covariance as [P_tt, P_tb, P_bb] (n, 3), the static residual's slow mean and
-    ringing power, the accelerometer disturbance power; the static coefficients (n, 2n), their
-    covariance (n, 2n, 2n), the last S and var S; the open block's start time, its speed^2 dt
-    integral, the encoder angles at its start and per link its sums [sum w, sum w e, sum w phi]
-    (n, 2 + 2n)."""
+    it started, theta, gyro bias, the 2x2 covariance as [P_tt, P_tb, P_bb] (n, 3), the static
+    residual's slow mean and ringing power, the accelerometer disturbance power; the static
+    coefficients (n, 2n), their covariance (n, 2n, 2n), the last S and var S; the open block's
+    start time, its speed^2 dt integral, the open window's start time, the encoder angles at its
+    start and per link its sums [sum w, sum w e, sum w phi] (n, 2 + 2n)."""
 
     t_prev: float
     started: np.ndarray
@@ -180,13 +178,22 @@ class KalmanState:
     block_sums: np.ndarray
 
 
-_LIST_FIELDS = ("started", "running_s", "theta", "bias", "P", "ringing_mean", "ringing_power",
-                "disturbance2", "coef", "static", "static_var", "window_q0", "block_sums")
-"""State fields kept as Python lists (per-frame arithmetic in floats); the rest are arrays."""
+_LINK_FIELDS = {"started": F.STARTED, "running_s": F.RUNNING_S, "theta": F.THETA, "bias": F.BIAS,
+                "ringing_mean": F.RING_MEAN, "ringing_power": F.RING_POWER,
+                "disturbance2": F.DIST2, "static": F.STATIC, "static_var": F.STATIC_VAR}
+"""KalmanState fields that are one column of the per-link state rows (``kalman_frames``)."""
+_P_COLUMNS = [F.P_TT, F.P_TB, F.P_BB]
+_CLOCK_FIELDS = {"t_prev": F.T_PREV, "block_t0": F.BLOCK_T0, "block_speed2_dt": F.BLOCK_SPEED2_DT,
+                 "window_t0": F.WINDOW_T0}
+_ARRAY_FIELDS = {"coef": "_coef", "coef_cov": "_coef_cov", "window_q0": "_window_q0",
+                 "block_sums": "_sums"}
+"""KalmanState fields held as arrays of their own, by attribute."""
 
 
 class KalmanEstimator(Estimator):
-    """Inclination EKF with gyro bias, then the pose-model static stage (module docstring)."""
+    """Inclination EKF with gyro bias, then the pose-model static stage (module docstring); the
+    per-frame recursion is compiled (``estimation.kalman_frames``), one loop for ``update`` and
+    ``run``."""
 
     name = "kalman"
     Params = KalmanParams
@@ -196,65 +203,56 @@ class KalmanEstimator(Estimator):
         params = params or KalmanParams()
         super().__init__(robot, params)
         self.n = robot.n_links
-        self._g = robot.gravity_m_s2
         ts = params.sample_period_s or 1.0 / robot.imus[0].rate_hz
         if not (ts > 0 and math.isfinite(ts)):
             raise ValueError(f"sample_period_s: expected a positive period, got {ts!r}")
-        self._acc_var = params.acc_vrw_m_s_sqrt_s**2 / ts
-        self._colored = 2.0 * params.colored_time_s / ts
-        self._ringing_colored = 2.0 * params.ringing_correlation_s / ts
-        self._gate = float(chi2.ppf(params.gate_probability, 2))
-        self._floor_var = (params.acc_bias_m_s2 / self._g) ** 2
+        self._constants = frame_constants(params, robot.gravity_m_s2, ts)
         self._signals = LinkSignals(robot, params.compensate)
         self._coef_prior, self._coef_prior_cov = static_prior(robot, params)
-        self._invalid = [0] * self.n
-        self._gated = [0] * self.n
-        self._downweighted = [0] * self.n
+        self._counts = np.zeros((self.n, 3), np.int64)
         self._rejected = 0
-        self._history = self._frames = None  # per-block and per-frame records while smoothing
+        self._no_history = self._history(np.zeros(0))
         self.reset()
 
     # -- state -------------------------------------------------------------------------------
 
     def reset(self) -> None:
-        p, n = self.params, self.n
-        self._t_prev = -math.inf
-        self._started = [False] * n
-        self._running_s = [0.0] * n  # time since each link's filter started
-        self._theta = [0.0] * n
-        self._bias = [0.0] * n
-        self._P = [[1.0, 0.0, p.gyro_bias_initial_rad_s**2] for _ in range(n)]
-        self._ringing_mean = [0.0] * n
-        self._ringing_power = [0.0] * n
-        self._disturbance2 = [0.0] * n
-        self._coef = self._coef_prior.tolist()
+        n = self.n
+        self._links = np.zeros((n, F.LINK_COLUMNS))
+        self._links[:, F.P_TT] = 1.0
+        self._links[:, F.P_BB] = self.params.gyro_bias_initial_rad_s**2
+        self._clock = np.array([-math.inf, -math.inf, 0.0, -math.inf])
+        self._coef = self._coef_prior.copy()
         self._coef_cov = self._coef_prior_cov.copy()
-        self._static = [0.0] * n
-        self._static_var = [0.0] * n
-        self._block_t0 = -math.inf
-        self._block_speed2_dt = 0.0
-        self._window_t0 = -math.inf
-        self._window_q0 = [0.0] * n
-        self._block_sums = [[0.0] * (2 + 2 * n) for _ in range(n)]
+        self._window_q0 = np.zeros(n)
+        self._sums = np.zeros((n, 2 + 2 * n))
 
     @property
     def state(self) -> KalmanState:
-        values = {name: np.array(getattr(self, "_" + name)) for name in KalmanState.__annotations__}
+        values = {name: self._links[:, col].copy() for name, col in _LINK_FIELDS.items()}
+        values["started"] = values["started"] != 0.0
+        values["P"] = self._links[:, _P_COLUMNS]
+        values |= {name: float(self._clock[k]) for name, k in _CLOCK_FIELDS.items()}
+        values |= {name: getattr(self, attr).copy() for name, attr in _ARRAY_FIELDS.items()}
         return KalmanState(**values)
 
     @state.setter
     def state(self, value: KalmanState) -> None:
         if not isinstance(value, KalmanState):
             raise TypeError(f"state: expected KalmanState, got {type(value).__name__}")
-        expected = {name: np.shape(getattr(self, "_" + name)) for name in KalmanState.__annotations__}
-        for name, shape in expected.items():
-            if np.shape(getattr(value, name)) != shape:
-                got = np.shape(getattr(value, name))
-                raise ValueError(f"state.{name}: expected shape {shape}, got {got}")
+        current = self.state
         for name in KalmanState.__annotations__:
-            array = np.array(getattr(value, name), dtype=bool if name == "started" else float)
-            setattr(self, "_" + name, array.tolist() if name in _LIST_FIELDS
-                    else (float(array) if array.ndim == 0 else array))
+            expected, got = np.shape(getattr(current, name)), np.shape(getattr(value, name))
+            if got != expected:
+                raise ValueError(f"state.{name}: expected shape {expected}, got {got}")
+        links = np.empty_like(self._links)
+        for name, col in _LINK_FIELDS.items():
+            links[:, col] = np.asarray(getattr(value, name), float)
+        links[:, _P_COLUMNS] = np.asarray(value.P, float)
+        self._links = links
+        self._clock = np.array([float(getattr(value, name)) for name in _CLOCK_FIELDS])
+        for name, attr in _ARRAY_FIELDS.items():
+            setattr(self, attr, np.array(getattr(value, name), float))
 
     @property
     def diagnostics(self) -> dict[str, Any]:
@@ -263,240 +261,82 @@ class KalmanEstimator(Estimator):
         ``downweighted_samples`` (used, but with the measured disturbance at least
         ``DOWNWEIGHTED`` times the white noise: a knock's samples after the first, ringing);
         ``rejected_frames`` (non-increasing time); and the current ``gyro_bias_rad_s``."""
-        return {"invalid_samples": np.array(self._invalid), "gated_samples": np.array(self._gated),
-                "downweighted_samples": np.array(self._downweighted),
-                "rejected_frames": self._rejected, "gyro_bias_rad_s": np.array(self._bias)}
-
-    # -- one link, one frame -----------------------------------------------------------------
-
-    def _predict(self, i: int, dt: float, omega: float | None, rate_encoders: float) -> None:
-        """theta <- theta + (omega - b) dt (F = [[1, -dt], [0, 1]]); without a usable gyro the
-        encoders' rate carries theta (F = I) with the coasting noise."""
-        p = self.params
-        P = self._P[i]
-        b_noise = p.gyro_bias_rw_rad_s_sqrt_s**2 * dt
-        if omega is None:
-            self._theta[i] += rate_encoders * dt
-            P[0] += p.coast_rad_sqrt_s**2 * dt
-        else:
-            self._theta[i] += (omega - self._bias[i]) * dt
-            P[0] += dt * (dt * P[2] - 2.0 * P[1]) + p.gyro_arw_rad_sqrt_s**2 * dt
-            P[1] -= dt * P[2]
-        P[2] += b_noise
-
-    def _accelerometer_update(self, i: int, fx: float, fy: float, r: float) -> bool:
-        """EKF update with f = (fx, fy) = h(theta) + noise of variance r per axis
-        (``specific_force_model``); False when gated out. With H = dh/dtheta = g v,
-        v = [cos theta, -sin theta], the update is exactly a scalar one along v; the component
-        across v only enters the gate."""
-        g = self._g
-        P = self._P[i]
-        th = self._theta[i]
-        hx, hy = specific_force_model(th, g)
-        ex, ey = fx - hx, fy - hy
-        jx, jy = specific_force_jacobian(th, g)
-        along = (jx * ex + jy * ey) / g
-        across2 = ex * ex + ey * ey - along * along
-        d = r + P[0] * g * g
-        if along * along / d + across2 / r > self._gate:
-            return False
-        k = g / d
-        self._theta[i] = th + P[0] * k * along
-        self._bias[i] += P[1] * k * along
-        gk = g * k
-        P[0], P[1], P[2] = P[0] - P[0] * P[0] * gk, P[1] - P[0] * P[1] * gk, P[2] - P[1] * P[1] * gk
-        return True
-
-    def _track_ringing(self, i: int, dt: float, residual: float) -> float:
-        """Slow mean of the static residual and the mean square of the deviation from it beyond
-        the accelerometer's white noise: the ringing's power [rad^2]."""
-        p = self.params
-        self._ringing_mean[i] += min(1.0, dt / p.ringing_mean_s) * (residual - self._ringing_mean[i])
-        deviation = residual - self._ringing_mean[i]
-        self._ringing_power[i] += min(1.0, dt / p.ringing_power_s) * (deviation * deviation
-                                                                        - self._ringing_power[i])
-        return self._ringing_power[i]
-
-    def _track_disturbance(self, i: int, dt: float, fx: float, fy: float) -> None:
-        """Excess power of the accelerometer innovation over its white noise, per axis, averaged
-        over ``disturbance_time_s``: what the model leaves out, seen where it enters."""
-        hx, hy = specific_force_model(self._theta[i], self._g)
-        ex, ey = fx - hx, fy - hy
-        excess = max(0.0, 0.5 * (ex * ex + ey * ey) - self._acc_var)
-        w = min(1.0, dt / self.params.disturbance_time_s)
-        self._disturbance2[i] += w * (excess - self._disturbance2[i])
-
-    def _accumulate_static(self, i: int, residual: float, r: float, phi: list[float]) -> None:
-        """Add one frame's static residual (accelerometer inclination - Q_i - a_i . phi, of
-        variance r) to the open block's weighted sums."""
-        w = 1.0 / r
-        sums = self._block_sums[i]
-        sums[0] += w
-        sums[1] += w * residual
-        for k, f in enumerate(phi):
-            sums[2 + k] += w * f
-
-    def _link(self, i: int, dt: float, ok: bool, omega: float, fx: float, fy: float,
-              a_joint: float, q_cum: float, qd_cum: float, phi: list[float],
-              at_rest: bool) -> bool:
-        """Both stages of link i for one frame; returns whether the accelerometer was used."""
-        p = self.params
-        acc_ok = ok and math.isfinite(fx) and math.isfinite(fy) and (fx != 0.0 or fy != 0.0)
-        gyro_ok = ok and math.isfinite(omega)
-        self._invalid[i] += not acc_ok
-        if not self._started[i]:
-            if not acc_ok:
-                self._theta[i] = q_cum
-                return False
-            self._started[i] = True
-            self._theta[i] = math.atan2(fx, fy)
-            return True
-        self._running_s[i] += dt
-        self._predict(i, dt, omega if gyro_ok else None, qd_cum)
-        used = False
-        if acc_ok:
-            r = (self._acc_var + self._ringing_colored * self._disturbance2[i]
-                 + self._colored * (p.compensation_error * a_joint) ** 2)
-            self._track_disturbance(i, dt, fx, fy)
-            used = self._accelerometer_update(i, fx, fy, r)
-            self._gated[i] += not used
-            self._downweighted[i] += used and r >= DOWNWEIGHTED * self._acc_var
-            residual = self._theta[i] - q_cum - _dot(self._coef[i], phi)
-            ringing2 = self._track_ringing(i, dt, residual)
-            # theta - Q measures S once the filter has settled from its first sample: one
-            # averaging window after its start (the window before is its own start-up transient)
-            if at_rest and self._running_s[i] >= p.static_average_s:
-                r_static = self._P[i][0] + self._ringing_colored * (p.dynamic_rest_rad**2 + ringing2)
-                self._accumulate_static(i, residual, r_static, phi)
-        return used
-
-    def _close_block(self, t: float, phi: list[float], q: list[float]) -> None:
-        """Predict the static stage per link (random walk over the block, faster while the joints
-        move); once the averaging window is full, the linear Kalman update with its averaged
-        measurement; refresh the output variance at the current pose.
-
-        A window over which the encoders moved faster than ``static_rest_speed_rad_s`` is not
-        used even if the reference rested (a compensation controller slewing the joints): the
-        pose model would otherwise be fitted to pose changes of a fraction of a degree, in
-        directions that a later move of tens of degrees extrapolates many times over."""
-        p = self.params
-        full = t - self._window_t0 >= p.static_average_s - 0.5 * p.static_block_s
-        moved = max(abs(a - b) for a, b in zip(q, self._window_q0, strict=True))
-        resting = moved <= p.static_rest_speed_rad_s * (t - self._window_t0)
-        q_rw = (p.static_rw_rad_sqrt_s**2 * (t - self._block_t0)
-                + p.static_pose_rad_sqrt_s**2 * self._block_speed2_dt)
-        phi_now = np.array(phi)
-        blocks = []
-        for i in range(self.n):
-            cov = self._coef_cov[i]
-            cov[np.diag_indices_from(cov)] += q_rw
-            predicted = cov.copy()
-            sums = self._block_sums[i]
-            if not full:
-                self._static_var[i] = float(phi_now @ cov @ phi_now)
-                blocks.append(predicted)
-                continue
-            if sums[0] > 0.0 and resting:
-                h = np.array(sums[2:]) / sums[0]
-                ph = cov @ h
-                gain = ph / (h @ ph + 1.0 / sums[0])
-                coef = np.array(self._coef[i]) + gain * (sums[1] / sums[0])
-                cov -= np.outer(gain, ph)
-                self._coef[i] = coef.tolist()
-            self._block_sums[i] = [0.0] * len(sums)
-            self._static_var[i] = float(phi_now @ cov @ phi_now)
-            blocks.append(predicted)
-        if self._history is not None:
-            self._history.append((np.array(self._coef), self._coef_cov.copy(), np.array(blocks)))
-        self._block_t0 = t
-        self._block_speed2_dt = 0.0
-        if full:
-            self._window_t0 = t
-            self._window_q0 = list(q)
-
-    def _output(self, t: float, used: list[bool], static: list[float]) -> Estimate:
-        """dq_i = S_i - S_{i-1}; variance of both S plus the accelerometer-bias floor of both."""
-        V = self._static_var
-        dq, std = [], []
-        for i in range(self.n):
-            parent, parent_var = (static[i - 1], V[i - 1] + self._floor_var) if i else (0.0, 0.0)
-            dq.append(static[i] - parent)
-            std.append(math.sqrt(V[i] + self._floor_var + parent_var))
-        valid = [u and s for u, s in zip(used, self._started, strict=True)]
-        return Estimate(t, np.array(self._theta), np.array(dq), np.array(std), np.array(valid))
-
-    def _step(self, t: float, ok, omega, fx, fy, a_joint, q, qd, qdd) -> Estimate:
-        first = not math.isfinite(self._t_prev)
-        dt = 0.0 if first else t - self._t_prev
-        self._t_prev = t
-        speed2 = sum(x * x for x in qd)
-        self._block_speed2_dt += dt * speed2
-        at_rest = speed2 <= self.params.static_rest_speed_rad_s**2
-        Q = list(itertools.accumulate(q))
-        phi = [math.cos(x) for x in Q] + [math.sin(x) for x in Q]
-        if first:
-            self._block_t0 = self._window_t0 = t
-            self._window_q0 = list(q)
-            self._static_var = [float(np.asarray(phi) @ c @ np.asarray(phi)) for c in self._coef_cov]
-        used = []
-        qd_cum = 0.0
-        for i in range(self.n):
-            qd_cum += qd[i]
-            used.append(self._link(i, dt, ok[i], omega[i], fx[i], fy[i], a_joint[i], Q[i], qd_cum,
-                                   phi, at_rest))
-        static = self._static = [_dot(c, phi) for c in self._coef]
-        if self._history is not None:
-            self._frames.append((len(self._history), phi))
-        if t - self._block_t0 >= self.params.static_block_s:
-            self._close_block(t, phi, q)
-        return self._output(t, used, static)
+        return {"invalid_samples": self._counts[:, F.INVALID].copy(),
+                "gated_samples": self._counts[:, F.GATED].copy(),
+                "downweighted_samples": self._counts[:, F.DOWNWEIGHTED_COUNT].copy(),
+                "rejected_frames": self._rejected, "gyro_bias_rad_s": self._links[:, F.BIAS].copy()}
 
     # -- frames ------------------------------------------------------------------------------
 
+    def _frames(self, t, ok, signals, q, qd, out, history=None) -> int:
+        """The compiled recursion over frames (T,) / (T, n) into ``out`` (inclination,
+        deflection, 1-sigma, valid; (T, n) each); with a ``history`` (``_history``), the static
+        blocks are recorded into it. Returns the number of blocks recorded."""
+        record = history is not None
+        return F.frames(t, ok, *signals, q, qd, self._links, self._coef, self._coef_cov, self._sums,
+                        self._clock, self._window_q0, self._counts, self._constants, *out, record,
+                        *(history if record else self._no_history))
+
+    def _history(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Room for the static blocks' record over frames ``t``: coefficients, covariances and
+        predicted covariances per block, each frame's block index and pose features."""
+        n, m = self.n, 2 * self.n
+        blocks = int(min(t.size, (t[-1] - t[0]) / self.params.static_block_s + 2)) if t.size else 0
+        return (np.empty((blocks, n, m)), np.empty((blocks, n, m, m)), np.empty((blocks, n, m, m)),
+                np.empty(t.size, np.int64), np.empty((t.size, m)))
+
     def update(self, frame: Frame) -> Estimate:
         """Process one frame (streaming, causal)."""
-        if not frame.t > self._t_prev:
+        values, valid = np.empty((3, 1, self.n)), np.zeros((1, self.n), bool)
+        if not frame.t > self._clock[F.T_PREV]:
             self._rejected += 1
-            return self._output(frame.t, [False] * self.n, self._static)
-        q, qd, qdd = frame.q.tolist(), frame.qd.tolist(), frame.qdd.tolist()
-        signals = self._signals.frame(q, qd, qdd, frame.gyro.tolist(), frame.acc.tolist())
-        return self._step(frame.t, frame.valid.tolist(), *signals, q, qd, qdd)
+            F.output(self._links, self._constants, valid[0], *values[:, 0], valid[0])
+        else:
+            q, qd, qdd = frame.q.tolist(), frame.qd.tolist(), frame.qdd.tolist()
+            signals = self._signals.frame(q, qd, qdd, frame.gyro.tolist(), frame.acc.tolist())
+            self._frames(np.array([frame.t]), frame.valid[None], np.array(signals)[:, None],
+                         frame.q[None], frame.qd[None], (*values, valid))
+        return Estimate(frame.t, *values[:, 0], valid[0])
 
     @property
     def last_time_s(self) -> float:
-        return self._t_prev
+        return float(self._clock[F.T_PREV])
 
     def _run(self, fb: FrameBatch, smooth: bool = False) -> Estimates:
         """Forward filter (``Estimator.run``; equals repeated ``update`` from the current state);
         ``smooth=True`` replaces the static deflection and its 1-sigma by the backward pass over
         the static blocks (``smooth_static``; acausal)."""
-        columns = [fb.valid.tolist(), *(x.tolist() for x in self._signals.batch(fb)),
-                   fb.q.tolist(), fb.qd.tolist(), fb.qdd.tolist()]
-        self._history, self._frames = ([], []) if smooth else (None, None)
-        try:
-            out = [self._step(float(fb.t[k]), *row) for k, row in enumerate(zip(*columns, strict=True))]
-            history, frames = self._history, self._frames
-        finally:
-            self._history = self._frames = None
-        if not out:
-            z = np.zeros((0, self.n))
-            return Estimates(np.zeros(0), z, z.copy(), z.copy(), np.zeros((0, self.n), bool))
-        estimates = Estimates.stack(out)
-        if not smooth or not history:
-            return estimates
-        deflection, std = smooth_static(history, frames, self._floor_var)
-        return Estimates(estimates.t, estimates.inclination, deflection, std, estimates.valid)
+        T = len(fb.t)
+        values, valid = np.empty((3, T, self.n)), np.empty((T, self.n), bool)
+        history = self._history(fb.t) if smooth else None
+        blocks = self._frames(fb.t, fb.valid, self._signals.batch(fb), fb.q, fb.qd, (*values, valid),
+                              history)
+        incl, deflection, std = values
+        if smooth and blocks:
+            deflection, std = smooth_static(*(h[:blocks] for h in history[:3]), *history[3:],
+                                            self._constants[F.FLOOR_VAR])
+        return Estimates(fb.t, incl, deflection, std, valid)
 
 
-def specific_force_model(theta_rad: float, g_m_s2: float) -> tuple[float, float]:
-    """h(theta): the in-plane specific force at rest in the link's (x along, y normal) frame
-    after eqs (7)-(11), g [sin theta, cos theta] [m/s^2] (the inclination of eq 5 inverted)."""
-    return g_m_s2 * math.sin(theta_rad), g_m_s2 * math.cos(theta_rad)
-
-
-def specific_force_jacobian(theta_rad: float, g_m_s2: float) -> tuple[float, float]:
-    """H = dh/dtheta = g [cos theta, -sin theta] [m/s^2 per rad]."""
-    return g_m_s2 * math.cos(theta_rad), -g_m_s2 * math.sin(theta_rad)
+def frame_constants(params: KalmanParams, g_m_s2: float, sample_period_s: float) -> np.ndarray:
+    """The constants the compiled recursion reads, in ``kalman_frames.CONSTANT_NAMES`` order: the
+    white accelerometer variance per sample, the coloured-noise factors 2 tau / T_s, the gate,
+    the bias floor's variance [rad^2] and the squared noise densities."""
+    p = params
+    values = {
+        "g": g_m_s2, "acc_var": p.acc_vrw_m_s_sqrt_s**2 / sample_period_s,
+        "colored": 2.0 * p.colored_time_s / sample_period_s,
+        "ringing_colored": 2.0 * p.ringing_correlation_s / sample_period_s,
+        "gate": float(chi2.ppf(p.gate_probability, 2)), "floor_var": (p.acc_bias_m_s2 / g_m_s2) ** 2,
+        "arw2": p.gyro_arw_rad_sqrt_s**2, "bias_rw2": p.gyro_bias_rw_rad_s_sqrt_s**2,
+        "coast2": p.coast_rad_sqrt_s**2, "compensation_error": p.compensation_error,
+        "disturbance_time_s": p.disturbance_time_s, "ringing_mean_s": p.ringing_mean_s,
+        "ringing_power_s": p.ringing_power_s, "dynamic_rest2": p.dynamic_rest_rad**2,
+        "static_rw2": p.static_rw_rad_sqrt_s**2, "static_pose2": p.static_pose_rad_sqrt_s**2,
+        "static_rest_speed_rad_s": p.static_rest_speed_rad_s, "static_block_s": p.static_block_s,
+        "static_average_s": p.static_average_s, "downweighted": DOWNWEIGHTED,
+    }
+    return np.array([values[name] for name in F.CONSTANT_NAMES])
 
 
 def static_prior(robot: RobotModel, params: KalmanParams) -> tuple[np.ndarray, np.ndarray]:
@@ -527,27 +367,19 @@ def rts_random_walk(coef: np.ndarray, cov: np.ndarray,
     return a_s, P_s
 
 
-def smooth_static(history: list, frames: list, floor_var: float) -> tuple[np.ndarray, np.ndarray]:
+def smooth_static(coef: np.ndarray, cov: np.ndarray, predicted: np.ndarray, frame_block: np.ndarray,
+                  phi: np.ndarray, floor_var: float) -> tuple[np.ndarray, np.ndarray]:
     """Smoothed deflection dq (T, n) and its 1-sigma from the static blocks' filtered history
-    [(coef (n, m), cov (n, m, m), predicted cov (n, m, m)) per block] and the frames'
-    [(block index, phi)]: each frame takes the smoothed coefficients of the block it was
+    (coef (B, n, m), cov and predicted cov (B, n, m, m)), each frame's block index (T,) and its
+    pose features phi (T, m): each frame takes the smoothed coefficients of the block it was
     averaged into (the open last block: the last closed one)."""
-    coef = np.array([h[0] for h in history])
-    cov = np.array([h[1] for h in history])
-    predicted = np.array([h[2] for h in history])
     n = coef.shape[1]
     a_s, P_s = np.empty_like(coef), np.empty_like(cov)
     for i in range(n):
         a_s[:, i], P_s[:, i] = rts_random_walk(coef[:, i], cov[:, i], predicted[:, i])
-    index = np.minimum([f[0] for f in frames], len(history) - 1)
-    phi = np.array([f[1] for f in frames])
+    index = np.minimum(frame_block, len(coef) - 1)
     static = np.einsum("tm,tim->ti", phi, a_s[index])
     var = np.einsum("tm,timk,tk->ti", phi, P_s[index], phi) + floor_var
     parent = np.concatenate([np.zeros((len(phi), 1)), static[:, :-1]], axis=1)
     parent_var = np.concatenate([np.zeros((len(phi), 1)), var[:, :-1]], axis=1)
     return static - parent, np.sqrt(var + parent_var)
-
-
-def _dot(u: list[float], v: list[float]) -> float:
-    """Dot product of two equally long lists of floats."""
-    return sum(map(operator.mul, u, v))

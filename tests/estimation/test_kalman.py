@@ -1,9 +1,8 @@
 import dataclasses
-import math
 
 import numpy as np
 import pytest
-from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter, rts_smoother
+from filterpy.kalman import KalmanFilter, rts_smoother
 
 import estimation
 from benchmarks import metrics
@@ -13,8 +12,6 @@ from estimation.kalman import (
     KalmanParams,
     KalmanState,
     rts_random_walk,
-    specific_force_jacobian,
-    specific_force_model,
 )
 from sensors.recording import load
 from sensors.specs import G0_M_S2
@@ -23,42 +20,6 @@ from tests.estimation.test_complementary import damaged
 
 FLEXIBLE = ["paper-exp-5s", "paper-sim-1s", "paper-sim-1s-payload-10kg", "joint3-2s",
             "fast-joint3", "random-slow"]
-
-
-def test_one_step_equals_filterpy_ekf(paper_exp):
-    """Predict with the gyro as control input, update with the 2-vector specific force: the same
-    numbers through filterpy's ExtendedKalmanFilter."""
-    est = KalmanEstimator(paper_exp.robot)
-    g, dt, omega, r = paper_exp.robot.gravity_m_s2, 5e-4, 0.03, 0.004
-    theta, bias, P = 0.4, 1e-4, np.array([[2e-4, -3e-7], [-3e-7, 1e-8]])
-    est._theta[0], est._bias[0], est._P[0] = theta, bias, [P[0, 0], P[0, 1], P[1, 1]]
-    fx, fy = g * math.sin(0.41) + 0.02, g * math.cos(0.41) - 0.01
-    est._predict(0, dt, omega, 0.0)
-    assert est._accelerometer_update(0, fx, fy, r)
-
-    p = est.params
-    ekf = ExtendedKalmanFilter(dim_x=2, dim_z=2, dim_u=1)
-    ekf.x = np.array([[theta], [bias]])
-    ekf.P = P.copy()
-    ekf.F = np.array([[1.0, -dt], [0.0, 1.0]])
-    ekf.B = np.array([[dt], [0.0]])
-    ekf.Q = np.diag([p.gyro_arw_rad_sqrt_s**2 * dt, p.gyro_bias_rw_rad_s_sqrt_s**2 * dt])
-    ekf.R = r * np.eye(2)
-    ekf.predict(u=np.array([[omega]]))
-    ekf.update(np.array([[fx], [fy]]),
-               HJacobian=lambda x: np.array([[*specific_force_jacobian(x[0, 0], g)], [0.0, 0.0]]).T,
-               Hx=lambda x: np.array([[c] for c in specific_force_model(x[0, 0], g)]))
-    np.testing.assert_allclose([est._theta[0], est._bias[0]], ekf.x.ravel(), rtol=1e-10, atol=1e-15)
-    np.testing.assert_allclose(est._P[0], [ekf.P[0, 0], ekf.P[0, 1], ekf.P[1, 1]], rtol=1e-8,
-                               atol=1e-18)
-
-
-@pytest.mark.parametrize("theta", [-2.5, -0.3, 0.0, 0.7, 3.0])
-def test_specific_force_jacobian_matches_numerical(theta):
-    g, h = 9.81, 1e-6
-    plus, minus = specific_force_model(theta + h, g), specific_force_model(theta - h, g)
-    numerical = [(a - b) / (2 * h) for a, b in zip(plus, minus, strict=True)]
-    np.testing.assert_allclose(specific_force_jacobian(theta, g), numerical, rtol=0, atol=1e-8)
 
 
 def test_run_equals_streaming_on_damaged_frames(paper_exp):

@@ -1,0 +1,307 @@
+"""The Kalman estimator's per-frame recursion, compiled: both stages of ``estimation.kalman``
+(inclination EKF with gyro bias, pose-model static stage), its gate and its counters, for one
+frame or a whole batch, in one loop that ``update`` and ``run`` share.
+
+Why compiled, and why numba: the recursion is sequential (each frame's gain depends on the last
+frame's covariance) and its per-link algebra is a few dozen flops on 2x2 and (2n)x(2n) blocks, so
+numpy cannot vectorise it over time and costs microseconds per call on arrays this small; in
+plain Python floats it ran 25 k frames/s. ``numba.njit(cache=True)`` compiles the same Python
+functions to machine code (no second implementation in another language, no build step in the
+wheel), and the cache keeps the compile to the first call on a machine (measured by
+``benchmarks/speed_estimator.py --compile``). Cython or a C extension would add a compiler to
+every install; ``numba`` ships manylinux wheels.
+
+State layout (float64 arrays owned by ``KalmanEstimator``):
+
+- ``links`` (n, LINK_COLUMNS): per link the columns named below (theta [rad], gyro bias [rad/s],
+  the 2x2 covariance P_tt, P_tb, P_bb, the static residual's slow mean and ringing power
+  [rad, rad^2], the accelerometer disturbance power [(m/s^2)^2], the last S and var S
+  [rad, rad^2], the time since the link's filter started [s], started (0/1));
+- ``coef`` (n, 2n), ``coef_cov`` (n, 2n, 2n): the static coefficients and their covariance;
+- ``sums`` (n, 2 + 2n): the open averaging window's [sum w, sum w e, sum w phi];
+- ``clock`` (CLOCK_SIZE,): last stamp, block start, speed^2 dt over the block, window start [s];
+- ``window_q0`` (n,): the encoder angles at the window's start [rad];
+- ``counts`` (n, 3) int64: invalid, gated, down-weighted samples.
+
+``constants`` (CONSTANT_NAMES, float64) carries the parameters the recursion reads.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+THETA, BIAS, P_TT, P_TB, P_BB, RING_MEAN, RING_POWER, DIST2, STATIC, STATIC_VAR, RUNNING_S, \
+    STARTED = range(12)
+LINK_COLUMNS = 12
+T_PREV, BLOCK_T0, BLOCK_SPEED2_DT, WINDOW_T0 = range(4)
+CLOCK_SIZE = 4
+INVALID, GATED, DOWNWEIGHTED_COUNT = range(3)
+
+CONSTANT_NAMES = ("g", "acc_var", "colored", "ringing_colored", "gate", "floor_var", "arw2",
+                  "bias_rw2", "coast2", "compensation_error", "disturbance_time_s",
+                  "ringing_mean_s", "ringing_power_s", "dynamic_rest2", "static_rw2",
+                  "static_pose2", "static_rest_speed_rad_s", "static_block_s",
+                  "static_average_s", "downweighted")
+(G, ACC_VAR, COLORED, RINGING_COLORED, GATE, FLOOR_VAR, ARW2, BIAS_RW2, COAST2, COMP_ERROR,
+ DISTURBANCE_TIME, RING_MEAN_S, RING_POWER_S, DYNAMIC_REST2, STATIC_RW2, STATIC_POSE2,
+ REST_SPEED, BLOCK_S, AVERAGE_S, DOWNWEIGHTED) = range(len(CONSTANT_NAMES))
+
+
+@njit(cache=True)
+def specific_force_model(theta_rad: float, g_m_s2: float) -> tuple[float, float]:
+    """h(theta): the in-plane specific force at rest in the link's (x along, y normal) frame
+    after eqs (7)-(11), g [sin theta, cos theta] [m/s^2] (the inclination of eq 5 inverted)."""
+    return g_m_s2 * math.sin(theta_rad), g_m_s2 * math.cos(theta_rad)
+
+
+@njit(cache=True)
+def specific_force_jacobian(theta_rad: float, g_m_s2: float) -> tuple[float, float]:
+    """H = dh/dtheta = g [cos theta, -sin theta] [m/s^2 per rad]."""
+    return g_m_s2 * math.cos(theta_rad), -g_m_s2 * math.sin(theta_rad)
+
+
+@njit(cache=True)
+def predict(link, c, dt: float, omega: float, gyro_ok: bool, rate_encoders: float) -> None:
+    """theta <- theta + (omega - b) dt (F = [[1, -dt], [0, 1]]); without a usable gyro the
+    encoders' rate carries theta (F = I) with the coasting noise. ``link`` is one row of
+    ``links``, ``c`` the constants."""
+    if gyro_ok:
+        link[THETA] += (omega - link[BIAS]) * dt
+        link[P_TT] += dt * (dt * link[P_BB] - 2.0 * link[P_TB]) + c[ARW2] * dt
+        link[P_TB] -= dt * link[P_BB]
+    else:
+        link[THETA] += rate_encoders * dt
+        link[P_TT] += c[COAST2] * dt
+    link[P_BB] += c[BIAS_RW2] * dt
+
+
+@njit(cache=True)
+def accelerometer_update(link, c, fx: float, fy: float, r: float) -> bool:
+    """EKF update with f = (fx, fy) = h(theta) + noise of variance r per axis; False when the
+    innovation is outside the chi-square gate. With H = dh/dtheta = g v, v = [cos theta,
+    -sin theta], the update is exactly a scalar one along v; the component across v only enters
+    the gate."""
+    g = c[G]
+    th = link[THETA]
+    hx, hy = specific_force_model(th, g)
+    ex, ey = fx - hx, fy - hy
+    jx, jy = specific_force_jacobian(th, g)
+    along = (jx * ex + jy * ey) / g
+    across2 = ex * ex + ey * ey - along * along
+    p_tt, p_tb, p_bb = link[P_TT], link[P_TB], link[P_BB]
+    d = r + p_tt * g * g
+    if along * along / d + across2 / r > c[GATE]:
+        return False
+    k = g / d
+    link[THETA] = th + p_tt * k * along
+    link[BIAS] += p_tb * k * along
+    gk = g * k
+    link[P_TT] = p_tt - p_tt * p_tt * gk
+    link[P_TB] = p_tb - p_tt * p_tb * gk
+    link[P_BB] = p_bb - p_tb * p_tb * gk
+    return True
+
+
+@njit(cache=True)
+def track_disturbance(link, c, dt: float, fx: float, fy: float) -> None:
+    """Excess power of the accelerometer innovation over its white noise, per axis, averaged
+    over ``disturbance_time_s``: what the model leaves out, seen where it enters."""
+    hx, hy = specific_force_model(link[THETA], c[G])
+    ex, ey = fx - hx, fy - hy
+    excess = max(0.0, 0.5 * (ex * ex + ey * ey) - c[ACC_VAR])
+    link[DIST2] += min(1.0, dt / c[DISTURBANCE_TIME]) * (excess - link[DIST2])
+
+
+@njit(cache=True)
+def track_ringing(link, c, dt: float, residual: float) -> float:
+    """Slow mean of the static residual and the mean square of the deviation from it: the
+    ringing's power [rad^2]."""
+    link[RING_MEAN] += min(1.0, dt / c[RING_MEAN_S]) * (residual - link[RING_MEAN])
+    deviation = residual - link[RING_MEAN]
+    link[RING_POWER] += min(1.0, dt / c[RING_POWER_S]) * (deviation * deviation - link[RING_POWER])
+    return link[RING_POWER]
+
+
+@njit(cache=True)
+def accumulate_static(sums, residual: float, r: float, phi) -> None:
+    """Add one frame's static residual (accelerometer inclination - Q_i - a_i . phi, of
+    variance r) to the open window's weighted sums [sum w, sum w e, sum w phi]."""
+    w = 1.0 / r
+    sums[0] += w
+    sums[1] += w * residual
+    for k in range(phi.size):
+        sums[2 + k] += w * phi[k]
+
+
+@njit(cache=True)
+def dot(u, v) -> float:
+    """u . v of two equally long vectors."""
+    total = 0.0
+    for k in range(u.size):
+        total += u[k] * v[k]
+    return total
+
+
+@njit(cache=True)
+def quadratic_form(cov, phi) -> float:
+    """phi' cov phi."""
+    total = 0.0
+    for a in range(phi.size):
+        for b in range(phi.size):
+            total += phi[a] * cov[a, b] * phi[b]
+    return total
+
+
+@njit(cache=True)
+def link_step(link, coef, sums, count, c, dt: float, ok: bool, omega: float, fx: float,
+              fy: float, a_joint: float, q_cum: float, qd_cum: float, phi,
+              at_rest: bool) -> bool:
+    """Both stages of one link for one frame; returns whether the accelerometer was used."""
+    acc_ok = ok and math.isfinite(fx) and math.isfinite(fy) and (fx != 0.0 or fy != 0.0)
+    gyro_ok = ok and math.isfinite(omega)
+    count[INVALID] += not acc_ok
+    if link[STARTED] == 0.0:
+        if not acc_ok:
+            link[THETA] = q_cum
+            return False
+        link[STARTED] = 1.0
+        link[THETA] = math.atan2(fx, fy)
+        return True
+    link[RUNNING_S] += dt
+    predict(link, c, dt, omega, gyro_ok, qd_cum)
+    if not acc_ok:
+        return False
+    r = (c[ACC_VAR] + c[RINGING_COLORED] * link[DIST2]
+         + c[COLORED] * (c[COMP_ERROR] * a_joint) ** 2)
+    track_disturbance(link, c, dt, fx, fy)
+    used = accelerometer_update(link, c, fx, fy, r)
+    count[GATED] += not used
+    count[DOWNWEIGHTED_COUNT] += used and r >= c[DOWNWEIGHTED] * c[ACC_VAR]
+    residual = link[THETA] - q_cum - dot(coef, phi)
+    ringing2 = track_ringing(link, c, dt, residual)
+    # theta - Q measures S once the filter has settled from its first sample: one averaging
+    # window after its start (the window before is its own start-up transient)
+    if at_rest and link[RUNNING_S] >= c[AVERAGE_S]:
+        r_static = link[P_TT] + c[RINGING_COLORED] * (c[DYNAMIC_REST2] + ringing2)
+        accumulate_static(sums, residual, r_static, phi)
+    return used
+
+
+@njit(cache=True)
+def close_block(links, coef, coef_cov, sums, clock, window_q0, c, t: float, phi, q,
+                predicted_out) -> None:
+    """Predict the static stage per link (random walk over the block, faster while the joints
+    move); once the averaging window is full, the linear Kalman update with its averaged
+    measurement; refresh the output variance at the current pose. ``predicted_out`` (n, m, m)
+    receives the covariances before the update (for the backward pass).
+
+    A window over which the encoders moved faster than ``static_rest_speed_rad_s`` is not
+    used even if the reference rested (a compensation controller slewing the joints): the
+    pose model would otherwise be fitted to pose changes of a fraction of a degree, in
+    directions that a later move of tens of degrees extrapolates many times over."""
+    window_s = t - clock[WINDOW_T0]
+    full = window_s >= c[AVERAGE_S] - 0.5 * c[BLOCK_S]
+    moved = np.max(np.abs(q - window_q0))
+    resting = moved <= c[REST_SPEED] * window_s
+    q_rw = c[STATIC_RW2] * (t - clock[BLOCK_T0]) + c[STATIC_POSE2] * clock[BLOCK_SPEED2_DT]
+    m = phi.size
+    for i in range(links.shape[0]):
+        cov = coef_cov[i]
+        for a in range(m):
+            cov[a, a] += q_rw
+        predicted_out[i] = cov
+        if full:
+            if sums[i, 0] > 0.0 and resting:
+                h = sums[i, 2:] / sums[i, 0]
+                ph = cov @ h
+                gain = ph / (h @ ph + 1.0 / sums[i, 0])
+                coef[i] += gain * (sums[i, 1] / sums[i, 0])
+                cov -= np.outer(gain, ph)
+            sums[i] = 0.0
+        links[i, STATIC_VAR] = quadratic_form(cov, phi)
+    clock[BLOCK_T0] = t
+    clock[BLOCK_SPEED2_DT] = 0.0
+    if full:
+        clock[WINDOW_T0] = t
+        window_q0[:] = q
+
+
+@njit(cache=True)
+def output(links, c, used, incl_out, dq_out, std_out, valid_out) -> None:
+    """dq_i = S_i - S_{i-1} (eq 4 at the static equilibrium); variance of both S plus the
+    accelerometer-bias floor of both; valid where the link has started and used its sample."""
+    floor = c[FLOOR_VAR]
+    for i in range(links.shape[0]):
+        parent, parent_var = 0.0, 0.0
+        if i:
+            parent, parent_var = links[i - 1, STATIC], links[i - 1, STATIC_VAR] + floor
+        incl_out[i] = links[i, THETA]
+        dq_out[i] = links[i, STATIC] - parent
+        std_out[i] = math.sqrt(links[i, STATIC_VAR] + floor + parent_var)
+        valid_out[i] = used[i] and links[i, STARTED] != 0.0
+
+
+@njit(cache=True)
+def pose_features(q, phi) -> None:
+    """phi = [cos Q_1 .. cos Q_n, sin Q_1 .. sin Q_n] with Q_k = q_1 + .. + q_k, into ``phi``."""
+    n = q.size
+    total = 0.0
+    for k in range(n):
+        total += q[k]
+        phi[k] = math.cos(total)
+        phi[n + k] = math.sin(total)
+
+
+@njit(cache=True)
+def frames(t, ok, omega, fx, fy, a_joint, q, qd, links, coef, coef_cov, sums, clock, window_q0,
+           counts, c, incl_out, dq_out, std_out, valid_out, record, hist_coef, hist_cov,
+           hist_predicted, frame_block, frame_phi) -> int:
+    """Every frame k of the arrays (T,) / (T, n) in order: both stages per link, the static
+    block's close when due, the output row k. With ``record``, each closed block's coefficients,
+    covariances and predicted covariances go to ``hist_*``, each frame's block index and pose
+    features to ``frame_block`` and ``frame_phi``; returns the number of blocks recorded."""
+    n = links.shape[0]
+    phi = np.empty(2 * n)
+    used = np.zeros(n, np.bool_)
+    predicted = np.empty(coef_cov.shape)
+    blocks = 0
+    for k in range(t.size):
+        first = not math.isfinite(clock[T_PREV])
+        dt = 0.0 if first else t[k] - clock[T_PREV]
+        clock[T_PREV] = t[k]
+        speed2 = 0.0
+        for i in range(n):
+            speed2 += qd[k, i] * qd[k, i]
+        clock[BLOCK_SPEED2_DT] += dt * speed2
+        at_rest = speed2 <= c[REST_SPEED] ** 2
+        pose_features(q[k], phi)
+        if first:
+            clock[BLOCK_T0] = clock[WINDOW_T0] = t[k]
+            window_q0[:] = q[k]
+            for i in range(n):
+                links[i, STATIC_VAR] = quadratic_form(coef_cov[i], phi)
+        q_cum = qd_cum = 0.0
+        for i in range(n):
+            q_cum += q[k, i]
+            qd_cum += qd[k, i]
+            used[i] = link_step(links[i], coef[i], sums[i], counts[i], c, dt, ok[k, i],
+                                omega[k, i], fx[k, i], fy[k, i], a_joint[k, i], q_cum, qd_cum,
+                                phi, at_rest)
+        for i in range(n):
+            links[i, STATIC] = dot(coef[i], phi)
+        if record:
+            frame_block[k] = blocks
+            frame_phi[k] = phi
+        if t[k] - clock[BLOCK_T0] >= c[BLOCK_S]:
+            close_block(links, coef, coef_cov, sums, clock, window_q0, c, t[k], phi, q[k],
+                        predicted)
+            if record:
+                hist_coef[blocks] = coef
+                hist_cov[blocks] = coef_cov
+                hist_predicted[blocks] = predicted
+                blocks += 1
+        output(links, c, used, incl_out[k], dq_out[k], std_out[k], valid_out[k])
+    return blocks

@@ -1,0 +1,65 @@
+"""The compiled recursion of the Kalman estimator: its equations against filterpy and numerical
+derivatives, and the compiled loop against the same functions run as Python."""
+
+import math
+
+import numpy as np
+import pytest
+from filterpy.kalman import ExtendedKalmanFilter
+
+from estimation import kalman_frames as F
+from estimation.kalman import KalmanEstimator
+from tests.estimation.test_complementary import damaged
+
+
+def test_one_step_equals_filterpy_ekf(paper_exp):
+    """Predict with the gyro as control input, update with the 2-vector specific force: the same
+    numbers through filterpy's ExtendedKalmanFilter."""
+    est = KalmanEstimator(paper_exp.robot)
+    c, g = est._constants, paper_exp.robot.gravity_m_s2
+    dt, omega, r = 5e-4, 0.03, 0.004
+    theta, bias, P = 0.4, 1e-4, np.array([[2e-4, -3e-7], [-3e-7, 1e-8]])
+    link = np.zeros(F.LINK_COLUMNS)
+    link[[F.THETA, F.BIAS, F.P_TT, F.P_TB, F.P_BB]] = theta, bias, P[0, 0], P[0, 1], P[1, 1]
+    fx, fy = g * math.sin(0.41) + 0.02, g * math.cos(0.41) - 0.01
+    F.predict(link, c, dt, omega, True, 0.0)
+    assert F.accelerometer_update(link, c, fx, fy, r)
+
+    p = est.params
+    ekf = ExtendedKalmanFilter(dim_x=2, dim_z=2, dim_u=1)
+    ekf.x = np.array([[theta], [bias]])
+    ekf.P = P.copy()
+    ekf.F = np.array([[1.0, -dt], [0.0, 1.0]])
+    ekf.B = np.array([[dt], [0.0]])
+    ekf.Q = np.diag([p.gyro_arw_rad_sqrt_s**2 * dt, p.gyro_bias_rw_rad_s_sqrt_s**2 * dt])
+    ekf.R = r * np.eye(2)
+    ekf.predict(u=np.array([[omega]]))
+    ekf.update(np.array([[fx], [fy]]),
+               HJacobian=lambda x: np.array([[*F.specific_force_jacobian(x[0, 0], g)], [0.0, 0.0]]).T,
+               Hx=lambda x: np.array([[v] for v in F.specific_force_model(x[0, 0], g)]))
+    np.testing.assert_allclose(link[[F.THETA, F.BIAS]], ekf.x.ravel(), rtol=1e-10, atol=1e-15)
+    np.testing.assert_allclose(link[[F.P_TT, F.P_TB, F.P_BB]], [ekf.P[0, 0], ekf.P[0, 1], ekf.P[1, 1]],
+                               rtol=1e-8, atol=1e-18)
+
+
+@pytest.mark.parametrize("theta", [-2.5, -0.3, 0.0, 0.7, 3.0])
+def test_specific_force_jacobian_matches_numerical(theta):
+    g, h = 9.81, 1e-6
+    plus, minus = F.specific_force_model(theta + h, g), F.specific_force_model(theta - h, g)
+    numerical = [(a - b) / (2 * h) for a, b in zip(plus, minus, strict=True)]
+    np.testing.assert_allclose(F.specific_force_jacobian(theta, g), numerical, rtol=0, atol=1e-8)
+
+
+def test_compiled_loop_equals_its_python_source(paper_exp, monkeypatch):
+    """The machine code and the Python it was compiled from give the same numbers on damaged
+    frames (NaN, invalid, zero force) through start-up, gating, block closes and smoothing."""
+    fb = damaged(paper_exp.frame_batch().slice(0, 3000))
+    compiled = KalmanEstimator(paper_exp.robot).run(fb, smooth=True)
+    for name in ("frames", "link_step", "close_block", "output", "predict", "accelerometer_update",
+                 "track_disturbance", "track_ringing", "accumulate_static", "quadratic_form",
+                 "pose_features", "dot", "specific_force_model", "specific_force_jacobian"):
+        monkeypatch.setattr(F, name, getattr(F, name).py_func)
+    python = KalmanEstimator(paper_exp.robot).run(fb, smooth=True)
+    for field in ("inclination", "deflection", "deflection_std"):
+        np.testing.assert_allclose(getattr(compiled, field), getattr(python, field), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(compiled.valid, python.valid)
