@@ -77,12 +77,12 @@ def streaming_us_per_frame(make: Callable[[], Any], frames) -> float | None:
     return (time.perf_counter() - start) / count * 1e6
 
 
-def vqf_update_batch(recording: Recording, frames) -> Callable[[], Any]:
-    """A call of ``VQF.updateBatch`` over every IMU of the recording (its input prepared once)."""
+def vqf_update_batch(robot: RobotModel, frames) -> Callable[[], Any]:
+    """A call of ``VQF.updateBatch`` over every IMU of the robot (its input prepared once)."""
     ts = float(np.median(np.diff(frames.t)))
-    acc = compensated_acc(recording.robot, frames.q, frames.qd, frames.qdd, frames.acc)
+    acc = compensated_acc(robot, frames.q, frames.qd, frames.qdd, frames.acc)
     return lambda: [vqf_quaternions(frames.gyro[:, k], acc[:, k], ts, online=True)
-                    for k in range(recording.robot.n_links)]
+                    for k in range(robot.n_links)]
 
 
 QUICK_S = 0.5
@@ -193,7 +193,7 @@ def bench_recording(folder: Path, labels: list[str], report_dir: Path | None = N
         recording = recording.with_robot(load_robot(robot_file), str(robot_file))
     frames = recording.frame_batch()
     rows, results = [], {}
-    vqf = vqf_update_batch(recording, frames)
+    vqf = vqf_update_batch(recording.robot, frames)
     for label in labels:
         row, estimates = evaluate(recording, label, frames, vqf)
         rows.append(row)

@@ -1,25 +1,29 @@
-"""Speed of an estimator: streaming ``update`` per 3-link frame and ``run`` frames/s.
+"""Speed of every estimator: streaming ``update`` per 3-link frame, ``run`` frames/s, and ``run``
+against VQF's ``updateBatch`` per link-sample, timed alternately in the same process.
 
-    python benchmarks/speed_estimator.py [--estimator complementary] [--seconds 30] [--repeats 5]
+    python benchmarks/speed_estimator.py [--estimator kalman ...] [--seconds 30] [--compile]
 
-Targets: complementary (issue 2) streaming <= 30 us per frame, run >= 2 M frames/s with
-compensation on; kalman (issue 4) streaming <= 100 us per frame, run >= 20 k frames/s; smoother
-(issue 5) streaming <= 250 us per frame, the batch run over 60 s of 2 kHz data in <= 10 s
-(>= 12 k frames/s; use ``--seconds 60``).
-Reports the best of ``--repeats`` runs (the machine is shared; medians vary by up to ~1.7x).
+Targets (issues 2, 4, 5 and 16): complementary update <= 30 us, run >= 2 x VQF; kalman update
+<= 15 us, run >= 1 x VQF (about 1 M frames/s here); smoother update <= 250 us, run >= 120 k
+frames/s. ``--compile`` measures the Kalman recursion's first call in a fresh Python, once with
+an empty numba cache (the compile) and once with the cache it left (every later process).
+Best of the alternating rounds (``benchmarks.runner.best_times``): the machine is shared.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
-import statistics
+import os
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 import estimation
+from benchmarks.runner import best_times, vqf_update_batch
 from controller.scenarios import paper_move
 from estimation.interface import FrameBatch
 from estimation.kinematics import imu_angular_rate, imu_specific_force
@@ -38,20 +42,46 @@ def paper_frames(seconds: float, rate_hz: float = 2000.0, seed: int = 0) -> Fram
     return FrameBatch(t, q, qd, qdd, gyro, acc, np.ones(q.shape, bool))
 
 
-TARGETS = {"complementary": (30.0, 2e6), "kalman": (100.0, 2e4), "smoother": (250.0, 1.2e4)}
-"""Per estimator: streaming update [us/frame] at most, run [frames/s] at least."""
+TARGETS = {"complementary": (30.0, 2.0, None), "kalman": (15.0, 1.0, None),
+           "smoother": (250.0, None, 1.2e5)}
+"""Per estimator: streaming update [us/frame] at most; run at least this ratio to VQF
+``updateBatch`` per link-sample; run [frames/s] at least (None: no target)."""
+
+
+def streaming_us(est, frames: list) -> float:
+    """Mean wall time of ``update`` per frame [us] over ``frames`` from a reset state."""
+    est.reset()
+    start = time.perf_counter()
+    for frame in frames:
+        est.update(frame)
+    return (time.perf_counter() - start) / len(frames) * 1e6
+
+
+def compile_seconds() -> tuple[float, float]:
+    """Wall time [s] of the Kalman estimator's first ``run`` on 10 frames in a fresh Python: with
+    an empty numba cache, then with the cache that run left."""
+    code = ("import time, estimation; from benchmarks.speed_estimator import paper_frames; "
+            "fb = paper_frames(0.005); est = estimation.create('kalman', estimation.paper_rig()); "
+            "t = time.perf_counter(); est.run(fb); print(time.perf_counter() - t)")
+    root = Path(__file__).resolve().parents[1]
+    with tempfile.TemporaryDirectory() as cache:
+        env = os.environ | {"NUMBA_CACHE_DIR": cache, "PYTHONPATH": str(root)}
+        return tuple(float(subprocess.run([sys.executable, "-c", code], env=env, check=True,
+                                          capture_output=True, text=True).stdout) for _ in range(2))
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--estimator", default="complementary", choices=estimation.available())
+    parser.add_argument("--estimator", nargs="+", default=sorted(estimation.available()),
+                        choices=estimation.available())
     parser.add_argument("--seconds", type=float, default=30.0, help="recording length [s]")
-    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--stream-seconds", type=float, default=10.0,
                         help="length of the streamed part [s] (the smoother's cost grows until "
                         "its lag window is full)")
     parser.add_argument("--recording", type=Path, help="time a recording instead (its robot, "
                         "all its frames) - e.g. datasets/paper-exp-5s, with ringing")
+    parser.add_argument("--compile", action="store_true",
+                        help="also measure the Kalman recursion's compile and cached first call")
     args = parser.parse_args(argv)
     if args.recording:
         rec = load(args.recording)
@@ -61,24 +91,27 @@ def main(argv: list[str] | None = None) -> int:
         batch = paper_frames(args.seconds)
     stream = int(np.searchsorted(batch.t, batch.t[0] + args.stream_seconds))
     frames = list(batch.slice(0, max(1, stream)))
-    est = estimation.create(args.estimator, robot)
-    stream_target, run_target = TARGETS.get(args.estimator, (math.nan, math.nan))
-    stream_us, run_fps = [], []
-    for _ in range(args.repeats):
-        est.reset()
-        start = time.perf_counter()
-        for frame in frames:
-            est.update(frame)
-        stream_us.append((time.perf_counter() - start) / len(frames) * 1e6)
-        est.reset()
-        start = time.perf_counter()
-        est.run(batch)
-        run_fps.append(len(batch) / (time.perf_counter() - start))
-    print(f"{args.estimator} update: best {min(stream_us):.1f} us/frame, "
-          f"median {statistics.median(stream_us):.1f} us/frame (target <= {stream_target:g})")
-    print(f"{args.estimator} run:    best {max(run_fps) / 1e3:.1f} k frames/s, "
-          f"median {statistics.median(run_fps) / 1e3:.1f} k frames/s "
-          f"(target >= {run_target / 1e3:g} k), {len(batch)} frames")
+    vqf = vqf_update_batch(robot, batch)
+    print(f"{len(batch)} frames of {robot.n_links} links; streaming over the first {len(frames)}")
+    for name in args.estimator:
+        est = estimation.create(name, robot)
+        est.run(batch.slice(0, 10))  # the first call compiles or warms up; not timed
+
+        def run(est=est):
+            est.reset()
+            est.run(batch)
+
+        run_s, vqf_s = best_times(run, vqf)
+        update_us = min(streaming_us(est, frames) for _ in range(2))
+        max_us, min_ratio, min_fps = TARGETS.get(name, (None, None, None))
+        print(f"{name:14s} update {update_us:7.1f} us/frame (target <= {max_us})   "
+              f"run {len(batch) / run_s / 1e3:8.1f} k frames/s (target >= {min_fps}), "
+              f"{vqf_s / run_s:5.2f} x VQF updateBatch per link-sample (target >= {min_ratio}; "
+              f"VQF {robot.n_links * len(batch) / vqf_s / 1e6:.2f} M link-samples/s)")
+    if args.compile:
+        cold, warm = compile_seconds()
+        print(f"kalman first run in a fresh Python: {cold:.2f} s with an empty numba cache "
+              f"(compile), {warm:.2f} s with the cache")
     return 0
 
 

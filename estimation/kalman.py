@@ -268,14 +268,15 @@ class KalmanEstimator(Estimator):
 
     # -- frames ------------------------------------------------------------------------------
 
-    def _frames(self, t, ok, signals, q, qd, out, history=None) -> int:
-        """The compiled recursion over frames (T,) / (T, n) into ``out`` (inclination,
-        deflection, 1-sigma, valid; (T, n) each); with a ``history`` (``_history``), the static
-        blocks are recorded into it. Returns the number of blocks recorded."""
+    def _frames(self, t, ok, signals, q, qd, values, valid, history=None) -> int:
+        """The compiled recursion over frames (T,) / (T, n) into ``values`` (3, T, n:
+        inclination, deflection, 1-sigma) and ``valid`` (T, n); with a ``history``
+        (``_history``), the static blocks are recorded into it. Returns the number of blocks
+        recorded."""
         record = history is not None
         return F.frames(t, ok, *signals, q, qd, self._links, self._coef, self._coef_cov, self._sums,
-                        self._clock, self._window_q0, self._counts, self._constants, *out, record,
-                        *(history if record else self._no_history))
+                        self._clock, self._window_q0, self._counts, self._constants, values, valid,
+                        record, *(history if record else self._no_history))
 
     def _history(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
         """Room for the static blocks' record over frames ``t``: coefficients, covariances and
@@ -290,13 +291,14 @@ class KalmanEstimator(Estimator):
         values, valid = np.empty((3, 1, self.n)), np.zeros((1, self.n), bool)
         if not frame.t > self._clock[F.T_PREV]:
             self._rejected += 1
-            F.output(self._links, self._constants, valid[0], *values[:, 0], valid[0])
+            F.output(self._links, self._constants, valid[0], values, valid, 0)
         else:
             q, qd, qdd = frame.q.tolist(), frame.qd.tolist(), frame.qdd.tolist()
             signals = self._signals.frame(q, qd, qdd, frame.gyro.tolist(), frame.acc.tolist())
             self._frames(np.array([frame.t]), frame.valid[None], np.array(signals)[:, None],
-                         frame.q[None], frame.qd[None], (*values, valid))
-        return Estimate(frame.t, *values[:, 0], valid[0])
+                         frame.q[None], frame.qd[None], values, valid)
+        incl, deflection, std = values[:, 0]
+        return Estimate(frame.t, incl, deflection, std, valid[0])
 
     @property
     def last_time_s(self) -> float:
@@ -309,7 +311,7 @@ class KalmanEstimator(Estimator):
         T = len(fb.t)
         values, valid = np.empty((3, T, self.n)), np.empty((T, self.n), bool)
         history = self._history(fb.t) if smooth else None
-        blocks = self._frames(fb.t, fb.valid, self._signals.batch(fb), fb.q, fb.qd, (*values, valid),
+        blocks = self._frames(fb.t, fb.valid, self._signals.batch(fb), fb.q, fb.qd, values, valid,
                               history)
         incl, deflection, std = values
         if smooth and blocks:

@@ -79,16 +79,12 @@ def predict(link, c, dt: float, omega: float, gyro_ok: bool, rate_encoders: floa
 
 
 @njit(cache=True)
-def accelerometer_update(link, c, fx: float, fy: float, r: float) -> bool:
-    """EKF update with f = (fx, fy) = h(theta) + noise of variance r per axis; False when the
-    innovation is outside the chi-square gate. With H = dh/dtheta = g v, v = [cos theta,
-    -sin theta], the update is exactly a scalar one along v; the component across v only enters
-    the gate."""
+def accelerometer_update(link, c, ex: float, ey: float, jx: float, jy: float, r: float) -> bool:
+    """EKF update with the innovation (ex, ey) = f - h(theta) of a specific force of noise
+    variance r per axis and H = dh/dtheta = (jx, jy) = g v (``specific_force_jacobian``); False
+    when the innovation is outside the chi-square gate. With v = [cos theta, -sin theta] the
+    update is exactly a scalar one along v; the component across v only enters the gate."""
     g = c[G]
-    th = link[THETA]
-    hx, hy = specific_force_model(th, g)
-    ex, ey = fx - hx, fy - hy
-    jx, jy = specific_force_jacobian(th, g)
     along = (jx * ex + jy * ey) / g
     across2 = ex * ex + ey * ey - along * along
     p_tt, p_tb, p_bb = link[P_TT], link[P_TB], link[P_BB]
@@ -96,7 +92,7 @@ def accelerometer_update(link, c, fx: float, fy: float, r: float) -> bool:
     if along * along / d + across2 / r > c[GATE]:
         return False
     k = g / d
-    link[THETA] = th + p_tt * k * along
+    link[THETA] += p_tt * k * along
     link[BIAS] += p_tb * k * along
     gk = g * k
     link[P_TT] = p_tt - p_tt * p_tt * gk
@@ -106,11 +102,9 @@ def accelerometer_update(link, c, fx: float, fy: float, r: float) -> bool:
 
 
 @njit(cache=True)
-def track_disturbance(link, c, dt: float, fx: float, fy: float) -> None:
-    """Excess power of the accelerometer innovation over its white noise, per axis, averaged
-    over ``disturbance_time_s``: what the model leaves out, seen where it enters."""
-    hx, hy = specific_force_model(link[THETA], c[G])
-    ex, ey = fx - hx, fy - hy
+def track_disturbance(link, c, dt: float, ex: float, ey: float) -> None:
+    """Excess power of the accelerometer innovation (ex, ey) over its white noise, per axis,
+    averaged over ``disturbance_time_s``: what the model leaves out, seen where it enters."""
     excess = max(0.0, 0.5 * (ex * ex + ey * ey) - c[ACC_VAR])
     link[DIST2] += min(1.0, dt / c[DISTURBANCE_TIME]) * (excess - link[DIST2])
 
@@ -156,10 +150,13 @@ def quadratic_form(cov, phi) -> float:
 
 
 @njit(cache=True)
-def link_step(link, coef, sums, count, c, dt: float, ok: bool, omega: float, fx: float,
+def link_step(links, coefs, all_sums, counts, i: int, c, dt: float, ok: bool, omega: float, fx: float,
               fy: float, a_joint: float, q_cum: float, qd_cum: float, phi,
               at_rest: bool) -> bool:
-    """Both stages of one link for one frame; returns whether the accelerometer was used."""
+    """Both stages of link i for one frame; returns whether the accelerometer was used. (The
+    loop passes whole arrays and an index: a row view per call costs more than the link's
+    arithmetic.)"""
+    link, coef, sums, count = links[i], coefs[i], all_sums[i], counts[i]
     acc_ok = ok and math.isfinite(fx) and math.isfinite(fy) and (fx != 0.0 or fy != 0.0)
     gyro_ok = ok and math.isfinite(omega)
     count[INVALID] += not acc_ok
@@ -176,8 +173,10 @@ def link_step(link, coef, sums, count, c, dt: float, ok: bool, omega: float, fx:
         return False
     r = (c[ACC_VAR] + c[RINGING_COLORED] * link[DIST2]
          + c[COLORED] * (c[COMP_ERROR] * a_joint) ** 2)
-    track_disturbance(link, c, dt, fx, fy)
-    used = accelerometer_update(link, c, fx, fy, r)
+    hx, hy = specific_force_model(link[THETA], c[G])
+    jx, jy = specific_force_jacobian(link[THETA], c[G])
+    track_disturbance(link, c, dt, fx - hx, fy - hy)
+    used = accelerometer_update(link, c, fx - hx, fy - hy, jx, jy, r)
     count[GATED] += not used
     count[DOWNWEIGHTED_COUNT] += used and r >= c[DOWNWEIGHTED] * c[ACC_VAR]
     residual = link[THETA] - q_cum - dot(coef, phi)
@@ -230,37 +229,40 @@ def close_block(links, coef, coef_cov, sums, clock, window_q0, c, t: float, phi,
 
 
 @njit(cache=True)
-def output(links, c, used, incl_out, dq_out, std_out, valid_out) -> None:
-    """dq_i = S_i - S_{i-1} (eq 4 at the static equilibrium); variance of both S plus the
-    accelerometer-bias floor of both; valid where the link has started and used its sample."""
+def output(links, c, used, values_out, valid_out, k: int) -> None:
+    """Row k of the outputs, ``values_out`` (3, T, n) inclination, deflection and its 1-sigma
+    [rad] and ``valid_out`` (T, n): dq_i = S_i - S_{i-1} (eq 4 at the static equilibrium);
+    variance of both S plus the accelerometer-bias floor of both; valid where the link has
+    started and used its sample."""
     floor = c[FLOOR_VAR]
     for i in range(links.shape[0]):
         parent, parent_var = 0.0, 0.0
         if i:
             parent, parent_var = links[i - 1, STATIC], links[i - 1, STATIC_VAR] + floor
-        incl_out[i] = links[i, THETA]
-        dq_out[i] = links[i, STATIC] - parent
-        std_out[i] = math.sqrt(links[i, STATIC_VAR] + floor + parent_var)
-        valid_out[i] = used[i] and links[i, STARTED] != 0.0
+        values_out[0, k, i] = links[i, THETA]
+        values_out[1, k, i] = links[i, STATIC] - parent
+        values_out[2, k, i] = math.sqrt(links[i, STATIC_VAR] + floor + parent_var)
+        valid_out[k, i] = used[i] and links[i, STARTED] != 0.0
 
 
 @njit(cache=True)
 def pose_features(q, phi) -> None:
-    """phi = [cos Q_1 .. cos Q_n, sin Q_1 .. sin Q_n] with Q_k = q_1 + .. + q_k, into ``phi``."""
+    """phi = [cos Q_1 .. cos Q_n, sin Q_1 .. sin Q_n] with Q_j = q_1 + .. + q_j of one frame's
+    joint angles q (n,) [rad], into ``phi``."""
     n = q.size
     total = 0.0
-    for k in range(n):
-        total += q[k]
-        phi[k] = math.cos(total)
-        phi[n + k] = math.sin(total)
+    for j in range(n):
+        total += q[j]
+        phi[j] = math.cos(total)
+        phi[n + j] = math.sin(total)
 
 
 @njit(cache=True)
 def frames(t, ok, omega, fx, fy, a_joint, q, qd, links, coef, coef_cov, sums, clock, window_q0,
-           counts, c, incl_out, dq_out, std_out, valid_out, record, hist_coef, hist_cov,
+           counts, c, values_out, valid_out, record, hist_coef, hist_cov,
            hist_predicted, frame_block, frame_phi) -> int:
     """Every frame k of the arrays (T,) / (T, n) in order: both stages per link, the static
-    block's close when due, the output row k. With ``record``, each closed block's coefficients,
+    block's close when due, the output row k (``output``). With ``record``, each closed block's coefficients,
     covariances and predicted covariances go to ``hist_*``, each frame's block index and pose
     features to ``frame_block`` and ``frame_phi``; returns the number of blocks recorded."""
     n = links.shape[0]
@@ -287,7 +289,7 @@ def frames(t, ok, omega, fx, fy, a_joint, q, qd, links, coef, coef_cov, sums, cl
         for i in range(n):
             q_cum += q[k, i]
             qd_cum += qd[k, i]
-            used[i] = link_step(links[i], coef[i], sums[i], counts[i], c, dt, ok[k, i],
+            used[i] = link_step(links, coef, sums, counts, i, c, dt, ok[k, i],
                                 omega[k, i], fx[k, i], fy[k, i], a_joint[k, i], q_cum, qd_cum,
                                 phi, at_rest)
         for i in range(n):
@@ -303,5 +305,5 @@ def frames(t, ok, omega, fx, fy, a_joint, q, qd, links, coef, coef_cov, sums, cl
                 hist_cov[blocks] = coef_cov
                 hist_predicted[blocks] = predicted
                 blocks += 1
-        output(links, c, used, incl_out[k], dq_out[k], std_out[k], valid_out[k])
+        output(links, c, used, values_out, valid_out, k)
     return blocks

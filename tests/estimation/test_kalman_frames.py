@@ -8,6 +8,7 @@ import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
 from estimation import kalman_frames as F
+from estimation.interface import Estimates
 from estimation.kalman import KalmanEstimator
 from tests.estimation.test_complementary import damaged
 
@@ -23,7 +24,8 @@ def test_one_step_equals_filterpy_ekf(paper_exp):
     link[[F.THETA, F.BIAS, F.P_TT, F.P_TB, F.P_BB]] = theta, bias, P[0, 0], P[0, 1], P[1, 1]
     fx, fy = g * math.sin(0.41) + 0.02, g * math.cos(0.41) - 0.01
     F.predict(link, c, dt, omega, True, 0.0)
-    assert F.accelerometer_update(link, c, fx, fy, r)
+    hx, hy = F.specific_force_model(link[F.THETA], g)
+    assert F.accelerometer_update(link, c, fx - hx, fy - hy, *F.specific_force_jacobian(link[F.THETA], g), r)
 
     p = est.params
     ekf = ExtendedKalmanFilter(dim_x=2, dim_z=2, dim_u=1)
@@ -63,3 +65,22 @@ def test_compiled_loop_equals_its_python_source(paper_exp, monkeypatch):
     for field in ("inclination", "deflection", "deflection_std"):
         np.testing.assert_allclose(getattr(compiled, field), getattr(python, field), rtol=0, atol=1e-12)
     np.testing.assert_array_equal(compiled.valid, python.valid)
+
+
+def test_state_crosses_from_run_to_update_and_back(paper_exp):
+    """A batch run, its state handed to a streaming estimator, then a batch again: the numbers
+    of one run over all of it (damaged frames included)."""
+    fb = damaged(paper_exp.frame_batch().slice(0, 6000))
+    whole = KalmanEstimator(paper_exp.robot).run(fb)
+    first = KalmanEstimator(paper_exp.robot)
+    head = first.run(fb.slice(0, 2500))
+    streaming = KalmanEstimator(paper_exp.robot)
+    streaming.state = first.state
+    middle = Estimates.stack([streaming.update(fb.frame(k)) for k in range(2500, 4000)])
+    last = KalmanEstimator(paper_exp.robot)
+    last.state = streaming.state
+    tail = last.run(fb.slice(4000))
+    joined = Estimates.concatenate([head, middle, tail])
+    for field in ("inclination", "deflection", "deflection_std"):
+        np.testing.assert_allclose(getattr(joined, field), getattr(whole, field), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(joined.valid, whole.valid)
