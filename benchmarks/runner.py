@@ -122,10 +122,12 @@ def timed_run(est, frames, *paired: Callable[[], Any]) -> tuple[Any, list[float]
 
 
 def evaluate(recording: Recording, label: str, frames=None,
-             vqf: Callable[[], Any] | None = None) -> tuple[dict[str, Any], Any]:
+             vqf: Callable[[], Any] | None = None,
+             params: dict[str, Any] | None = None) -> tuple[dict[str, Any], Any]:
     """Run one label on one recording; the row (SI units: rad, m) and the estimates. With
-    ``vqf`` (``vqf_update_batch``), the row's speed against it, timed alternately with the run."""
-    kind, factory = ESTIMATORS[label]
+    ``vqf`` (``vqf_update_batch``), the row's speed against it, timed alternately with the run.
+    ``params`` tune a registered estimator (``estimation.create``)."""
+    kind, factory = ESTIMATORS[label] if params is None else ("estimator", _estimator(label, **params))
     frames = frames if frames is not None else recording.frame_batch()
     est = factory(recording.robot)
     estimates, (elapsed, *vqf_elapsed) = timed_run(est, frames, *([vqf] if vqf else []))

@@ -178,19 +178,23 @@ def robot_config(robot: RobotModel) -> PlantConfig:
 
 def simulate(name: str, seed: int = 1, payload_kg: float | None = None,
              config: PlantConfig | None = None, rig: str = "default rig",
-             rig_seed: int | None = None) -> Recording:
+             rig_seed: int | None = None, duration_s: float | None = None) -> Recording:
     """Run scenario ``name`` on the flexible plant (default rig, or ``config``, e.g. a robot
     file's ``robot_config``, described as ``rig``), with the scenario's payload or ``payload_kg``.
     The true rig (mounts, mechanics, tracker registration, turn-on biases; ``PlantConfig.realism``)
     is drawn from ``rig_seed``, else from the config's, else from ``seed``: two runs with the same
-    rig seed are the same arm and power-on."""
+    rig seed are the same arm and power-on. ``duration_s`` replaces the scenario's length (its
+    moves must end inside it)."""
     config = plant_config(name, payload_kg, config)
     if rig_seed is not None or config.rig_seed is None:
         config = replace(config, rig_seed=seed if rig_seed is None else rig_seed)
     payload = config.mechanics.payload_kg
     scenario = SCENARIOS[name]
     moves = scenario.moves(seed, config.robot.n_links)
-    duration = scenario.duration_s or moves.end_s + 12.0
+    duration = duration_s or scenario.duration_s or moves.end_s + 12.0
+    if duration_s is not None and not duration_s > moves.end_s:
+        raise ValueError(f"duration_s: scenario {name} moves until {moves.end_s:g} s, got "
+                         f"{duration_s!r} s")
     realism = ("ideal rig" if config.realism is None else
                f"true rig drawn from rig seed {config.rig_seed} (truth.rig)")
     description = (f"{name}: {scenario.description}; flexible plant, {rig}, nominal payload "

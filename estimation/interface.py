@@ -251,6 +251,13 @@ def available() -> dict[str, str]:
     return {name: description for name, (_, description) in _REGISTRY.items()}
 
 
+def estimator_class(name: str) -> type[Estimator]:
+    """The class of the estimator ``name`` (see ``available()``); its ``Params`` is its tuning."""
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown estimator {name!r}; available: {sorted(_REGISTRY)}")
+    return _REGISTRY[name][0]()
+
+
 def make_params(params_cls: type, values: dict[str, Any]) -> Any:
     """Build a frozen params dataclass; unknown names raise ``ValueError`` listing the valid ones."""
     known = {f.name for f in dataclasses.fields(params_cls)}
@@ -263,7 +270,5 @@ def make_params(params_cls: type, values: dict[str, Any]) -> Any:
 
 def create(name: str, robot: RobotModel, **params: Any) -> Estimator:
     """Build the estimator ``name`` (see ``available()``) for ``robot`` with tuning ``params``."""
-    if name not in _REGISTRY:
-        raise ValueError(f"unknown estimator {name!r}; available: {sorted(_REGISTRY)}")
-    cls = _REGISTRY[name][0]()
+    cls = estimator_class(name)
     return cls(robot, make_params(cls.Params, params))

@@ -20,10 +20,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import copy
-import os
-import pickle
-import subprocess
-import sys
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -40,6 +36,7 @@ from estimation.calibration import (
     rest_of_window,
     rest_signals,
 )
+from estimation.child_process import ChildProcess, serve
 from estimation.interface import Frame
 from estimation.robot import RobotModel
 
@@ -138,15 +135,12 @@ class RestCollector:
 
 
 class SolverProcess:
-    """``calibrate_rests`` in a child Python (``python -m estimation.online_calibration``), fed
-    by pickle over its standard input and output, one request at a time: the caller's process
-    (its GIL, its control period) never runs a solve, and no ``multiprocessing`` start method
-    re-imports the caller's main script. The child ends when this process closes its input."""
+    """``calibrate_rests`` in a child Python (``estimation.child_process``, ``python -m
+    estimation.online_calibration``), one request at a time: the caller's process (its GIL, its
+    control period) never runs a solve. The child ends with this object (``close``)."""
 
     def __init__(self) -> None:
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
-        self._process = subprocess.Popen([sys.executable, "-m", "estimation.online_calibration"],
-                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
+        self._child = ChildProcess("estimation.online_calibration")
         self._lock = threading.Lock()
 
     def submit(self, *args) -> concurrent.futures.Future:
@@ -156,38 +150,14 @@ class SolverProcess:
         def exchange() -> None:
             try:
                 with self._lock:
-                    pickle.dump(args, self._process.stdin)
-                    self._process.stdin.flush()
-                    ok, value = pickle.load(self._process.stdout)
-            except (OSError, EOFError, pickle.UnpicklingError) as error:
-                future.set_exception(RuntimeError(f"the calibration process failed: {error!r}"))
-                return
-            if ok:
-                future.set_result(value)
-            else:
-                future.set_exception(value)
+                    future.set_result(self._child.exchange(args))
+            except Exception as error:  # the solve's own error, or the child's death
+                future.set_exception(error)
         threading.Thread(target=exchange, name="online-calibration", daemon=True).start()
         return future
 
     def close(self) -> None:
-        self._process.stdin.close()
-        self._process.wait(timeout=10)
-
-
-def _serve() -> None:
-    """The child's loop: a pickled argument tuple in, (True, Calibration) or (False, error) out."""
-    stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
-    while True:
-        try:
-            args = pickle.load(stdin)
-        except EOFError:
-            return
-        try:
-            answer = (True, calibrate_rests(*args))
-        except Exception as error:  # handed back to the caller's future, raised there
-            answer = (False, error)
-        pickle.dump(answer, stdout)
-        stdout.flush()
+        self._child.close()
 
 
 class OnlineCalibration:
@@ -259,6 +229,13 @@ class OnlineCalibration:
                 "undetermined": undetermined,
                 "determined_after_moves": {n: self.determined_after.get(n) for n in names}}
 
+    def close(self) -> None:
+        """End the solver's child process, if one runs (waiting for its solve first)."""
+        self._wait()
+        if self._solver is not None:
+            self._solver.close()
+            self._solver = None
+
     def snapshot(self) -> OnlineCalibration:
         """A copy for ``Estimator.state`` (a running solve is waited for first)."""
         self._wait()
@@ -311,4 +288,4 @@ __all__ = ["OnlineCalibration", "RestCollector", "SolverProcess"]
 
 
 if __name__ == "__main__":
-    _serve()
+    serve(lambda args: calibrate_rests(*args))

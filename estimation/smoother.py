@@ -273,6 +273,7 @@ class FactorGraphSmoother(Estimator):
                             and robot.mechanics is not None)
         self._invalid = [0] * self.n
         self._rejected = 0
+        self._online: OnlineCalibration | None = None
         self.reset()
 
     def _use_robot(self, robot: RobotModel) -> None:
@@ -483,11 +484,17 @@ class FactorGraphSmoother(Estimator):
         self._std = [math.nan] * self.n
         self._std_t = -math.inf
         self._use_robot(self.nominal)
-        self._online = (OnlineCalibration(self.nominal, background=self.params.online_background)
-                        if self._calibrates else None)
+        self._replace_online(OnlineCalibration(self.nominal, background=self.params.online_background)
+                             if self._calibrates else None)
         self._adopted_solve = 0  # the online solve in use (its count; 0: none)
         self._adopted_moves: int | None = None
         self._restart()
+
+    def _replace_online(self, online: OnlineCalibration | None) -> None:
+        """Use ``online`` from now on; the one before ends its solver process."""
+        if self._online is not None:
+            self._online.close()
+        self._online = online
 
     def _restart(self) -> None:
         """Start the graph again at the next frame (its first keyframe's priors)."""
@@ -562,7 +569,7 @@ class FactorGraphSmoother(Estimator):
         self._disturbance = list(value.disturbance)
         if value.online is not None:
             online, self._adopted_solve, self._adopted_moves, robot = value.online
-            self._online = copy.deepcopy(online)
+            self._replace_online(copy.deepcopy(online))
             self._use_robot(robot)
 
     @property
@@ -743,7 +750,7 @@ class FactorGraphSmoother(Estimator):
             return Estimates(np.zeros(0), z, z.copy(), z.copy(), np.zeros((0, self.n), bool))
         self.reset()
         if self._online is not None:  # acausal: the whole recording's rests, then the solve on them
-            self._online = OnlineCalibration(self.nominal)
+            self._replace_online(OnlineCalibration(self.nominal))
             self._online.add_rests(find_rests(fb, self.nominal, params=self._online.params))
             if self._online.latest is not None:
                 self._adopt()

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flexsag import __version__, calibrate_cli, robot_cli, run_cli, stim300_cli
+from flexsag import __version__, calibrate_cli, robot_cli, run_cli, stim300_cli, sweep_cli
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -204,6 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_simulate)
 
     run_cli.add_parser(sub)
+    sweep_cli.add_parser(sub)
 
     from estimation import available
 

@@ -96,6 +96,7 @@ def test_a_background_solve_gives_what_the_callers_solve_gives(robot):
         for k in range(len(frames)):
             online.add(frames.frame(k))
         results.append(online.finish())
+        online.close()
     assert results[1].values == pytest.approx(results[0].values, rel=1e-12, abs=1e-15)
     assert results[1].undetermined == results[0].undetermined
 
