@@ -27,17 +27,17 @@ def timed(task_list, workers: int, kill_after_s: float | None = None) -> tuple[f
     with connect(None, workers) as client:
         client.run(lambda: None)  # every worker up before the clock starts
         pids = client.run(os.getpid)
-        finished_before = []
+        done, finished_before = [], []
         if kill_after_s is not None:
             victim = sorted(pids.values())[0]
 
             def kill():
-                finished_before.append(sum(f.status == "finished" for f in client.futures.values()))
+                finished_before.append(len(done))
                 os.kill(victim, signal.SIGKILL)
 
             threading.Timer(kill_after_s, kill).start()
         start = time.perf_counter()
-        result = run_sweep(task_list, client, progress=False)
+        result = run_sweep(task_list, client, progress=False, on_done=done.append)
         elapsed = time.perf_counter() - start
         client.cluster.close()
     return elapsed, result, (finished_before or [0])[0]

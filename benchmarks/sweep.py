@@ -22,7 +22,7 @@ import json
 import logging
 import math
 import traceback
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -183,9 +183,11 @@ def _distributed(task_list: list[Task], client) -> Iterator[tuple[Task, dict[str
         future.release()
 
 
-def run_sweep(task_list: list[Task], client=None, progress: bool = True) -> dict[str, Any]:
+def run_sweep(task_list: list[Task], client=None, progress: bool = True,
+              on_done: Callable[[Task], None] | None = None) -> dict[str, Any]:
     """Every task, on ``client``'s cluster (None: in this process, in order); the rows in task
-    order, the failures, and the aggregate per (scenario, cell)."""
+    order, the failures, and the aggregate per (scenario, cell). ``on_done`` is called with each
+    task as its outcome arrives."""
     results: dict[int, list[dict]] = {}
     failures = []
     order = {id(task): k for k, task in enumerate(task_list)}
@@ -198,6 +200,8 @@ def run_sweep(task_list: list[Task], client=None, progress: bool = True) -> dict
                 results[order[id(task)]] = outcome["rows"]
                 failures.extend(outcome["failures"])
             bar.update()
+            if on_done is not None:
+                on_done(task)
     rows = [row for k in sorted(results) for row in results[k]]
     return {"results": rows, "failures": failures, "cells": aggregate(rows)}
 
