@@ -20,6 +20,7 @@ from typing import Protocol
 
 import numpy as np
 
+from controller.background import BackgroundEstimator
 from controller.compensation import CompensationController, CompensationParams, lowest_resonance_hz
 from controller.trajectory import MoveSequence
 from estimation import create
@@ -224,6 +225,12 @@ class LoopTrace:
         return {k: np.array(v) for k, v in self.__dict__.items()}
 
 
+FAST_LAG_S = 0.05
+"""As fast as possible (no ``realtime``), the loop lets a background estimator trail it by at most
+this much loop time [s] (``BackgroundEstimator.wait_until_within``): the plant is simulated and
+can wait, and its results stay those of a machine on which the estimator keeps up."""
+
+
 CLOSED_LOOP_DEFAULTS: dict[str, dict] = {"complementary": {"lowpass_stages": 2}}
 """Estimator settings for the closed loop where an estimator's own defaults are made for
 benchmarking: the complementary chain's default is the paper's single 0.1 Hz section, which
@@ -263,18 +270,24 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
              control_rate_hz: float = 1000.0, realtime: bool = False,
              recorder: Recorder | None = None, trace: LoopTrace | None = None,
              progress: Callable[[float, LoopReport], None] | None = None,
-             stop: Callable[[], bool] = lambda: False) -> LoopReport:
+             stop: Callable[[], bool] = lambda: False,
+             background: bool | None = None) -> LoopReport:
     """Run the closed loop for ``duration_s`` (see module docstring); returns the report.
 
     ``compensate=False`` runs the same loop without correction (the baseline); ``compensation``
     picks the controller's mode (``tool`` or ``paper``), ``force`` runs a static low-pass that the
     resonance check refuses; ``controller`` is one already made (``make_controller``) instead.
-    ``progress`` is called about once per second of loop time.
+    ``progress`` is called about once per second of loop time. ``background`` runs the estimator
+    in a child process that the loop never waits for (``controller.background``; a fresh one
+    of the estimator's class, robot and params, and the given one is left untouched); None: when
+    its class says an update can exceed the period (``Estimator.blocking_update``).
     """
     if not (control_rate_hz > 0 and math.isfinite(control_rate_hz)):
         raise ValueError(f"control_rate_hz: expected a positive rate, got {control_rate_hz!r}")
     period = 1.0 / control_rate_hz
     robot = source.robot
+    if background if background is not None else getattr(type(estimator), "blocking_update", False):
+        estimator = BackgroundEstimator(estimator)
     if controller is None:
         controller = make_controller(robot, estimator, params, compensation, force, compensate)
     if compensate:
@@ -301,6 +314,8 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
                 wait = t0 + t_k - time.monotonic()
                 if wait > 0:
                     time.sleep(wait)
+            elif isinstance(estimator, BackgroundEstimator):
+                estimator.wait_until_within(FAST_LAG_S)
             block = source.poll(t_k)
             tic = time.perf_counter()
             for frame in block.frames:
@@ -332,6 +347,8 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
             recorder.close()
         if realtime:
             gc.unfreeze()
+        if isinstance(estimator, BackgroundEstimator):
+            estimator.close()
     used = budgets[:report.periods]
     if used.size:
         report.budget_mean_s = float(used.mean())

@@ -193,6 +193,9 @@ class Estimator(ABC):
     """Whether ``Estimate.deflection_std`` is filled (else None)."""
     streams: bool = True
     """Whether ``update`` works (an acausal-only estimator raises there and says so)."""
+    blocking_update: ClassVar[bool] = False
+    """Whether one ``update`` can take longer than a control period (a solver's step): the live
+    loop then runs it in a child process (``controller.background``)."""
 
     def __init__(self, robot: RobotModel, params: Any) -> None:
         self.robot = robot

@@ -213,6 +213,15 @@ class KalmanEstimator(Estimator):
         self._rejected = 0
         self._no_history = self._history(np.zeros(0))
         self.reset()
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """The compiled loop over zero frames: its machine code is compiled or loaded from
+        numba's cache here, not in the first control period (0.2 s from the cache)."""
+        n = self.n
+        empty = np.empty((0, n))
+        self._frames(np.empty(0), np.empty((0, n), bool), [empty] * 4, empty, empty,
+                     np.empty((3, 0, n)), np.empty((0, n), bool))
 
     # -- state -------------------------------------------------------------------------------
 
@@ -274,6 +283,7 @@ class KalmanEstimator(Estimator):
         (``_history``), the static blocks are recorded into it. Returns the number of blocks
         recorded."""
         record = history is not None
+        signals = [np.ascontiguousarray(x) for x in signals]  # one compiled specialisation
         return F.frames(t, ok, *signals, q, qd, self._links, self._coef, self._coef_cov, self._sums,
                         self._clock, self._window_q0, self._counts, self._constants, values, valid,
                         record, *(history if record else self._no_history))

@@ -257,6 +257,7 @@ class FactorGraphSmoother(Estimator):
 
     name = "smoother"
     Params = SmootherParams
+    blocking_update = True  # a keyframe's fixed-lag update takes 5-50 ms
     provides_std = True
 
     def __init__(self, robot: RobotModel, params: SmootherParams | None = None) -> None:

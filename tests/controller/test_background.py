@@ -1,0 +1,81 @@
+"""``controller.background``: an estimator in a child process that the loop never waits for."""
+
+import numpy as np
+import pytest
+
+from controller.background import BackgroundEstimator, FrameRing
+from controller.loop import SimSource, loop_estimator, run_loop
+from controller.scenarios import SCENARIOS, plant_config
+from estimation import create
+from sensors.plant.plant import FlexiblePlant
+
+
+def test_the_child_answers_what_the_estimator_answers_in_process(paper_exp):
+    """Every frame reaches the child in order: after the close its last answer is the inline
+    estimator's estimate of the last frame, to the bit; the inclination between answers is the
+    answer carried forward by the gyro."""
+    frames = paper_exp.frame_batch().slice(9000, 13000)  # 4.5-6.5 s: the move starts at 5 s
+    inline = create("complementary", paper_exp.robot)
+    expected = [inline.update(f) for f in frames]
+    background = BackgroundEstimator(create("complementary", paper_exp.robot))
+    answers = []
+    for f in frames:  # paced as the loop paces a simulated plant: the child trails by <= 10 ms
+        background.wait_until_within(0.01)
+        answers.append(background.update(f))
+    background.close()
+    last = background._answer
+    assert last.t == frames.t[-1]
+    np.testing.assert_array_equal(last.deflection, expected[-1].deflection)
+    np.testing.assert_array_equal(last.inclination, expected[-1].inclination)
+    diagnostics = background.diagnostics
+    assert diagnostics["background_error"] is None and diagnostics["background_batches"] >= 1
+    assert diagnostics["invalid_samples"].shape == (3,)  # the child's own counters came back
+    # carried forward over <= 10 ms: within what the chain's accelerometer correction moves it
+    answered = [k for k, a in enumerate(answers) if a.valid.all()]
+    assert len(answered) > 0.9 * len(frames)
+    worst = max(np.abs(answers[k].inclination - expected[k].inclination).max() for k in answered)
+    assert worst < np.radians(0.01), np.degrees(worst)
+
+
+def test_a_dead_child_flags_every_estimate_invalid_and_never_raises(paper_exp):
+    frames = paper_exp.frame_batch().slice(0, 400)
+    background = BackgroundEstimator(create("complementary", paper_exp.robot))
+    for k in range(200):
+        background.update(frames.frame(k))
+    background.wait_until_within(0.0)
+    background._child._process.kill()
+    background._child._process.wait()
+    late = [background.update(frames.frame(k)) for k in range(200, 400)]
+    background.wait_until_within(0.0)  # returns: the feeder has stopped
+    after = background.update(frames.frame(399))
+    background.close()
+    assert not after.valid.any() and np.all(np.isfinite(after.deflection))
+    assert background.diagnostics["background_error"] is not None
+    assert all(np.all(np.isfinite(e.deflection)) for e in late)
+
+
+def test_the_ring_refuses_rows_it_has_overwritten(paper_exp):
+    ring = FrameRing(3, capacity=8)
+    frames = paper_exp.frame_batch().slice(0, 20)
+    for f in frames:
+        ring.put(f)
+    np.testing.assert_array_equal(ring.take(12, 20)["t"], frames.t[12:20])
+    with pytest.raises(RuntimeError, match="fell 20 frames behind"):
+        ring.take(0, 20)
+
+
+def test_the_loop_runs_a_blocking_estimator_in_the_background():
+    """The smoother (``blocking_update``) is wrapped by ``run_loop`` on its own; the
+    complementary chain is not; both reach the loop's end with valid estimates."""
+    moves = SCENARIOS["rest"].moves(1)
+    diagnostics = {}
+    for name in ("smoother", "complementary"):
+        config = plant_config("rest")
+        source = SimSource(FlexiblePlant(config, moves(np.zeros(1))[0][0], np.random.default_rng(4)))
+        report = run_loop(source, loop_estimator(name, source.robot), moves, 2.0, compensate=False)
+        diagnostics[name] = report.estimator_diagnostics
+        assert report.frames == 3998  # 2 s of 2 kHz IMU frames, the last one after the last period
+    assert diagnostics["smoother"]["background_batches"] > 0
+    assert diagnostics["smoother"]["background_error"] is None
+    assert diagnostics["smoother"]["keyframes"] > 0  # the child's smoother ran
+    assert "background_batches" not in diagnostics["complementary"]
