@@ -111,6 +111,16 @@ class BackgroundEstimator:
         return Estimate(frame.t, answer.inclination + (self._carried - self._carried_at(answer.t)),
                         answer.deflection, answer.deflection_std, answer.valid & fresh)
 
+    @property
+    def answer(self) -> Estimate | None:
+        """The child's newest answer as it came (None before the first)."""
+        return self._answer
+
+    @property
+    def pid(self) -> int:
+        """The child process's id."""
+        return self._child.pid
+
     def lag_s(self) -> float:
         """How far the newest answer trails the newest frame handed over [s] (inf before one)."""
         if self._t_prev is None:

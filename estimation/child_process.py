@@ -28,6 +28,10 @@ class ChildProcess:
         self._process = subprocess.Popen([sys.executable, "-m", module], stdin=subprocess.PIPE,
                                          stdout=subprocess.PIPE, env=env)
 
+    @property
+    def pid(self) -> int:
+        return self._process.pid
+
     def exchange(self, request: Any) -> Any:
         """Send ``request``, wait for the answer; the child's exception is raised here, a dead
         child is a ``RuntimeError`` naming the module."""

@@ -1,5 +1,8 @@
 """``controller.background``: an estimator in a child process that the loop never waits for."""
 
+import os
+import signal
+
 import numpy as np
 import pytest
 
@@ -23,7 +26,7 @@ def test_the_child_answers_what_the_estimator_answers_in_process(paper_exp):
         background.wait_until_within(0.01)
         answers.append(background.update(f))
     background.close()
-    last = background._answer
+    last = background.answer
     assert last.t == frames.t[-1]
     np.testing.assert_array_equal(last.deflection, expected[-1].deflection)
     np.testing.assert_array_equal(last.inclination, expected[-1].inclination)
@@ -43,8 +46,7 @@ def test_a_dead_child_flags_every_estimate_invalid_and_never_raises(paper_exp):
     for k in range(200):
         background.update(frames.frame(k))
     background.wait_until_within(0.0)
-    background._child._process.kill()
-    background._child._process.wait()
+    os.kill(background.pid, signal.SIGKILL)
     late = [background.update(frames.frame(k)) for k in range(200, 400)]
     background.wait_until_within(0.0)  # returns: the feeder has stopped
     after = background.update(frames.frame(399))

@@ -9,7 +9,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 
 from estimation import kalman_frames as F
 from estimation.interface import Estimates
-from estimation.kalman import KalmanEstimator
+from estimation.kalman import KalmanEstimator, frame_constants
 from tests.estimation.test_complementary import damaged
 
 
@@ -17,7 +17,8 @@ def test_one_step_equals_filterpy_ekf(paper_exp):
     """Predict with the gyro as control input, update with the 2-vector specific force: the same
     numbers through filterpy's ExtendedKalmanFilter."""
     est = KalmanEstimator(paper_exp.robot)
-    c, g = est._constants, paper_exp.robot.gravity_m_s2
+    g = paper_exp.robot.gravity_m_s2
+    c = frame_constants(est.params, g, 1.0 / paper_exp.robot.imus[0].rate_hz)
     dt, omega, r = 5e-4, 0.03, 0.004
     theta, bias, P = 0.4, 1e-4, np.array([[2e-4, -3e-7], [-3e-7, 1e-8]])
     link = np.zeros(F.LINK_COLUMNS)
