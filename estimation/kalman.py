@@ -32,8 +32,9 @@ both links plus the accelerometer turn-on floor of both.
 
 Why this form: filterpy's ``KalmanFilter`` implements exactly these predict/update equations
 (the tests check one step against it), but costs ~20 us per predict+update per link in this
-environment against well under 1 us in plain floats, and ``run`` must reach 20 k frames/s; the
-closed-form 2x2 algebra above runs in floats in both ``update`` and ``run``. A UKF gains nothing
+environment, and ``run`` must keep pace with VQF's ``updateBatch`` (about 1 M frames/s here);
+the closed-form 2x2 algebra above is one compiled loop (``estimation.kalman_frames``, numba)
+that ``update`` and ``run`` share: about 0.5 us per 3-link frame. A UKF gains nothing
 here: the measurement is smooth and the EKF's linearisation error at 1e-3 rad is ~1e-7 rad.
 ``run(..., smooth=True)`` adds a Rauch-Tung-Striebel backward pass over the static stage's
 blocks (the random walk's transition is the identity and has no control input, so the pass is
