@@ -58,11 +58,12 @@ def streaming_us(est, frames: list) -> float:
 
 
 def compile_seconds() -> tuple[float, float]:
-    """Wall time [s] of the Kalman estimator's first ``run`` on 10 frames in a fresh Python: with
-    an empty numba cache, then with the cache that run left."""
+    """Wall time [s] of building the Kalman estimator (it loads or compiles its loop) and its
+    first ``run`` on 10 frames in a fresh Python: with an empty numba cache, then with the cache
+    that run left."""
     code = ("import time, estimation; from benchmarks.speed_estimator import paper_frames; "
-            "fb = paper_frames(0.005); est = estimation.create('kalman', estimation.paper_rig()); "
-            "t = time.perf_counter(); est.run(fb); print(time.perf_counter() - t)")
+            "fb = paper_frames(0.005); robot = estimation.paper_rig(); t = time.perf_counter(); "
+            "estimation.create('kalman', robot).run(fb); print(time.perf_counter() - t)")
     root = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory() as cache:
         env = os.environ | {"NUMBA_CACHE_DIR": cache, "PYTHONPATH": str(root)}
@@ -110,8 +111,8 @@ def main(argv: list[str] | None = None) -> int:
               f"VQF {robot.n_links * len(batch) / vqf_s / 1e6:.2f} M link-samples/s)")
     if args.compile:
         cold, warm = compile_seconds()
-        print(f"kalman first run in a fresh Python: {cold:.2f} s with an empty numba cache "
-              f"(compile), {warm:.2f} s with the cache")
+        print(f"kalman built and first run in a fresh Python: {cold:.2f} s with an empty numba "
+              f"cache (compile), {warm:.2f} s with the cache")
     return 0
 
 

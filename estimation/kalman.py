@@ -284,7 +284,6 @@ class KalmanEstimator(Estimator):
         (``_history``), the static blocks are recorded into it. Returns the number of blocks
         recorded."""
         record = history is not None
-        signals = [np.ascontiguousarray(x) for x in signals]  # one compiled specialisation
         return F.frames(t, ok, *signals, q, qd, self._links, self._coef, self._coef_cov, self._sums,
                         self._clock, self._window_q0, self._counts, self._constants, values, valid,
                         record, *(history if record else self._no_history))
@@ -322,8 +321,9 @@ class KalmanEstimator(Estimator):
         T = len(fb.t)
         values, valid = np.empty((3, T, self.n)), np.empty((T, self.n), bool)
         history = self._history(fb.t) if smooth else None
-        blocks = self._frames(fb.t, fb.valid, self._signals.batch(fb), fb.q, fb.qd, values, valid,
-                              history)
+        # contiguous like update's signals, so that one specialisation of the loop serves both
+        signals = [np.ascontiguousarray(x) for x in self._signals.batch(fb)]
+        blocks = self._frames(fb.t, fb.valid, signals, fb.q, fb.qd, values, valid, history)
         incl, deflection, std = values
         if smooth and blocks:
             deflection, std = smooth_static(*(h[:blocks] for h in history[:3]), *history[3:],
