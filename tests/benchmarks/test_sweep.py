@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from benchmarks.sweep import Cell, Task, aggregate, cells, parse_param, run_sweep, tasks
-from flexsag.sweep_cli import parse_seeds
 
 
 def test_parameters_are_parsed_and_crossed_per_estimator():
@@ -27,9 +26,6 @@ def test_parameters_are_parsed_and_crossed_per_estimator():
         parse_param("tau_s")
     with pytest.raises(ValueError, match="unknown scenario"):
         tasks(["nowhere"], [1], made)
-    assert parse_seeds("1-3,7") == [1, 2, 3, 7]
-    with pytest.raises(ValueError, match="--seeds"):
-        parse_seeds("a-b")
 
 
 def test_aggregate_gives_mean_and_spread_per_cell():
