@@ -53,6 +53,7 @@ from typing import Any
 
 import gtsam
 import numpy as np
+from gtsam import symbol_shorthand
 
 from estimation.calibration import find_rests
 from estimation.interface import Estimate, Estimates, Estimator, Frame, FrameBatch, as_frame_batch
@@ -238,18 +239,26 @@ class SmootherState:
     """The online calibration (``OnlineCalibration.snapshot``) and the solution in use."""
 
 
+KIND_SYMBOLS = (symbol_shorthand.T, symbol_shorthand.B, symbol_shorthand.D, symbol_shorthand.G)
+"""The gtsam symbol of each kind of per-keyframe variable: theta (t), gyro bias (b), deflection
+beyond the pose model (d), the accelerometer bias seen as an angle (g)."""
+
+
 def key(k: int, link: int, kind: int, n: int) -> int:
-    """Integer key of variable ``kind`` of ``link`` at keyframe ``k``."""
-    return (k * n + link) * 4 + kind
-
-
-ACC_BIAS_KEYS = 1 << 48
-"""Keys from here on: the accelerometer turn-on bias beta of each link (two per link)."""
+    """Key of variable ``kind`` of ``link`` at keyframe ``k``: its kind's symbol, index k n + link."""
+    return KIND_SYMBOLS[kind](k * n + link)
 
 
 def acc_bias_key(link: int, axis: int) -> int:
-    """Key of the turn-on bias beta of ``link`` along its link-frame ``axis`` (0: x, 1: y)."""
-    return ACC_BIAS_KEYS + 2 * link + axis
+    """Key of the turn-on bias beta of ``link`` along its link-frame ``axis`` (0: x, 1: y):
+    symbol a, index 2 link + axis."""
+    return symbol_shorthand.A(2 * link + axis)
+
+
+def keyframe_of(key_: int, n: int) -> int | None:
+    """The keyframe of a per-keyframe variable's key; None for a turn-on bias (of every keyframe)."""
+    symbol = gtsam.Symbol(key_)
+    return None if symbol.chr() == gtsam.Symbol(acc_bias_key(0, 0)).chr() else symbol.index() // n
 
 
 class FactorGraphSmoother(Estimator):
@@ -552,10 +561,11 @@ class FactorGraphSmoother(Estimator):
                 for k_ in factor.keys():
                     at.insert(k_, value.linearization[k_])
                 graph.add(gtsam.LinearContainerFactor(factor, at))
-            n4 = 4 * self.n
             newest = max(value.times.values())
-            stamps = {k_: value.times[k_ // n4] if k_ < ACC_BIAS_KEYS else newest
-                      for k_ in value.linearization}
+            stamps = {}
+            for k_ in value.linearization:
+                keyframe = keyframe_of(k_, self.n)
+                stamps[k_] = newest if keyframe is None else value.times[keyframe]
             self._smoother = self._new_smoother()
             self._smoother.update(graph, point, stamps)
         self._t_prev = value.t_prev

@@ -152,3 +152,14 @@ def test_params_are_checked():
         SmootherParams(keyframe_hz=0.0)
     with pytest.raises(ValueError, match="lag_s"):
         SmootherParams(lag_s=-1.0)
+
+
+def test_keys_are_gtsam_symbols_that_name_the_variable():
+    """t, b, d, g per keyframe and link (index k n + link), a for the turn-on biases."""
+    from estimation.smoother import acc_bias_key, keyframe_of
+
+    assert gtsam.DefaultKeyFormatter(key(7, 2, THETA, 3)) == "t23"
+    assert [gtsam.DefaultKeyFormatter(key(0, 1, kind, 3)) for kind in (BIAS, DEFLECTION, ACC_BIAS)] == \
+        ["b1", "d1", "g1"]
+    assert gtsam.DefaultKeyFormatter(acc_bias_key(2, 1)) == "a5"
+    assert keyframe_of(key(7, 2, DEFLECTION, 3), 3) == 7 and keyframe_of(acc_bias_key(1, 0), 3) is None
