@@ -129,6 +129,10 @@ def tasks(scenarios: Iterable[str], seeds: Iterable[int], cell_list: list[Cell],
         raise ValueError(f"unknown scenario(s) {unknown}; available: {sorted(SCENARIOS)}")
     if arm not in ARMS:
         raise ValueError(f"arm: expected one of {sorted(ARMS)}, got {arm!r}")
+    if duration_s is not None and not duration_s > 0:
+        raise ValueError(f"--duration: expected a positive length [s], got {duration_s!r}")
+    if payload_kg is not None and not payload_kg >= 0:
+        raise ValueError(f"--payload: expected a mass >= 0 kg, got {payload_kg!r}")
     return [Task(s, int(seed), tuple(cell_list), duration_s, payload_kg, ideal, arm)
             for s in scenarios for seed in seeds]
 

@@ -67,6 +67,10 @@ class BackgroundEstimator:
     never waits for it (module docstring). ``close`` ends the child and keeps its diagnostics."""
 
     def __init__(self, estimator: Estimator, max_age_s: float = 0.5, capacity: int = 1 << 16) -> None:
+        if not max_age_s > 0:
+            raise ValueError(f"max_age_s: expected a positive age [s], got {max_age_s!r}")
+        if not (isinstance(capacity, int) and capacity > 0):
+            raise ValueError(f"capacity: expected a positive number of frames, got {capacity!r}")
         self.name = estimator.name
         self.robot = estimator.robot
         self.params = estimator.params
@@ -100,6 +104,8 @@ class BackgroundEstimator:
         self._ring.put(frame)
         self._wake.set()
         answer = self._answer
+        if self._error is not None:
+            self._pending.clear()  # no answer will come to drop them
         if answer is None or self._error is not None:
             n = self.robot.n_links
             std = np.full(n, np.nan) if self.provides_std else None

@@ -286,8 +286,6 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
         raise ValueError(f"control_rate_hz: expected a positive rate, got {control_rate_hz!r}")
     period = 1.0 / control_rate_hz
     robot = source.robot
-    if background if background is not None else getattr(type(estimator), "blocking_update", False):
-        estimator = BackgroundEstimator(estimator)
     if controller is None:
         controller = make_controller(robot, estimator, params, compensation, force, compensate)
     if compensate:
@@ -301,6 +299,10 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
     q_latest: np.ndarray | None = None
     correction = np.zeros(robot.n_links)
     source.send(0.0, *(x[0] for x in moves(np.zeros(1))))
+    if background is None:
+        background = getattr(type(estimator), "blocking_update", False)
+    if background:  # the last step before the run, whose end closes it
+        estimator = BackgroundEstimator(estimator)
     if realtime:
         gc.freeze()  # what exists now is never collected again: no long gen-2 pauses mid-run
     source.start()

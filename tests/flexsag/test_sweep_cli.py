@@ -41,3 +41,5 @@ def test_sweep_names_what_it_cannot_run(capsys):
     assert "unknown scenario" in capsys.readouterr().err
     assert main(["sweep", "--scenarios", "rest", "--param", "gain=1", "--workers", "0"]) == 2
     assert "--param gain" in capsys.readouterr().err
+    assert main(["sweep", "--scenarios", "rest", "--duration", "-1", "--workers", "0"]) == 2
+    assert "--duration" in capsys.readouterr().err
