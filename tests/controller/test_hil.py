@@ -12,6 +12,8 @@ import time
 import numpy as np
 import pytest
 
+from benchmarks.soak_hil import largest_correction_step
+from controller.compensation import CompensationParams
 from controller.hil import HilSource
 from controller.loop import run_loop
 from controller.scenarios import SCENARIOS, plant_config
@@ -53,6 +55,9 @@ def test_hil_closes_the_loop_through_the_devices(hil_run):
     q_cmd_end = rec.commands.q_rad[np.searchsorted(rec.commands.t_s, rec.encoders.t_s[-1]) - 1]
     assert np.all(np.abs(q_end - q_cmd_end) < np.radians(0.2))
     assert abs(q_end[1] - moves(np.zeros(1))[0][0][1]) > np.radians(40.0)
+    # no command step above the slew limit (the short form of benchmarks/soak_hil.py)
+    limit = CompensationParams().max_rate_rad_s * report.period_s
+    assert 0.0 < largest_correction_step(rec) <= limit * (1 + 1e-9)
 
 
 @pytest.mark.realtime

@@ -1,0 +1,79 @@
+"""HIL soak (issue 18 item 9): one long hardware-in-the-loop run in real time, recorded.
+
+    python benchmarks/soak_hil.py [--duration 600] [--estimator complementary]
+
+The plant process, three STIM300 emulators on pseudo-terminals read by the real driver, encoders
+and commands over 127.0.0.1, the live loop with tool compensation (``controller.hil``), for
+``--duration`` s of the paper's 5 s move followed by rest. Prints and checks:
+
+- frames lost: per IMU, loop frames with no matching sample (``HilSource.imu_stats``), and the
+  parser's CRC errors and skipped bytes (the pseudo-terminals lose nothing they carry);
+- deadline misses and the worst lateness (reported; this 2-core machine misses some);
+- command steps: the largest change of the correction (desired - commanded joint angle) from one
+  period to the next in the recording, against the controller's slew limit
+  (``CompensationParams.max_rate_rad_s`` x period).
+
+Exit status 0 when no frame was lost and no step exceeded the slew limit. Run it on an otherwise
+idle machine; ``tests/controller/test_hil.py`` is its 10 s short form.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from controller.compensation import CompensationParams
+from controller.hil import HilSource
+from controller.loop import loop_estimator, run_loop
+from controller.scenarios import SCENARIOS, plant_config
+from sensors.recorder import Recorder
+from sensors.recording import Recording, load
+
+
+def largest_correction_step(recording: Recording) -> float:
+    """Largest change of the correction (reference - command) between consecutive periods [rad]."""
+    correction = recording.reference.q_rad - recording.commands.q_rad
+    return float(np.abs(np.diff(correction, axis=0)).max()) if len(correction) > 1 else 0.0
+
+
+def soak(duration_s: float, estimator: str, folder: Path) -> dict:
+    """One HIL run of ``duration_s`` recorded into ``folder``; what the module docstring checks."""
+    moves = SCENARIOS["paper-exp-5s"].moves(1)
+    source = HilSource(plant_config("paper-exp-5s"), moves(np.zeros(1))[0][0], 1, duration_s, moves)
+    est = loop_estimator(estimator, source.robot)
+    recorder = Recorder(folder, source.robot, (*source.streams, "reference", "commands", "estimates"),
+                        source="simulated")
+    report = run_loop(source, est, moves, duration_s, realtime=True, recorder=recorder)
+    stats = source.imu_stats
+    recording = load(folder)
+    return {"report": report, "missing": stats["missing"],
+            "crc_errors": [d.parser.crc_errors for d in stats["drivers"]],
+            "bytes_skipped": [d.parser.bytes_skipped for d in stats["drivers"]],
+            "step_rad": largest_correction_step(recording),
+            "limit_rad": CompensationParams().max_rate_rad_s * report.period_s}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=600.0, help="seconds of real time")
+    parser.add_argument("--estimator", default="complementary")
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        r = soak(args.duration, args.estimator, Path(tmp) / "run")
+    report = r["report"]
+    lost = sum(r["missing"]) + sum(r["crc_errors"]) + sum(r["bytes_skipped"])
+    steps_ok = r["step_rad"] <= r["limit_rad"] * (1 + 1e-9)
+    print(f"{args.duration:g} s HIL, {args.estimator}: {report.periods} periods, {report.frames} frames; "
+          f"frames without a sample per IMU {r['missing']}, CRC errors {r['crc_errors']}, bytes "
+          f"skipped {r['bytes_skipped']}; deadline misses {report.deadline_misses}, worst lateness "
+          f"{report.worst_lateness_s * 1e3:.1f} ms; largest correction step "
+          f"{np.degrees(r['step_rad']) * 1e3:.2f} mdeg (slew limit {np.degrees(r['limit_rad']) * 1e3:.2f} "
+          f"mdeg per period): {'pass' if lost == 0 and steps_ok else 'FAIL'}")
+    return 0 if lost == 0 and steps_ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
