@@ -49,7 +49,10 @@ def test_hil_closes_the_loop_through_the_devices(hil_run):
         stats = driver.stats.parser
         assert stats.datagrams > 1000 and stats.crc_errors == 0 and stats.bytes_skipped == 0
     assert len(rec.imus) == 3 and all(imu.t_s.size > 1000 for imu in rec.imus)
-    assert report.frames > 1000 and rec.estimates.t_s.size > 1000  # frames reached the estimator
+    # frames reached the estimator and its estimates the recording (one row per period that
+    # received frames: how many periods did depends on the wall clock, checked as realtime below)
+    assert report.frames > 1000 and rec.estimates.t_s.size > 0
+    assert np.all(np.diff(rec.estimates.t_s) > 0)
     # the arm moved as commanded over the socket (the move ends at 10 s)
     q_end = rec.encoders.q_rad[-1]
     q_cmd_end = rec.commands.q_rad[np.searchsorted(rec.commands.t_s, rec.encoders.t_s[-1]) - 1]
@@ -70,3 +73,5 @@ def test_hil_keeps_the_wall_clock(hil_run):
     assert report.frames > 0.9 * 2000 * DURATION_S
     assert all(imu.t_s.size > 0.9 * 2000 * DURATION_S for imu in rec.imus)
     assert rec.encoders.t_s.size > 0.9 * 1000 * DURATION_S
+    # frames arrive spread over the periods, not in bursts (under load: 655 of 10 000 periods)
+    assert rec.estimates.t_s.size > 1000
