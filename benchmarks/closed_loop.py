@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 import estimation
+from controller.damping import DampingController, DampingParams
 from controller.loop import LoopTrace, SimSource, loop_estimator, make_controller, run_loop
 from controller.scenarios import SCENARIOS, plant_config
 from estimation.kinematics import target_position
@@ -51,9 +52,12 @@ class Rig:
 
 
 def closed_loop_trace(scenario: str, estimator: str | None, mode: str, unbiased: bool, seed: int,
-                      params: dict | None = None, rig: Rig = Rig()):
+                      params: dict | None = None, rig: Rig = Rig(),
+                      damping: DampingParams | None = None, duration_s: float | None = None):
     """(trace arrays with the tracker in the base frame, robot, moves) of one fast closed-loop
-    run; ``estimator`` None: no compensation (the complementary chain runs, unused)."""
+    run; ``estimator`` None: no compensation (the complementary chain runs, unused);
+    ``damping``: with active damping (``controller.damping``); ``duration_s``: instead of the
+    scenario's."""
     sc = SCENARIOS[scenario]
     moves = sc.moves(seed)
     config = plant_config(scenario)
@@ -65,9 +69,10 @@ def closed_loop_trace(scenario: str, estimator: str | None, mode: str, unbiased:
     robot = rig.robot or source.robot
     est = loop_estimator(estimator or "complementary", robot, **(params or {}).get(estimator, {}))
     trace = LoopTrace()
-    duration = sc.duration_s or moves.end_s + 12.0
+    duration = duration_s or sc.duration_s or moves.end_s + 12.0
     run_loop(source, est, moves, duration, compensate=estimator is not None, compensation=mode,
-             trace=trace, controller=None if estimator is None else make_controller(robot, est, None, mode))
+             trace=trace, controller=None if estimator is None else make_controller(robot, est, None, mode),
+             damping=None if damping is None else DampingController(robot, damping))
     arrays = trace.arrays()
     if (T := source.truth_base_T_tracker) is not None:
         arrays["tracker_m"] = arrays["tracker_m"] @ T[:3, :3].T + T[:3, 3]

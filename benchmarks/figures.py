@@ -25,6 +25,10 @@ Closed loop (``flexsag run`` with and without compensation), the paper's experim
   kinematics of the desired trajectory [m]
 - 24, 25: reflector error, tracker minus FK(q_desired), without and with compensation [mm]
 
+Damping (``DAMPING_FIGURE``, 32, a ``flexsag run --damping`` and ``--baseline`` the same run
+without): the reflector's distance from its final position (the mean of its last second,
+tracker minus FK(q_desired)) over time, log scale [mm].
+
 The paper's Fig. 25 residual explained (``RESIDUAL_FIGURE``, 31, from either kind):
 
 - open loop (a recording): the reflector prediction error over time by the paper's model,
@@ -51,7 +55,8 @@ from sensors.recording import Recording  # noqa: E402
 
 CLOSED_LOOP_FIGURES = (20, 21, 22, 23, 24, 25)
 RESIDUAL_FIGURE = 31
-NEEDS_BASELINE = (22, 23, 24)
+DAMPING_FIGURE = 32
+NEEDS_BASELINE = (22, 23, 24, DAMPING_FIGURE)
 """Figures that also need the run without compensation."""
 
 
@@ -295,10 +300,31 @@ def recording_figure(number: int, rec: Recording, path: str | Path) -> Path:
     return _save(fig, path)
 
 
+def _loop(rec: Recording) -> dict:
+    return rec.extra.get("loop", {}) if isinstance(rec.extra, dict) else {}
+
+
 def _mode(rec: Recording) -> str:
-    loop = rec.extra.get("loop", {}) if isinstance(rec.extra, dict) else {}
-    mode = loop.get("compensation", "?")
+    mode = _loop(rec).get("compensation", "?")
     return {True: "on", False: "off"}.get(mode, mode) if isinstance(mode, bool) else str(mode)
+
+
+def damping_figure(rec: Recording, baseline: Recording, path: str | Path) -> Path:
+    """Figure 32 (module docstring): the reflector settling with and without damping."""
+    fig, ax = plt.subplots(figsize=(8, 4.5), layout="constrained")
+    for r in (baseline, rec):
+        t, e = reflector_error(r)
+        final = e[t >= t[-1] - 1.0].mean(axis=0)
+        label = f"damping {'on' if _loop(r).get('damping') else 'off'}, compensation {_mode(r)}"
+        ax.plot(t, 1e3 * np.maximum(np.linalg.norm(e - final, axis=1), 1e-3), label=label)
+    ax.axhline(1.0, color="k", lw=0.8, ls=":", label="1 mm")
+    ax.set_yscale("log")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("|reflector - its final position| [mm]")
+    ax.set_title("Active damping: the reflector's ringing after the move")
+    ax.grid(True, alpha=0.3, which="both")
+    ax.legend(fontsize="small")
+    return _save(fig, path)
 
 
 def residual_figure(rec: Recording, baseline: Recording | None, path: str | Path) -> Path:

@@ -21,6 +21,7 @@ from typing import Protocol
 import numpy as np
 
 from controller.background import BackgroundEstimator
+from controller.damping import DampingController
 from controller.compensation import CompensationController, CompensationParams, lowest_resonance_hz
 from controller.trajectory import MoveSequence
 from estimation import create
@@ -198,6 +199,7 @@ class LoopReport:
     worst_lateness_s: float = 0.0
     freeze_count: np.ndarray | None = None
     estimator_diagnostics: dict = field(default_factory=dict)
+    damping_diagnostics: dict = field(default_factory=dict)
 
     def summary(self) -> str:
         return (f"{self.periods} periods of {self.period_s * 1e3:g} ms, {self.frames} frames; "
@@ -271,7 +273,8 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
              recorder: Recorder | None = None, trace: LoopTrace | None = None,
              progress: Callable[[float, LoopReport], None] | None = None,
              stop: Callable[[], bool] = lambda: False,
-             background: bool | None = None) -> LoopReport:
+             background: bool | None = None,
+             damping: DampingController | None = None) -> LoopReport:
     """Run the closed loop for ``duration_s`` (see module docstring); returns the report.
 
     ``compensate=False`` runs the same loop without correction (the baseline); ``compensation``
@@ -280,7 +283,8 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
     ``progress`` is called about once per second of loop time. ``background`` runs the estimator
     in a child process that the loop never waits for (``controller.background``; a fresh one
     of the estimator's class, robot and params, and the given one is left untouched); None: when
-    its class says an update can exceed the period (``Estimator.blocking_update``).
+    its class says an update can exceed the period (``Estimator.blocking_update``). ``damping``
+    adds its offset and rate (``controller.damping``) to the references, over the compensation.
     """
     if not (control_rate_hz > 0 and math.isfinite(control_rate_hz)):
         raise ValueError(f"control_rate_hz: expected a positive rate, got {control_rate_hz!r}")
@@ -327,13 +331,17 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
             # the commanded rate includes the correction's: drives and frames see q_ref's rate
             correction_rate = (command.correction - correction) / period
             correction = command.correction
-            source.send(t_cmd[k], command.q_ref, qd_des[k] - correction_rate, qdd_des[k])
+            q_ref, qd_ref = command.q_ref, qd_des[k] - correction_rate
+            if damping is not None:
+                offset, offset_rate = damping.update(t_cmd[k], block.frames)
+                q_ref, qd_ref = q_ref + offset, qd_ref + offset_rate
+            source.send(t_cmd[k], q_ref, qd_ref, qdd_des[k])
             if recorder is not None:
-                _record(recorder, block, t_cmd[k], q_des[k], qd_des[k], qdd_des[k], command.q_ref,
+                _record(recorder, block, t_cmd[k], q_des[k], qd_des[k], qdd_des[k], q_ref,
                         latest if block.frames else None)
                 recorder.tick(t_k)
             if trace is not None:
-                _trace(trace, block, command, q_des[k])
+                _trace(trace, block, command, q_des[k], q_ref)
             budgets[k] = time.perf_counter() - tic
             report.frames += len(block.frames)
             report.periods = k + 1
@@ -358,6 +366,8 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
         report.budget_max_s = float(used.max())
     report.freeze_count = controller.freeze_count.copy()
     report.estimator_diagnostics = estimator.diagnostics
+    if damping is not None:
+        report.damping_diagnostics = damping.diagnostics
     return report
 
 
@@ -379,10 +389,11 @@ def _record(recorder: Recorder, block: SourceBlock, t_cmd: float, q: np.ndarray,
         recorder.write("estimates", estimate.t, estimate.deflection, *std)
 
 
-def _trace(trace: LoopTrace, block: SourceBlock, command, q_desired: np.ndarray) -> None:
+def _trace(trace: LoopTrace, block: SourceBlock, command, q_desired: np.ndarray,
+           q_ref: np.ndarray) -> None:
     trace.t_s.append(command.t)
     trace.q_desired_rad.append(q_desired)
-    trace.q_command_rad.append(command.q_ref)
+    trace.q_command_rad.append(q_ref)
     trace.correction_rad.append(command.correction)
     trace.frozen.append(command.frozen)
     for t, p in block.tracker:

@@ -76,10 +76,12 @@ def _simulate(args: argparse.Namespace) -> int:
 def _plot(args: argparse.Namespace) -> int:
     from benchmarks.figures import (
         CLOSED_LOOP_FIGURES,
+        DAMPING_FIGURE,
         NEEDS_BASELINE,
         RECORDING_FIGURES,
         RESIDUAL_FIGURE,
         closed_loop_figure,
+        damping_figure,
         recording_figure,
         residual_figure,
     )
@@ -103,6 +105,10 @@ def _plot(args: argparse.Namespace) -> int:
             print(recording_figure(number, rec, out))
         elif number in NEEDS_BASELINE and baseline is None and args.figure == "all":
             print(f"figure {number}: skipped (needs --baseline)")
+        elif number == DAMPING_FIGURE:
+            if baseline is None:
+                raise ValueError(f"figure {number}: needs --baseline, the run without damping")
+            print(damping_figure(rec, baseline, out))
         else:
             print(closed_loop_figure(number, rec, baseline, out))
     return 0
@@ -235,7 +241,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("plot", help="the paper's figures: 8-19 and 26-30 from a recording, 20-25 "
                                     "from a flexsag run pair; 31: its Fig. 25 residual, paper "
-                                    "against shape model")
+                                    "against shape model; 32: a flexsag run --damping against "
+                                    "the run without")
     p.add_argument("recording", type=Path, help="a recording (for 20-25: the run with compensation)")
     p.add_argument("--baseline", type=Path, help="the same run without compensation (figs 22-24)")
     p.add_argument("--figure", default="all", help="figure numbers, e.g. 21 or 22,23, or 'all'")

@@ -33,6 +33,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--compensation", choices=("tool", "paper"), default="tool",
                    help="tool: the whole pose from the arm's static shape (default); paper: -dq per "
                         "joint, the paper's rigid FK(q + dq) model")
+    p.add_argument("--damping", action="store_true",
+                   help="active damping of the first modes from the IMUs' gyros (controller.damping), "
+                        "over the static compensation (or alone with --no-compensation)")
+    p.add_argument("--damping-param", action="append", default=[], metavar="NAME=VALUE",
+                   help="a damping parameter (repeatable), e.g. target_damping_ratio=0.3 "
+                        "(controller.damping.DampingParams)")
     p.add_argument("--force", action="store_true",
                    help="run a static low-pass that the resonance check refuses (it may ring the arm up)")
     p.add_argument("--unbiased-accelerometers", action="store_true",
@@ -73,6 +79,7 @@ def parse_params(items: list[str]) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from controller.damping import DampingController, DampingParams
     from controller.hil import HilSource
     from controller.loop import SimSource, loop_estimator, make_controller, run_loop
     from controller.scenarios import SCENARIOS, plant_config, robot_config
@@ -103,12 +110,19 @@ def run(args: argparse.Namespace) -> int:
         robot = source.robot if described is None else described  # a calibrated file: its values
         estimator = loop_estimator(args.estimator, robot, **parse_params(args.param))
         controller = make_controller(robot, estimator, None, args.compensation, args.force, compensate)
+        damping = None
+        if args.damping:
+            damping = DampingController(robot, DampingParams.from_dict(parse_params(args.damping_param)),
+                                        1.0 / args.rate)
+        elif args.damping_param:
+            raise ValueError("--damping-param: needs --damping")
     except Exception:
         source.close()
         raise
     mode = args.compensation if compensate else "off"
     description = (f"flexsag run --plant {args.plant}: {args.scenario} closed loop, estimator "
                    f"{args.estimator} {estimator.params}, compensation {mode}"
+                   f"{', damping ' + str(damping.params) if damping else ''}"
                    f"{', unbiased accelerometers' if args.unbiased_accelerometers else ''}, "
                    f"payload {config.mechanics.payload_kg:g} kg, seed {args.seed}, "
                    + ("ideal rig" if config.realism is None else f"rig seed {config.rig_seed}"))
@@ -121,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
                         truth_rig=source.truth_rig,
                         extra={"loop": {"robot_file": None if args.robot is None else str(args.robot),
                                         "estimator": args.estimator, "compensation": mode,
+                                        "damping": damping is not None,
                                         "unbiased_accelerometers": args.unbiased_accelerometers,
                                         "control_rate_hz": args.rate, "plant": args.plant,
                                         "scenario": args.scenario, "realtime": not args.fast}})
@@ -135,9 +150,11 @@ def run(args: argparse.Namespace) -> int:
     report = run_loop(source, estimator, moves, duration, compensate=compensate,
                       controller=controller,
                       control_rate_hz=args.rate, realtime=not args.fast, recorder=recorder,
-                      progress=progress, stop=stopping.is_set)
+                      progress=progress, stop=stopping.is_set, damping=damping)
     print(f"{args.record}: {report.summary()}")
     print(f"estimator diagnostics: {report.estimator_diagnostics}")
+    if damping is not None:
+        print(f"damping: {report.damping_diagnostics}")
     return 0 if not stopping.is_set() else 130
 
 
