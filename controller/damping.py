@@ -4,8 +4,9 @@ Each IMU's gyro, integrated, minus the encoder chain is the link's inclination b
 motors. Less the quasi-static lag the commanded acceleration bends into the arm
 (``inertial_deflection``: the move, not the ringing), a second-order high-pass (Butterworth,
 ``highpass_hz`` below the first mode) leaves its *dynamic* part d (n,) [rad] and removes the
-static sag and the gyro bias's ramp. The damping adds to the drives' velocity feed-forward and, integrated, to their
-position reference (so the two stay consistent for the position loop):
+static sag and the gyro bias's ramp. The damping adds to the drives' velocity feed-forward
+and, integrated, to their position reference (so the two stay consistent for the position
+loop):
 
     u' = G d - u / leak_s,     q_ref += u,   qd_ref += u'
 
@@ -319,6 +320,16 @@ class DampingController:
         self.u = u
         self.limited_periods += limited
         return self.u, self.u_dot
+
+    @property
+    def deflection_rad(self) -> np.ndarray:
+        """The dynamic deflection d (n,) [rad] the last frame left (held for a faded link)."""
+        return self._deflection.copy()
+
+    @property
+    def level(self) -> np.ndarray:
+        """How far each link's measurement is in (n,), 0 (faded out) .. 1."""
+        return self._level.copy()
 
     @property
     def diagnostics(self) -> dict:

@@ -21,8 +21,8 @@ from typing import Protocol
 import numpy as np
 
 from controller.background import BackgroundEstimator
-from controller.damping import DampingController
 from controller.compensation import CompensationController, CompensationParams, lowest_resonance_hz
+from controller.damping import DampingController
 from controller.trajectory import MoveSequence
 from estimation import create
 from estimation.interface import Estimate, Estimator, Frame

@@ -63,9 +63,9 @@ def hermite(xi: np.ndarray, length_m: float) -> tuple[np.ndarray, np.ndarray]:
 
 def element_stiffness(EI_N_m2: float, length_m: float) -> np.ndarray:
     """Euler-Bernoulli element stiffness (4, 4) over (w_a, w'_a, w_b, w'_b)."""
-    l = length_m
-    return EI_N_m2 / l**3 * np.array([[12, 6 * l, -12, 6 * l], [6 * l, 4 * l * l, -6 * l, 2 * l * l],
-                                      [-12, -6 * l, 12, -6 * l], [6 * l, 2 * l * l, -6 * l, 4 * l * l]])
+    h = length_m
+    return EI_N_m2 / h**3 * np.array([[12, 6 * h, -12, 6 * h], [6 * h, 4 * h * h, -6 * h, 2 * h * h],
+                                      [-12, -6 * h, 12, -6 * h], [6 * h, 2 * h * h, -6 * h, 4 * h * h]])
 
 
 @dataclass(frozen=True)
@@ -127,9 +127,9 @@ def beam_rows(length_m: float, elements: int, x_m: np.ndarray) -> tuple[np.ndarr
     """One link's displacement w(x) and slope w'(x) (P, 2 elements) over its nodal dofs (w, w')
     at nodes 1..elements (node 0, the root, is clamped) at stations x (P,) [m]."""
     x_m = np.atleast_1d(np.asarray(x_m, dtype=float))
-    l = length_m / elements
-    e = np.minimum((x_m / l).astype(int), elements - 1)
-    h, dh = hermite(x_m / l - e, l)
+    element_m = length_m / elements
+    e = np.minimum((x_m / element_m).astype(int), elements - 1)
+    h, dh = hermite(x_m / element_m - e, element_m)
     w, dw = np.zeros((x_m.size, 2 * elements + 2)), np.zeros((x_m.size, 2 * elements + 2))
     rows = np.arange(x_m.size)[:, None]
     columns = 2 * e[:, None] + np.arange(4)
@@ -164,9 +164,8 @@ def linear_arm(robot: RobotModel, q_rad: np.ndarray, elements: int = ELEMENTS,
         d_phi = d_phi.copy()
         d_phi[[i, n + i]] += 1.0  # the motor and the gearbox spring
         e = np.exp(1j * phi[i])
-        l = L[i] / elements
         for j in range(elements):
-            block = element_stiffness(EI[i], l)
+            block = element_stiffness(EI[i], L[i] / elements)
             K[beam, beam][max(2 * j - 2, 0):2 * j + 2, max(2 * j - 2, 0):2 * j + 2] += \
                 block[2:, 2:] if j == 0 else block
         x = np.concatenate([gauss_x * L[i], [stations[i], L[i]]])

@@ -74,3 +74,22 @@ def test_run_hil_from_the_command_line(tmp_path, capsys):
     assert rec.extra["loop"]["plant"] == "hil" and len(rec.imus) == 3
     assert main(["info", str(folder)]) == 0
     assert "commands: 2000 samples" in capsys.readouterr().out
+
+
+def test_run_damping_records_the_offset_and_plot_draws_figure_32(tmp_path, capsys):
+    common = ["run", "--plant", "sim", "--fast", "--estimator", "complementary", "--scenario",
+              "paper-sim-1s", "--duration", "4", "--no-compensation"]
+    assert main([*common, "--damping", "--record", str(tmp_path / "damped")]) == 0
+    assert "damping_faded_periods" in capsys.readouterr().out
+    damped = load(tmp_path / "damped")
+    assert damped.extra["loop"]["damping"] is True
+    offset = damped.commands.q_rad - damped.reference.q_rad  # no compensation: the damping's
+    assert np.abs(offset).max() > np.radians(0.01)
+    assert main([*common, "--record", str(tmp_path / "plain")]) == 0
+    assert main(["plot", str(tmp_path / "damped"), "--baseline", str(tmp_path / "plain"),
+                 "--figure", "32", "--out", str(tmp_path / "fig")]) == 0
+    assert (tmp_path / "fig" / "fig32.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["plot", str(tmp_path / "damped"), "--figure", "32"]) == 2
+    assert "needs --baseline" in capsys.readouterr().err
+    assert main([*common, "--damping", "--damping-param", "gain=2", "--record", str(tmp_path / "x")]) == 2
+    assert "unknown" in capsys.readouterr().err and not (tmp_path / "x").exists()
