@@ -318,10 +318,15 @@ def damping_figure(rec: Recording, baseline: Recording, path: str | Path) -> Pat
         label = f"damping {'on' if _loop(r).get('damping') else 'off'}, compensation {_mode(r)}"
         ax.plot(t, 1e3 * np.maximum(np.linalg.norm(e - final, axis=1), 1e-3), label=label)
     ax.axhline(1.0, color="k", lw=0.8, ls=":", label="1 mm")
-    ax.set_yscale("log")
-    ax.set_xlabel("time [s]")
     ax.set_ylabel("|reflector - its final position| [mm]")
     ax.set_title("Active damping: the reflector's ringing after the move")
+    return _save_log_over_time(fig, ax, path)
+
+
+def _save_log_over_time(fig, ax, path: str | Path) -> Path:
+    """Log scale over time with a grid and the legend, then ``_save``."""
+    ax.set_yscale("log")
+    ax.set_xlabel("time [s]")
     ax.grid(True, alpha=0.3, which="both")
     ax.legend(fontsize="small")
     return _save(fig, path)
@@ -362,8 +367,4 @@ def residual_figure(rec: Recording, baseline: Recording | None, path: str | Path
             ax.plot(t, 1e3 * np.linalg.norm(e, axis=1), label=f"compensation {_mode(r)}")
         ax.set_ylabel("|tracker - FK(q desired)| [mm]")
         ax.set_title("Fig. 25 residual in closed loop: paper against tool (shape) compensation")
-    ax.set_yscale("log")
-    ax.set_xlabel("time [s]")
-    ax.grid(True, alpha=0.3, which="both")
-    ax.legend(fontsize="small")
-    return _save(fig, path)
+    return _save_log_over_time(fig, ax, path)
