@@ -33,8 +33,8 @@ import numpy as np
 
 import estimation
 from benchmarks import metrics
+from benchmarks.scenarios import SHIPPED_SIMULATIONS, simulate_shipped
 from benchmarks.shipped import datasets_dir
-from controller.scenarios import SHIPPED_SIMULATIONS, simulate_shipped
 from estimation.inclination import inclination
 from estimation.kinematics import link_in_plane
 from sensors.models import Stim300Errors

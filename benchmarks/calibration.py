@@ -37,7 +37,7 @@ import numpy as np
 
 import estimation
 from benchmarks import metrics
-from controller.scenarios import simulate
+from benchmarks.scenarios import simulate
 from estimation.calibration import Calibration, calibrate
 from sensors.models import Stim300Errors
 from sensors.plant.plant import PlantConfig

@@ -29,14 +29,15 @@ from pathlib import Path
 import numpy as np
 
 import estimation
+from benchmarks.scenarios import SCENARIOS, plant_config
 from controller.damping import DampingController, DampingParams
-from controller.loop import LoopTrace, SimSource, loop_estimator, make_controller, run_loop
-from controller.scenarios import SCENARIOS, plant_config
+from controller.loop import LoopTrace, loop_estimator, make_controller, run_loop
 from estimation.kinematics import target_position
 from estimation.robot import RobotModel
 from flexsag.cli import load_robot
 from flexsag.run_cli import parse_params
 from sensors.plant.plant import FlexiblePlant
+from sensors.plant.sim_source import SimSource
 
 SETTLE_S = 10.0
 

@@ -30,8 +30,8 @@ import numpy as np
 import scipy.signal
 
 from benchmarks.closed_loop import SETTLE_S, closed_loop_trace, tracker_error
+from benchmarks.scenarios import SCENARIOS
 from controller.damping import DampingParams
-from controller.scenarios import SCENARIOS
 from estimation.modal import natural_frequencies_hz
 from flexsag.run_cli import parse_params
 

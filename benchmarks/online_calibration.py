@@ -34,7 +34,7 @@ import numpy as np
 import estimation
 from benchmarks import metrics
 from benchmarks.calibration import cached, experiment, seeds
-from controller.scenarios import simulate
+from benchmarks.scenarios import simulate
 from estimation.interface import Estimates
 from sensors.recording import Recording
 

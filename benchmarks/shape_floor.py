@@ -2,7 +2,7 @@
 
     python benchmarks/shape_floor.py [NAME ...] [--datasets DIR]
 
-For each shipped flexible-plant recording (``controller.scenarios.SHIPPED_SIMULATIONS``), the
+For each shipped flexible-plant recording (``benchmarks.scenarios.SHIPPED_SIMULATIONS``), the
 settled reflector prediction RMS against the simulated tracker by the paper's model FK(q + dq)
 and by the static shape fitted to dq (``benchmarks.metrics.predicted_target``), with dq the
 truth's *static* deflection (the static equilibrium of the pose: the model floor ``flexsag

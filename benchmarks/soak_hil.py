@@ -3,7 +3,7 @@
     python benchmarks/soak_hil.py [--duration 600] [--estimator complementary]
 
 The plant process, three STIM300 emulators on pseudo-terminals read by the real driver, encoders
-and commands over 127.0.0.1, the live loop with tool compensation (``controller.hil``), for
+and commands over 127.0.0.1, the live loop with tool compensation (``sensors.plant.hil_source``), for
 ``--duration`` s of the paper's 5 s move followed by rest. Prints and checks:
 
 - frames lost: per IMU, loop frames with no matching sample (``HilSource.imu_stats``), and the
@@ -14,7 +14,7 @@ and commands over 127.0.0.1, the live loop with tool compensation (``controller.
   (``CompensationParams.max_rate_rad_s`` x period).
 
 Exit status 0 when no frame was lost and no step exceeded the slew limit. Run it on an otherwise
-idle machine; ``tests/controller/test_hil.py`` is its 10 s short form.
+idle machine; ``tests/sensors/plant/test_hil_source.py`` is its 10 s short form.
 """
 
 from __future__ import annotations
@@ -25,10 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.scenarios import SCENARIOS, plant_config
 from controller.compensation import CompensationParams
-from controller.hil import HilSource
 from controller.loop import loop_estimator, run_loop
-from controller.scenarios import SCENARIOS, plant_config
+from sensors.plant.hil_source import HilSource
 from sensors.recorder import Recorder
 from sensors.recording import Recording, load
 

@@ -26,7 +26,7 @@ PERIOD_S = 1e-3
 
 def period_costs_us(mode: str, seconds: float) -> np.ndarray:
     """``update`` wall time [us] of every period after the first second."""
-    robot = paper_rig(paper_mechanics().to_recording())
+    robot = paper_rig(paper_mechanics())
     controller = CompensationController(3, robot=robot, compensation=mode)
     controller.enable(0.0)
     q0, residual = np.radians([80.0, -45.0, -90.0]), np.radians([2e-3, -3e-3, 1e-3])

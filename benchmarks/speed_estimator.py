@@ -24,7 +24,7 @@ import numpy as np
 
 import estimation
 from benchmarks.runner import best_times, vqf_update_batch
-from controller.scenarios import paper_move
+from benchmarks.scenarios import paper_move
 from estimation.interface import FrameBatch
 from estimation.kinematics import imu_angular_rate, imu_specific_force
 from sensors.plant.mechanics import paper_mechanics
@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         rec = load(args.recording)
         robot, batch = rec.robot, rec.frame_batch()
     else:
-        robot = estimation.paper_rig(paper_mechanics().to_recording())
+        robot = estimation.paper_rig(paper_mechanics())
         batch = paper_frames(args.seconds)
     stream = int(np.searchsorted(batch.t, batch.t[0] + args.stream_seconds))
     frames = list(batch.slice(0, max(1, stream)))

@@ -15,10 +15,10 @@ import time
 
 import numpy as np
 
-from controller.hil import HilSource
+from benchmarks.scenarios import SCENARIOS, plant_config
 from controller.loop import run_loop
-from controller.scenarios import SCENARIOS, plant_config
 from estimation import create
+from sensors.plant.hil_source import HilSource
 
 
 def one_run(duration_s: float) -> dict:

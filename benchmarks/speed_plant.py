@@ -12,7 +12,7 @@ import argparse
 import resource
 import time
 
-from controller.scenarios import simulate
+from benchmarks.scenarios import simulate
 
 
 def main(argv: list[str] | None = None) -> int:

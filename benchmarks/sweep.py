@@ -32,7 +32,7 @@ from tqdm import tqdm
 
 import estimation
 from benchmarks.runner import ESTIMATORS, environment, evaluate
-from controller.scenarios import SCENARIOS, simulate
+from benchmarks.scenarios import SCENARIOS, simulate
 from estimation.interface import estimator_class
 from sensors.plant.plant import PlantConfig
 

@@ -32,9 +32,8 @@ import numpy as np
 from estimation import statics
 from estimation.filters import lowpass_coefficient, lowpass_step
 from estimation.interface import Estimate
+from estimation.modal import natural_frequencies_hz
 from estimation.robot import RobotModel
-from sensors.plant.arm import FlexibleArm
-from sensors.plant.mechanics import ArmMechanics
 
 COMPENSATION_MODES = ("tool", "paper")
 TOOL_TOLERANCE_RAD = 1e-10
@@ -184,12 +183,11 @@ def tool_reference(robot: RobotModel, q_desired_rad: np.ndarray, residual_rad: n
 
 def lowest_resonance_hz(robot: RobotModel, q_rad: np.ndarray | None = None) -> float | None:
     """The arm's first natural frequency with the motors held [Hz], from the robot model's
-    mechanics (None without them); at ``q_rad`` (default: stretched out, typically the lowest)."""
+    mechanics by ``estimation.modal`` (None without them); at ``q_rad`` (default: stretched
+    out, typically the lowest)."""
     if robot.mechanics is None:
         return None
-    arm = FlexibleArm(ArmMechanics.from_robot(robot))
-    q = np.zeros(robot.n_links) if q_rad is None else np.asarray(q_rad, dtype=float)
-    return float(arm.natural_frequencies_rad_s(q)[0] / (2.0 * math.pi))
+    return float(natural_frequencies_hz(robot, q_rad)[0])
 
 
 class CompensationController:

@@ -1,12 +1,13 @@
 """The live loop: source -> estimator -> compensation controller -> drives, at a fixed rate.
 
-One loop for every source: the simulated plant in this process (``SimSource``), the plant in its
-own process behind STIM300 pseudo-terminals and a socket (``controller.hil.HilSource``), or real
-hardware with the same interface. Each control period k (default 1 kHz) the loop takes what the
-source measured up to t_k, feeds every IMU frame to the estimator, computes the command for
-t_{k+1} = t_k + T from the desired trajectory and the newest estimate, sends it, and queues every
-stream for the crash-safe recorder. Paced in real time (deadline t_k + T, misses counted) or as
-fast as possible.
+One loop for every ``sensors.source.LoopSource``: the simulated plant in this process
+(``sensors.plant.sim_source.SimSource``), the plant in its own process behind STIM300
+pseudo-terminals and a socket (``sensors.plant.hil_source.HilSource``), or real hardware with the
+same interface; the loop itself never imports the simulator. Each control period k (default
+1 kHz) the loop takes what the source measured up to t_k, feeds every IMU frame to the
+estimator, computes the command for t_{k+1} = t_k + T from the desired trajectory and the newest
+estimate, sends it, and queues every stream for the crash-safe recorder. Paced in real time
+(deadline t_k + T, misses counted) or as fast as possible.
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Protocol
 
 import numpy as np
 
@@ -27,99 +27,8 @@ from controller.trajectory import MoveSequence
 from estimation import create
 from estimation.interface import Estimate, Estimator, Frame
 from estimation.robot import RobotModel
-from sensors.plant.drives import JointCommand
-from sensors.plant.plant import FlexiblePlant
-from sensors.plant.realism import recorded_truth
-from sensors.plant.record import TruthSampler
 from sensors.recorder import Recorder
-
-
-@dataclass
-class SourceBlock:
-    """What a source measured during one control period (rows oldest first).
-
-    ``frames``: estimator input; ``imu``: per IMU the raw (t, gyro (3,), acc (3,), status) rows;
-    ``encoders``: (t, q (n,)); ``tracker``: (t, base_p_target (3,)); ``truth`` (simulation only):
-    (t, inclination (n,), deflection (n,), static_deflection (n,)).
-    """
-
-    frames: list[Frame] = field(default_factory=list)
-    imu: list[list[tuple]] = field(default_factory=list)
-    encoders: list[tuple] = field(default_factory=list)
-    tracker: list[tuple] = field(default_factory=list)
-    truth: list[tuple] = field(default_factory=list)
-
-
-class LoopSource(Protocol):
-    """A place the loop reads sensors from and sends joint references to."""
-
-    robot: RobotModel
-    streams: tuple[str, ...]
-    """Optional recording streams it provides besides IMUs and encoders (tracker, truth)."""
-
-    def start(self) -> None: ...
-
-    def poll(self, t_s: float) -> SourceBlock:
-        """Everything measured up to loop time ``t_s`` [s] not returned before."""
-        ...
-
-    def send(self, t_s: float, q_ref: np.ndarray, qd_ref: np.ndarray, qdd_ref: np.ndarray) -> None:
-        """Joint references for the drives, to hold from ``t_s`` on."""
-        ...
-
-    def close(self) -> None: ...
-
-
-class SimSource:
-    """The simulated plant in this process: ``poll(t)`` steps it to ``t``, the drives
-    interpolating along the last command (``JointCommand``).
-
-    ``qd``/``qdd`` of the frames come from the commanded trajectory (as a live source with a
-    reference would), ``q`` from the latest encoder sample.
-    """
-
-    streams = ("tracker", "truth")
-
-    def __init__(self, plant: FlexiblePlant, truth_rate_hz: float = 50.0) -> None:
-        self.plant = plant
-        self.robot = replace(plant.robot, mechanics=plant.config.mechanics.to_recording())
-        self.tracker_frame, self.truth_rig = recorded_truth(plant.rig, self.robot)
-        self.truth_base_T_tracker = None if plant.rig is None else plant.rig.base_T_tracker
-        """The simulated tracker's registration, for evaluation only (None: base frame)."""
-        self._truth = TruthSampler(plant, truth_rate_hz)
-        n = self.robot.n_links
-        self._command = JointCommand(0.0, plant.motor_angles, np.zeros(n), np.zeros(n))
-        self._q_enc = plant.motor_angles
-
-    def start(self) -> None:
-        pass
-
-    def poll(self, t_s: float) -> SourceBlock:
-        n = self.robot.n_links
-        block = SourceBlock(imu=[[] for _ in range(n)])
-        while self.plant.t < t_s - 0.5 * self.plant.dt:
-            q_ref, qd_ref, qdd_ref = self._command.at(self.plant.t)
-            s = self.plant.step(q_ref, qd_ref, qdd_ref)
-            if s.encoders_rad is not None:
-                self._q_enc = s.encoders_rad
-                block.encoders.append((s.t_s, s.encoders_rad))
-            if s.tracker_m is not None:
-                block.tracker.append((s.t_s, s.tracker_m))
-            if (truth := self._truth.sample(s)) is not None:
-                block.truth.append(truth)
-            if s.gyro_rad_s is not None:
-                for k in range(n):
-                    block.imu[k].append((s.t_imu_s, s.gyro_rad_s[k], s.acc_m_s2[k], s.imu_status[k]))
-                block.frames.append(Frame(s.t_imu_s, self._q_enc, qd_ref, qdd_ref, s.gyro_rad_s,
-                                          s.acc_m_s2, s.imu_status == 0))
-        return block
-
-    def send(self, t_s: float, q_ref: np.ndarray, qd_ref: np.ndarray, qdd_ref: np.ndarray) -> None:
-        self._command = JointCommand(t_s, np.asarray(q_ref, float), np.asarray(qd_ref, float),
-                                     np.asarray(qdd_ref, float))
-
-    def close(self) -> None:
-        pass
+from sensors.source import LoopSource, SourceBlock
 
 
 @dataclass(frozen=True)
@@ -256,7 +165,7 @@ def make_controller(robot: RobotModel, estimator: Estimator, params: Compensatio
     (``CompensationParams.residual_cutoff_hz``)."""
     cutoff = getattr(estimator.params, "cutoff_hz", None) if compensate else None
     stages = getattr(estimator.params, "lowpass_stages", 1)
-    damping = robot.mechanics.extra.get("damping_ratio") if robot.mechanics is not None else None
+    damping = robot.mechanics.damping_ratio if robot.mechanics is not None else None
     resonance = lowest_resonance_hz(robot) if cutoff is not None else None
     params = params or CompensationParams()
     if getattr(estimator.params, "cutoff_hz", None) is not None:  # a static low-pass of its own

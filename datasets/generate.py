@@ -15,7 +15,7 @@ from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 
-from controller.scenarios import SHIPPED_SIMULATIONS, rigid_paper_sim, simulate, simulate_shipped
+from benchmarks.scenarios import SHIPPED_SIMULATIONS, rigid_paper_sim, simulate, simulate_shipped
 from sensors.recording import Recording, save
 
 HERE = Path(__file__).resolve().parent

@@ -49,7 +49,7 @@ from estimation.kinematics import (
     unbiased_acc,
 )
 from estimation.robot import Mechanics, RobotModel
-from sensors.specs import STIM300, at960_sigma_m
+from estimation.specs import STIM300, at960_sigma_m
 
 
 class CalibrationError(ValueError):

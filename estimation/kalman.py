@@ -56,8 +56,8 @@ from estimation import kalman_frames as F
 from estimation.interface import Estimate, Estimates, Estimator, Frame, FrameBatch
 from estimation.kinematics import LinkSignals
 from estimation.robot import RobotModel
+from estimation.specs import STIM300
 from estimation.statics import sag_matrix
-from sensors.specs import STIM300
 
 DOWNWEIGHTED = 100.0
 """An accelerometer sample whose noise variance is this many times the white noise' (weight

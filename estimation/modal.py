@@ -212,8 +212,8 @@ def _stiffness_damping(robot: RobotModel, elements: int, payload_scale: float,
 def _damping_ratio(robot: RobotModel) -> float:
     """The first mode's structural damping ratio (stiffness-proportional damping, stated for the
     arm stretched out, as the recording's ``mechanics.damping_ratio`` is)."""
-    value = robot.mechanics.extra.get("damping_ratio")
-    return DEFAULT_DAMPING_RATIO if value is None else float(value)
+    value = robot.mechanics.damping_ratio
+    return DEFAULT_DAMPING_RATIO if value is None else value
 
 
 def natural_frequencies_hz(robot: RobotModel, q_rad: np.ndarray | None = None,

@@ -145,24 +145,57 @@ class LinkMechanics:
 
 @dataclass(frozen=True)
 class JointMechanics:
-    """Motor + gearbox mass [kg] at the proximal end of link i, and the torsional stiffness
-    between encoder and link [N m/rad]."""
+    """Joint i at the proximal end of link i: the motor + gearbox mass [kg] and the torsional
+    stiffness between encoder and link [N m/rad]; optionally its drive (what a dynamic model
+    needs and the statics does not): gear ratio, rotor inertia on the motor shaft [kg m^2] and
+    viscous friction at the joint [N m s/rad]."""
 
     mass_kg: float
     stiffness_N_m_rad: float
+    gear_ratio: float | None = None
+    motor_inertia_kg_m2: float | None = None
+    friction_N_m_s_rad: float | None = None
+
+    @property
+    def reflected_motor_inertia_kg_m2(self) -> float | None:
+        """The rotor inertia seen at the joint, J N^2 [kg m^2] (None without the drive data)."""
+        if self.gear_ratio is None or self.motor_inertia_kg_m2 is None:
+            return None
+        return self.motor_inertia_kg_m2 * self.gear_ratio**2
+
+
+DRIVE_KEYS = {"gear_ratio": "gear_ratio", "motor_inertia_kg_m2": "motor_inertia_kg_m2",
+              "joint_friction_N_m_s_rad": "friction_N_m_s_rad"}
+"""The drive data in ``recording.json`` ``mechanics`` (a list with a value per joint) -> the
+``JointMechanics`` field it fills."""
 
 
 @dataclass(frozen=True)
 class Mechanics:
-    """Optional mechanical data of the arm (DESIGN.md ``mechanics``).
+    """Optional mechanical data of the arm (DESIGN.md ``mechanics``): per link and joint, the
+    payload at the last tip [kg], and the structural damping ratio of the first mode (None when
+    not stated). The one mechanics type: the estimators' statics and modes, the calibration and
+    the simulated plant all read it.
 
-    ``extra`` keeps further keys a plant writes (inertias, damping, drives) verbatim.
+    ``extra`` keeps further keys of the file verbatim.
     """
 
     links: tuple[LinkMechanics, ...]
     joints: tuple[JointMechanics, ...]
     payload_kg: float = 0.0
+    damping_ratio: float | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if len(self.links) != len(self.joints):
+            raise ModelError(f"mechanics: {len(self.links)} links but {len(self.joints)} joints")
+        if self.damping_ratio is not None and not 0.0 <= self.damping_ratio < 1.0:
+            raise ModelError("mechanics.damping_ratio: expected a value in [0, 1), got "
+                             f"{self.damping_ratio!r}")
+
+    @property
+    def n_links(self) -> int:
+        return len(self.links)
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any], n_links: int) -> Mechanics:
@@ -176,25 +209,46 @@ class Mechanics:
             where = f"mechanics.{group}[{i}]"
             return check(_get(data[group][i], key, where), f"{where}.{key}")
 
+        drives = {field_name: _per_joint(data, key, n_links) for key, field_name in DRIVE_KEYS.items()}
         links = tuple(LinkMechanics(value("links", i, "EI_N_m2", _positive),
                                     value("links", i, "mass_per_length_kg_m", _positive))
                       for i in range(n_links))
         joints = tuple(JointMechanics(value("joints", i, "mass_kg", _non_negative),
-                                      value("joints", i, "stiffness_N_m_rad", _positive))
+                                      value("joints", i, "stiffness_N_m_rad", _positive),
+                                      **{name: v[i] for name, v in drives.items()})
                        for i in range(n_links))
         payload = _non_negative(data.get("payload_kg", 0.0), "mechanics.payload_kg")
-        extra = {k: v for k, v in data.items() if k not in ("links", "joints", "payload_kg")}
-        return cls(links=links, joints=joints, payload_kg=payload, extra=extra)
+        damping = data.get("damping_ratio")
+        damping = None if damping is None else _non_negative(damping, "mechanics.damping_ratio")
+        known = ("links", "joints", "payload_kg", "damping_ratio", *DRIVE_KEYS)
+        extra = {k: v for k, v in data.items() if k not in known}
+        return cls(links=links, joints=joints, payload_kg=payload, damping_ratio=damping, extra=extra)
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "links": [{"EI_N_m2": m.EI_N_m2, "mass_per_length_kg_m": m.mass_per_length_kg_m}
                       for m in self.links],
             "joints": [{"mass_kg": j.mass_kg, "stiffness_N_m_rad": j.stiffness_N_m_rad}
                        for j in self.joints],
             "payload_kg": self.payload_kg,
-            **dict(self.extra),
         }
+        for key, field_name in DRIVE_KEYS.items():
+            values = [getattr(j, field_name) for j in self.joints]
+            if all(v is not None for v in values):
+                out[key] = values
+        if self.damping_ratio is not None:
+            out["damping_ratio"] = self.damping_ratio
+        return {**out, **dict(self.extra)}
+
+
+def _per_joint(data: Mapping[str, Any], key: str, n_links: int) -> list[float | None]:
+    """``mechanics.<key>``: a non-negative value per joint, or None per joint when absent."""
+    values = data.get(key)
+    if values is None:
+        return [None] * n_links
+    if not isinstance(values, list) or len(values) != n_links:
+        raise ModelError(f"mechanics.{key}: expected a list of {n_links} values, got {values!r}")
+    return [_non_negative(v, f"mechanics.{key}[{i}]") for i, v in enumerate(values)]
 
 
 def _read_only(arr: np.ndarray) -> np.ndarray:

@@ -60,8 +60,8 @@ from estimation.interface import Estimate, Estimates, Estimator, Frame, FrameBat
 from estimation.kinematics import LinkSignals
 from estimation.online_calibration import OnlineCalibration
 from estimation.robot import RobotModel
+from estimation.specs import STIM300
 from estimation.statics import sag_matrix
-from sensors.specs import STIM300
 
 THETA, BIAS, DEFLECTION, ACC_BIAS = range(4)
 """Variable kinds per link and keyframe."""

@@ -57,7 +57,7 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from controller.scenarios import robot_config, simulate
+    from benchmarks.scenarios import robot_config, simulate
     from sensors.plant.plant import PlantConfig
     from sensors.recording import save
 
@@ -190,7 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "robot part")
     p.set_defaults(func=_bench)
 
-    from controller.scenarios import SCENARIOS
+    from benchmarks.scenarios import SCENARIOS
 
     p = sub.add_parser("simulate", help="run a scenario on the simulated flexible plant and record it")
     p.add_argument("--scenario", required=True, choices=sorted(SCENARIOS))

@@ -13,7 +13,7 @@ import numpy as np
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from controller.scenarios import SCENARIOS
+    from benchmarks.scenarios import SCENARIOS
     from estimation import available
 
     p = sub.add_parser("run", help="run the closed loop on the simulated plant (in process or as "
@@ -79,12 +79,13 @@ def parse_params(items: list[str]) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from benchmarks.scenarios import SCENARIOS, plant_config, robot_config
     from controller.damping import DampingController, DampingParams
-    from controller.hil import HilSource
-    from controller.loop import SimSource, loop_estimator, make_controller, run_loop
-    from controller.scenarios import SCENARIOS, plant_config, robot_config
+    from controller.loop import loop_estimator, make_controller, run_loop
     from flexsag.cli import load_robot
+    from sensors.plant.hil_source import HilSource
     from sensors.plant.plant import FlexiblePlant
+    from sensors.plant.sim_source import SimSource
     from sensors.recorder import Recorder
 
     if args.fast and args.plant == "hil":

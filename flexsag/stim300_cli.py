@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from estimation.specs import G0_M_S2
 from sensors.recording import IMU_COLUMNS, write_table
-from sensors.specs import G0_M_S2
 
 
 def _int(text: str) -> int:
@@ -63,16 +63,15 @@ def _interrupt_on_sigterm() -> None:
 
 def _plant_sources(scenario: str, datagram_id: int, seed: int):
     """Per-IMU datagram streams of the live plant running ``scenario``, and the IMU rate."""
-    from controller.scenarios import SCENARIOS
-    from sensors.plant.plant import FlexiblePlant, PlantConfig
+    from benchmarks.scenarios import SCENARIOS, plant_config
+    from sensors.plant.plant import FlexiblePlant
     from sensors.stim300.emulator import PlantFeed
 
     if scenario not in SCENARIOS:
         raise ValueError(f"--plant: unknown scenario {scenario!r}; available: {sorted(SCENARIOS)}")
     spec = SCENARIOS[scenario]
     moves = spec.moves(seed)
-    config = PlantConfig()
-    config = PlantConfig(mechanics=config.mechanics.with_payload(spec.payload_kg))
+    config = plant_config(scenario)
     plant = FlexiblePlant(config, moves(0.0)[0][0], np.random.default_rng(seed))
 
     def reference(t: float):

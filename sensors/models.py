@@ -1,6 +1,6 @@
 """Sensor error models: STIM300 (gyro and accelerometers), joint encoders, Leica AT960.
 
-STIM300 figures from Safran TS1524 rev.30 (``sensors.specs.Stim300Spec``), turned into a
+STIM300 figures from Safran TS1524 rev.30 (``estimation.specs.Stim300Spec``), turned into a
 discrete model as the fact sheet's section 4.4 suggests: white noise sigma = N sqrt(f) at the
 internal 2 kHz rate, bias instability as a first-order Gauss-Markov process whose Allan floor
 (0.617 sigma_GM near tau = 1.89 T) matches the datasheet minimum, a turn-on bias drawn per run,
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sensors.specs import STIM300, Stim300Spec, at960_sigma_m
+from estimation.specs import STIM300, Stim300Spec, at960_sigma_m
 
 STATUS_OVERLOAD = 0x10
 _AXIS_BITS = np.array([0x01, 0x02, 0x04])

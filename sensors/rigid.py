@@ -6,6 +6,7 @@ import numpy as np
 
 from estimation.kinematics import imu_angular_rate, imu_specific_force, link_angles, target_position
 from estimation.robot import RobotModel
+from estimation.specs import STIM300, Stim300Spec, at960_sigma_m
 from sensors.recording import (
     IMU_STORAGE_DECIMALS,
     TRACKER_STORAGE_DECIMALS,
@@ -16,7 +17,6 @@ from sensors.recording import (
     TrackerStream,
     TruthStream,
 )
-from sensors.specs import STIM300, Stim300Spec, at960_sigma_m
 
 
 def rigid_recording(robot: RobotModel, t_s: np.ndarray, q_rad: np.ndarray, qd_rad_s: np.ndarray,

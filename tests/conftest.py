@@ -49,7 +49,7 @@ def paper_exp_unbiased():
 def fresh_paper_sims():
     """Three fresh flexible-plant runs of the paper's 1 s move (seeds not in datasets/), the arm
     known but for the accelerometer biases."""
-    from controller.scenarios import simulate
+    from benchmarks.scenarios import simulate
 
     return [simulate("paper-sim-1s", seed=seed).known_arm() for seed in (11, 12, 13)]
 

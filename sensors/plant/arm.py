@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sensors.plant.mechanics import ArmMechanics
+from estimation.robot import Mechanics
 
 
 @dataclass(frozen=True)
@@ -52,31 +52,49 @@ class Evaluation:
 
 
 class FlexibleArm:
-    """Equations of motion and statics of the arm described by ``ArmMechanics``.
+    """Equations of motion and statics of the arm of ``mech`` (drive data and damping ratio
+    given: ``sensors.plant.mechanics.with_rig_drives``) with links ``link_lengths_m`` under
+    gravity ``gravity_m_s2`` [m/s^2].
 
     ``stations`` are points whose kinematics are wanted every step (IMU and tracker mounts).
+    ``ritz_terms``: power-series terms per link, (x/L)^2 .. (x/L)^(m+1); 3 makes tip force, tip
+    moment and uniform load statically exact. ``quadrature_points``: Gauss points per link for
+    the distributed mass.
     """
 
-    def __init__(self, mech: ArmMechanics, stations: tuple[Station, ...] = ()) -> None:
+    def __init__(self, mech: Mechanics, link_lengths_m, gravity_m_s2: float,
+                 stations: tuple[Station, ...] = (), ritz_terms: int = 3,
+                 quadrature_points: int = 6) -> None:
+        missing = [f"joint {i + 1}" for i, j in enumerate(mech.joints)
+                   if j.reflected_motor_inertia_kg_m2 is None or j.friction_N_m_s_rad is None]
+        if mech.damping_ratio is None:
+            missing.append("damping ratio")
+        if missing:
+            raise ValueError(f"FlexibleArm: the mechanics lack drive data ({', '.join(missing)}); "
+                             "complete them with sensors.plant.mechanics.with_rig_drives")
+        if len(link_lengths_m) != mech.n_links:
+            raise ValueError(f"FlexibleArm: {len(link_lengths_m)} link lengths for {mech.n_links} links")
         self.mech = mech
-        n, m = mech.n_links, mech.ritz_terms
+        self.link_lengths_m = tuple(float(x) for x in link_lengths_m)
+        self.gravity_m_s2 = float(gravity_m_s2)
+        n, m = mech.n_links, ritz_terms
         self.n, self.m = n, m
         self.ny = n * (1 + m)
         self.nx = n + self.ny
         self.stations = tuple(stations)
         self._powers = np.arange(2, m + 2)  # w = sum a_k xi^(k+1), k = 1..m
-        xi, weights = np.polynomial.legendre.leggauss(mech.quadrature_points)
+        xi, weights = np.polynomial.legendre.leggauss(quadrature_points)
         xi = (xi + 1.0) / 2.0
         # rows per link: Gauss points, this link's stations, the tip (which carries the next
         # joint's mass, or the payload on the last link)
         x_rows, normal_rows, link_rows, masses, station_rows, tips = [], [], [], [], {}, []
         for i in range(n):
-            L, mu = mech.link_lengths_m[i], mech.mass_per_length_kg_m[i]
+            L, mu = self.link_lengths_m[i], mech.links[i].mass_per_length_kg_m
             mine = [k for k, s in enumerate(self.stations) if s.link == i]
             start = len(x_rows)
             x_rows += list(xi * L) + [self.stations[k].x_m for k in mine] + [L]
             normal_rows += [0.0] * xi.size + [self.stations[k].normal_m for k in mine] + [0.0]
-            tip_mass = mech.joint_mass_kg[i + 1] if i + 1 < n else mech.payload_kg
+            tip_mass = mech.joints[i + 1].mass_kg if i + 1 < n else mech.payload_kg
             masses += list(weights / 2.0 * mu * L) + [0.0] * len(mine) + [tip_mass]
             station_rows.update({k: start + xi.size + j for j, k in enumerate(mine)})
             tips.append(len(x_rows) - 1)
@@ -96,7 +114,7 @@ class FlexibleArm:
             self._Psi[np.ix_(rows, np.r_[self.modal_slice(i)])] = psi
             self._dPsi[np.ix_(rows, np.r_[self.modal_slice(i)])] = dpsi
         self.K, self.D = self._linear_matrices()
-        self.motor_inertia = np.asarray(mech.reflected_motor_inertia_kg_m2)
+        self.motor_inertia = np.array([j.reflected_motor_inertia_kg_m2 for j in mech.joints])
 
     # -- indexing ----------------------------------------------------------------------------
 
@@ -106,13 +124,13 @@ class FlexibleArm:
 
     def shape(self, i: int, x_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Ritz functions of link i at stations x: psi (.., m) [-] and psi' (.., m) [1/m]."""
-        L = self.mech.link_lengths_m[i]
+        L = self.link_lengths_m[i]
         xi = np.asarray(x_m, dtype=float)[..., None] / L
         return xi**self._powers, self._powers * xi ** (self._powers - 1) / L
 
     def beam_stiffness(self, i: int) -> np.ndarray:
         """K_ab = EI int psi_a'' psi_b'' dx for link i (closed form for the power basis)."""
-        L, EI = self.mech.link_lengths_m[i], self.mech.EI_N_m2[i]
+        L, EI = self.link_lengths_m[i], self.mech.links[i].EI_N_m2
         p = self._powers
         c = p * (p - 1)
         return EI / L**3 * np.outer(c, c) / (p[:, None] + p[None, :] - 3)
@@ -125,7 +143,7 @@ class FlexibleArm:
         mech, n = self.mech, self.n
         K = np.zeros((self.nx, self.nx))
         for i in range(n):
-            k = mech.joint_stiffness_N_m_rad[i]
+            k = mech.joints[i].stiffness_N_m_rad
             qm, q = i, n + i
             K[qm, qm] += k
             K[q, q] += k
@@ -136,7 +154,7 @@ class FlexibleArm:
         self.K = K
         self.first_frequency_rad_s = float(self.natural_frequencies_rad_s(np.zeros(n))[0])
         D = 2.0 * mech.damping_ratio / self.first_frequency_rad_s * K
-        D[:n, :n] += np.diag(mech.joint_friction_N_m_s_rad)
+        D[:n, :n] += np.diag([j.friction_N_m_s_rad for j in mech.joints])
         return K, D
 
     def natural_frequencies_rad_s(self, q_motor: np.ndarray) -> np.ndarray:
@@ -221,13 +239,13 @@ class FlexibleArm:
         m = self.masses
         Jr, Ji = ev.J.real, ev.J.imag
         M = Jr.T @ (m[:, None] * Jr) + Ji.T @ (m[:, None] * Ji)
-        Q = -(m * ev.acc0.real) @ Jr - (m * (ev.acc0.imag + self.mech.gravity_m_s2)) @ Ji
+        Q = -(m * ev.acc0.real) @ Jr - (m * (ev.acc0.imag + self.gravity_m_s2)) @ Ji
         return M, Q
 
     def gravity_force(self, y: np.ndarray) -> np.ndarray:
         """Generalized gravity force on y (ny,)."""
         ev = self.evaluate(y, np.zeros_like(y))
-        return -self.mech.gravity_m_s2 * (self.masses @ ev.J.imag)
+        return -self.gravity_m_s2 * (self.masses @ ev.J.imag)
 
     def full_terms(self, x: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, Evaluation]:
         """M and nonlinear Q over the full coordinates x = [q_m, y], and the evaluation."""
@@ -251,7 +269,7 @@ class FlexibleArm:
     def energy(self, x: np.ndarray, v: np.ndarray) -> float:
         """Kinetic + gravitational + elastic energy [J] (for conservation checks)."""
         M, _, ev = self.full_terms(x, v)
-        potential = self.mech.gravity_m_s2 * (self.masses @ ev.r.imag)
+        potential = self.gravity_m_s2 * (self.masses @ ev.r.imag)
         return float(0.5 * v @ M @ v + potential + 0.5 * x @ self.K @ x)
 
     def step(self, x: np.ndarray, v: np.ndarray, motor_torque: np.ndarray, dt: float,

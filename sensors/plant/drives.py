@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sensors.plant.mechanics import ArmMechanics
+from estimation.robot import Mechanics
 
 
 @dataclass(frozen=True)
@@ -33,7 +33,7 @@ class DriveGains:
     current_bandwidth_hz: float = 500.0
 
     @classmethod
-    def default(cls, mech: ArmMechanics, velocity_bandwidth_hz: float = 150.0,
+    def default(cls, mech: Mechanics, velocity_bandwidth_hz: float = 150.0,
                 integral_corner_hz: float = 20.0, position_bandwidth_hz: float = 25.0,
                 torque_limit_N_m: tuple[float, ...] = (2500.0, 1200.0, 500.0)) -> DriveGains:
         """A stiff industrial tuning on the motor side: the velocity loop closes at
@@ -42,7 +42,8 @@ class DriveGains:
         (K_v K_p, about 5e5 N m/rad at joint 1) is far above the gearbox's, so the links ring on
         their gearboxes and beams after fast moves, as on the real arm."""
         n = mech.n_links
-        kv = tuple(j * 2.0 * math.pi * velocity_bandwidth_hz for j in mech.reflected_motor_inertia_kg_m2)
+        kv = tuple(j.reflected_motor_inertia_kg_m2 * 2.0 * math.pi * velocity_bandwidth_hz
+                   for j in mech.joints)
         limits = tuple(torque_limit_N_m[:n]) if len(torque_limit_N_m) >= n else (max(torque_limit_N_m),) * n
         return cls(kp_1_s=(2.0 * math.pi * position_bandwidth_hz,) * n, kv_N_m_s_rad=kv,
                    ki_N_m_rad=tuple(k * 2.0 * math.pi * integral_corner_hz for k in kv),

@@ -12,11 +12,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from estimation.robot import RobotModel, paper_rig
+from estimation.robot import Mechanics, RobotModel, paper_rig
 from sensors.models import EncoderModel, Stim300Array, Stim300Errors, TrackerModel
 from sensors.plant.arm import FlexibleArm, Station
 from sensors.plant.drives import DriveGains, Drives
-from sensors.plant.mechanics import ArmMechanics, paper_mechanics
+from sensors.plant.mechanics import paper_mechanics, with_rig_drives
 from sensors.plant.realism import RigRealism, TrueRig
 
 
@@ -44,7 +44,9 @@ class PlantConfig:
     """Everything that defines a simulated rig run."""
 
     robot: RobotModel = field(default_factory=paper_rig)
-    mechanics: ArmMechanics = field(default_factory=paper_mechanics)
+    mechanics: Mechanics = field(default_factory=paper_mechanics)
+    """The nominal mechanics (what a user writes down); drive data and damping ratio it leaves
+    out are filled in from the default rig (``with_rig_drives``)."""
     imu_errors: Stim300Errors = field(default_factory=Stim300Errors)
     encoder: EncoderModel = field(default_factory=EncoderModel)
     tracker: TrackerModel = field(default_factory=TrackerModel)
@@ -66,6 +68,9 @@ class PlantConfig:
     energy to 2e-5 of the kinetic peak over 10 s undamped; 1 is ~30 % cheaper, drifts 0.6 % in
     that swing and stays within 0.12 mdeg of 2 at the IMUs on the 1 s paper move (the
     hardware-in-the-loop plant uses it to keep up with the wall clock)."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "mechanics", with_rig_drives(self.mechanics))
 
 
 def robot_stations(robot: RobotModel) -> tuple[Station, ...]:
@@ -94,8 +99,8 @@ class FlexiblePlant:
 
     def __init__(self, config: PlantConfig, q0_rad: np.ndarray, rng: np.random.Generator) -> None:
         robot, mech = config.robot, config.mechanics
-        if robot.n_links != mech.n_links or not np.allclose(robot.link_lengths_m, mech.link_lengths_m):
-            raise ValueError("robot and mechanics disagree on the links")
+        if robot.n_links != mech.n_links:
+            raise ValueError(f"robot has {robot.n_links} links, mechanics {mech.n_links}")
         self.config = config
         self.robot = robot
         self.rng = rng
@@ -103,7 +108,7 @@ class FlexiblePlant:
         self.rig = true_rig(config, rng)
         if self.rig is not None:
             mech = self.rig.mechanics
-        self.arm = FlexibleArm(mech, robot_stations(robot))
+        self.arm = FlexibleArm(mech, robot.link_lengths_m, robot.gravity_m_s2, robot_stations(robot))
         self.drives = Drives(config.gains or DriveGains.default(mech), self.dt)
         self.imus = Stim300Array(robot.n_links, config.imu_errors, rng,
                                  None if self.rig is None else self.rig.turn_on_bias)

@@ -15,9 +15,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from estimation.robot import RobotModel
-from sensors.plant.mechanics import ArmMechanics
-from sensors.specs import STIM300
+from estimation.robot import Mechanics, RobotModel
+from estimation.specs import STIM300
 
 RIG_STREAM = 14
 """Second word of the rig generator's seed ``[rig_seed, RIG_STREAM]``: keeps the rig's draws apart
@@ -33,7 +32,7 @@ class TrueRig:
 
     link_R_imu: np.ndarray
     mount_rotvec_rad: np.ndarray
-    mechanics: ArmMechanics
+    mechanics: Mechanics
     base_T_tracker: np.ndarray | None
     turn_on_bias: np.ndarray
     rig_seed: int
@@ -48,7 +47,7 @@ class TrueRig:
         imus = tuple(replace(imu, link_R_imu=R, acc_bias_m_s2=bias)
                      for imu, R, bias in zip(nominal.imus, self.link_R_imu, self.turn_on_bias[:, 3:],
                                              strict=True))
-        return replace(nominal, imus=imus, mechanics=self.mechanics.to_recording(),
+        return replace(nominal, imus=imus, mechanics=self.mechanics,
                        base_T_tracker=self.base_T_tracker)
 
     def to_json(self, nominal: RobotModel) -> dict:
@@ -88,15 +87,20 @@ class RigRealism:
     a uniformly random azimuth, its origin where it stands (``TrackerModel.base_p_tracker_m``)."""
     tracker_tilt_sigma_rad: float = math.radians(0.01)
 
-    def draw(self, rig_seed: int, robot: RobotModel, mechanics: ArmMechanics,
+    def draw(self, rig_seed: int, robot: RobotModel, mechanics: Mechanics,
              base_p_tracker_m) -> TrueRig:
         rng = np.random.default_rng([rig_seed, RIG_STREAM])
         n = robot.n_links
         rotvec = rng.normal(0.0, self.mount_sigma_rad, (n, 3))
         link_R_imu = Rotation.from_rotvec(rotvec).as_matrix() @ robot.link_R_imus
-        EI = np.array(mechanics.EI_N_m2) * _factor(rng, self.EI_sigma, n)
-        k = np.array(mechanics.joint_stiffness_N_m_rad) * _factor(rng, self.joint_stiffness_sigma, n)
-        true = replace(mechanics, EI_N_m2=tuple(EI.tolist()), joint_stiffness_N_m_rad=tuple(k.tolist()),
+        EI = np.array([link.EI_N_m2 for link in mechanics.links]) * _factor(rng, self.EI_sigma, n)
+        k = (np.array([j.stiffness_N_m_rad for j in mechanics.joints])
+             * _factor(rng, self.joint_stiffness_sigma, n))
+        true = replace(mechanics,
+                       links=tuple(replace(link, EI_N_m2=float(e))
+                                   for link, e in zip(mechanics.links, EI, strict=True)),
+                       joints=tuple(replace(j, stiffness_N_m_rad=float(kj))
+                                    for j, kj in zip(mechanics.joints, k, strict=True)),
                        payload_kg=float(mechanics.payload_kg * _factor(rng, self.payload_sigma, 1)[0]))
         registration = None
         if self.tracker_frame:

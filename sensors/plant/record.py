@@ -103,7 +103,7 @@ def record(config: PlantConfig, trajectory: Trajectory, duration_s: float, seed:
     enc_t = np.array(enc_t)
     ref = [np.round(x, ANGLE_DECIMALS) for x in trajectory(enc_t)]
     angles = lambda x: np.round(np.asarray(x), ANGLE_DECIMALS)  # noqa: E731
-    robot = replace(config.robot, mechanics=config.mechanics.to_recording())
+    robot = replace(config.robot, mechanics=config.mechanics)
     tracker_frame, truth_rig = recorded_truth(plant.rig, robot)
     return Recording(
         robot=robot,

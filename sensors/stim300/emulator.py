@@ -23,8 +23,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from estimation.specs import stim300_spec
 from sensors.recording import ImuStream
-from sensors.specs import stim300_spec
 from sensors.stim300.codec import (
     DEFAULT_SCALING,
     LAYOUTS,

@@ -61,7 +61,7 @@ def test_reflector_errors_of_the_shape_model_and_the_floors():
     predicts it exactly (its floor is zero), the paper model does not; an estimate 1 mdeg off
     on link 1 moves the shape prediction by about the arm's reach times that."""
     mech = paper_mechanics()
-    robot = paper_rig(mech.to_recording())
+    robot = paper_rig(mech)
     t = np.linspace(0, 20, 401)
     q = np.tile(np.radians([80.0, -45.0, -90.0]), (t.size, 1))
     true_dq = imu_deflection(robot, static_shape(robot, q, order=2))
@@ -78,7 +78,7 @@ def test_reflector_errors_of_the_shape_model_and_the_floors():
 
 
 def test_shape_prediction_of_an_invalid_estimate_is_nan():
-    robot = paper_rig(paper_mechanics().to_recording())
+    robot = paper_rig(paper_mechanics())
     q = np.zeros((2, 3))
     dq = np.array([[0.0, np.nan, 0.0], [0.001, 0.001, 0.001]])
     out = metrics.predicted_target(robot, q, dq, "shape")

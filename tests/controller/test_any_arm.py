@@ -7,13 +7,14 @@ import numpy as np
 import pytest
 
 from benchmarks.runner import evaluate
-from controller.loop import LoopTrace, SimSource, loop_estimator, run_loop
-from controller.scenarios import SCENARIOS, plant_config, robot_config, simulate
+from benchmarks.scenarios import SCENARIOS, plant_config, robot_config, simulate
+from controller.loop import LoopTrace, loop_estimator, run_loop
 from estimation.kinematics import deflected_point_pose, target_position
 from estimation.robot import RobotModel
 from estimation.statics import equivalent_joint_offsets, imu_deflection, static_shape
 from flexsag.robot_cli import starting_point
 from sensors.plant.plant import FlexiblePlant
+from sensors.plant.sim_source import SimSource
 
 
 def arm(n: int) -> RobotModel:

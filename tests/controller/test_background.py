@@ -6,11 +6,12 @@ import signal
 import numpy as np
 import pytest
 
+from benchmarks.scenarios import SCENARIOS, plant_config
 from controller.background import BackgroundEstimator, FrameRing
-from controller.loop import SimSource, loop_estimator, run_loop
-from controller.scenarios import SCENARIOS, plant_config
+from controller.loop import loop_estimator, run_loop
 from estimation import create
 from sensors.plant.plant import FlexiblePlant
+from sensors.plant.sim_source import SimSource
 
 
 def test_the_child_answers_what_the_estimator_answers_in_process(paper_exp):

@@ -96,7 +96,7 @@ def test_fault_freezes_that_joint_and_flags_it(fault):
 
 
 def test_refuses_a_cutoff_that_would_ring_the_arm_up_unless_forced():
-    robot = paper_rig(paper_mechanics().to_recording())
+    robot = paper_rig(paper_mechanics())
     f1 = lowest_resonance_hz(robot)
     assert 1.0 < f1 < 3.0
     with pytest.raises(ResonanceError, match="not below"):
@@ -127,7 +127,7 @@ def test_tool_reference_puts_the_sagging_target_on_the_rigid_target_at_20_poses(
     The elbow stays 10 deg or more from stretched (q2 = 0): there the rigid arm's frame Jacobian
     loses rank, the offsets grow and each step gains less (measured: q2 = -1.3 deg leaves 48 um
     after 8 steps where other poses are below 1 nm)."""
-    robot = paper_rig(paper_mechanics().to_recording())
+    robot = paper_rig(paper_mechanics())
     rng = np.random.default_rng(7)
     for q_desired in rng.uniform(np.radians([20, -120, -120]), np.radians([120, -10, 30]), (20, 3)):
         # an estimate that adds nothing to the mechanics' model: residual zero at every pose
@@ -143,7 +143,7 @@ def test_tool_mode_converges_in_the_controller():
     """The estimate is the mechanics' deflection where the arm was sent plus a residual (an
     accelerometer bias, say): the controller puts the target of the sagging arm that this
     estimate describes (the shape fitted to it) on the rigid target of q_desired."""
-    robot = paper_rig(paper_mechanics().to_recording())
+    robot = paper_rig(paper_mechanics())
     c = CompensationController(3, CompensationParams(max_rate_rad_s=1.0, ramp_s=0.1), robot=robot)
     assert c.compensation == "tool"
     c.enable(0.0)
@@ -162,7 +162,7 @@ def test_tool_mode_low_passes_the_residual():
     """A residual that changes is followed through two 0.1 Hz sections (the mechanics' part is
     not delayed): after 1 s a step has moved the correction by the two sections' step response,
     1 - exp(-x) (1 + x) with x = 2 pi 0.1 Hz 1 s (13 %), after 30 s all of it."""
-    robot = paper_rig(paper_mechanics().to_recording())
+    robot = paper_rig(paper_mechanics())
     c = CompensationController(3, CompensationParams(max_rate_rad_s=1.0, ramp_s=0.1), robot=robot)
     c.enable(0.0)
     q = np.radians([80.0, -45.0, -90.0])
@@ -189,7 +189,7 @@ def test_tool_mode_without_mechanics_falls_back_to_the_paper_and_says_so():
 
 
 def test_tool_mode_holds_a_nan_estimate_and_never_commands_nan():
-    robot = paper_rig(paper_mechanics().to_recording())
+    robot = paper_rig(paper_mechanics())
     c = CompensationController(3, CompensationParams(ramp_s=0.1, max_rate_rad_s=1.0), robot=robot)
     c.enable(0.0)
     q = np.radians([80.0, -45.0, -90.0])

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import scipy.signal
 
+from benchmarks.scenarios import SCENARIOS, plant_config
 from controller.compensation import CompensationParams
 from controller.damping import (
     DampingController,
@@ -20,20 +21,20 @@ from controller.damping import (
     modal_damping,
     modal_gains,
 )
-from controller.loop import FaultySource, ImuFault, LoopTrace, SimSource, loop_estimator, run_loop
-from controller.scenarios import SCENARIOS, plant_config
+from controller.loop import FaultySource, ImuFault, LoopTrace, loop_estimator, run_loop
 from estimation.interface import Frame
 from estimation.modal import linear_arm
 from estimation.robot import paper_rig
+from estimation.specs import stim300_spec
 from sensors.plant.plant import FlexiblePlant
-from sensors.specs import stim300_spec
+from sensors.plant.sim_source import SimSource
 
 PARAMS = DampingParams()
 POSES_DEG = [(90.0, -90.0, 0.0), (90.0, -90.0, -90.0), (80.0, -45.0, -90.0)]
 
 
 def nominal_robot(payload_kg=8.0):
-    return paper_rig(plant_config("fast-joint3", payload_kg).mechanics.to_recording())
+    return paper_rig(plant_config("fast-joint3", payload_kg).mechanics)
 
 
 @pytest.mark.parametrize("q_deg", POSES_DEG)
@@ -75,7 +76,7 @@ def test_the_measured_deflection_is_the_true_dynamic_deflection():
     one (inclination at the IMU minus the motor chain) through the same filter, to a few % of
     its swing."""
     plant, moves = plant_run("paper-sim-1s", 4.0)
-    robot = replace(plant.robot, mechanics=plant.config.mechanics.to_recording())
+    robot = replace(plant.robot, mechanics=plant.config.mechanics)
     damping = DampingController(robot, period_s=plant.dt)
     measured, truth = [], []
     q_enc = plant.motor_angles

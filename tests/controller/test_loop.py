@@ -12,12 +12,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from benchmarks.scenarios import JOINT_LIMITS_DEG, SCENARIOS, plant_config
 from controller.compensation import CompensationParams
-from controller.loop import FaultySource, ImuFault, LoopTrace, SimSource, loop_estimator, run_loop
-from controller.scenarios import JOINT_LIMITS_DEG, SCENARIOS, plant_config
+from controller.loop import FaultySource, ImuFault, LoopTrace, loop_estimator, run_loop
 from estimation import available, create
 from estimation.kinematics import target_position
 from sensors.plant.plant import FlexiblePlant
+from sensors.plant.sim_source import SimSource
 from sensors.recording import TruncatedRowWarning, load
 
 

@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from controller.scenarios import SHIPPED_SIMULATIONS, simulate_shipped
+from benchmarks.scenarios import SHIPPED_SIMULATIONS, simulate_shipped
 
 SCRIPT = Path(__file__).resolve().parents[2] / "datasets" / "generate.py"
 

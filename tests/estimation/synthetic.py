@@ -18,7 +18,7 @@ TRUE_GYRO_BIAS = np.radians([4.0, -3.0, 2.0]) / 3600.0
 
 
 def nominal_robot(payload_kg=5.0):
-    return paper_rig(paper_mechanics(payload_kg).to_recording())
+    return paper_rig(paper_mechanics(payload_kg))
 
 
 def synthetic_tour(robot, poses_deg, rest_s=8.0, move_s=4.0, c=TRUE_C):

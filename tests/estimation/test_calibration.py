@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from controller.scenarios import CALIBRATION_TOUR_DEG
+from benchmarks.scenarios import CALIBRATION_TOUR_DEG
 from estimation.calibration import (
     CalibrationError,
     CalibrationParams,
@@ -18,8 +18,8 @@ from estimation.calibration import (
     scaled_mechanics,
 )
 from estimation.interface import FrameBatch
+from estimation.specs import STIM300
 from sensors.recording import RecordingError, load
-from sensors.specs import STIM300
 from tests.estimation.synthetic import (
     TRUE_BIAS,
     TRUE_C,

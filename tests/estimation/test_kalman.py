@@ -13,8 +13,8 @@ from estimation.kalman import (
     KalmanState,
     rts_random_walk,
 )
+from estimation.specs import G0_M_S2
 from sensors.recording import load
-from sensors.specs import G0_M_S2
 from tests.conftest import DATASETS, settled_nees
 from tests.estimation.test_complementary import damaged
 

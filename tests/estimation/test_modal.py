@@ -39,21 +39,23 @@ def test_a_rigid_link_on_a_gearbox_spring_swings_at_sqrt_k_over_j():
 def test_the_first_modes_agree_with_the_plants_rayleigh_ritz_model(q_deg):
     mech = paper_mechanics(8.0)
     q = np.radians(q_deg)
-    ours = natural_frequencies_hz(paper_rig(mech.to_recording()), q)[:3]
-    plant = FlexibleArm(mech).natural_frequencies_rad_s(q)[:3] / (2 * math.pi)
+    robot = paper_rig(mech)
+    ours = natural_frequencies_hz(robot, q)[:3]
+    arm = FlexibleArm(mech, robot.link_lengths_m, robot.gravity_m_s2)
+    plant = arm.natural_frequencies_rad_s(q)[:3] / (2 * math.pi)
     np.testing.assert_allclose(ours, plant, rtol=1e-3)
 
 
 def test_the_imu_row_is_the_inclination_beyond_the_encoders():
     """A rotation of the motors alone moves no deflection; a gearbox rotation of joint 1 moves
     every IMU by it; the stretched arm's first mode has a damping ratio as stated."""
-    robot = paper_rig(paper_mechanics().to_recording())
+    robot = paper_rig(paper_mechanics())
     arm = linear_arm(robot, np.radians([90.0, -90.0, -45.0]))
     n = robot.n_links
     np.testing.assert_allclose(arm.deflection[:, :n], 0.0, atol=1e-12)
     np.testing.assert_allclose(arm.deflection[:, n], 1.0)
     stretched = linear_arm(robot, np.zeros(n)).modes()
-    assert stretched.damping_ratios[0] == pytest.approx(robot.mechanics.extra["damping_ratio"])
+    assert stretched.damping_ratios[0] == pytest.approx(robot.mechanics.damping_ratio)
 
 
 def test_a_robot_without_mechanics_is_refused_by_name():

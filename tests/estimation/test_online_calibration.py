@@ -6,7 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from controller.scenarios import CALIBRATION_TOUR_DEG
+from benchmarks.scenarios import CALIBRATION_TOUR_DEG
 from estimation import create
 from estimation.calibration import CalibrationParams, RestModel, calibrate_rests, find_rests
 from estimation.interface import FrameBatch

@@ -40,7 +40,7 @@ def rig(EI=8e4, mu=3.0, joint_mass=(8.0, 7.0, 6.0), k=(STIFF,) * 3, payload=5.0)
 
 def paper_arm(payload=5.0):
     mech = paper_mechanics(payload)
-    return paper_rig(mech.to_recording()), mech
+    return paper_rig(mech), mech
 
 
 @pytest.mark.parametrize("p, F, M, tip_w, tip_slope", [

@@ -103,7 +103,7 @@ def test_a_misbehaving_client_does_not_stop_the_plant(tmp_path):
     """Against the HIL plant process with a token: garbage, an oversized frame, commands before
     and with a wrong hello are dropped and counted; after the right hello the plant follows a
     command, and its encoders stream on throughout."""
-    from controller.scenarios import plant_config
+    from benchmarks.scenarios import plant_config
     from sensors.plant.hil import start_process
 
     q0 = np.radians([90.0, -90.0, -45.0])
@@ -141,7 +141,7 @@ def test_a_misbehaving_client_does_not_stop_the_plant(tmp_path):
 
 
 def test_the_plant_refuses_to_serve_off_loopback_without_a_token():
-    from controller.scenarios import plant_config
+    from benchmarks.scenarios import plant_config
     from sensors.plant.hil import start_process
 
     with pytest.raises(ValueError, match="needs a shared token"):

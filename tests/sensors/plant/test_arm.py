@@ -4,18 +4,18 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
+from estimation.robot import JointMechanics, LinkMechanics, Mechanics
 from sensors.plant.arm import FlexibleArm, Station
-from sensors.plant.mechanics import ArmMechanics, paper_mechanics
+from sensors.plant.mechanics import paper_mechanics
 
 EI, MU, L, G = 8.0e4, 3.0, 1.5, 9.81
 
 
 def cantilever(mu=MU, payload=0.0, joint_stiffness=1e13, EI_=EI):
-    mech = ArmMechanics(link_lengths_m=(L,), EI_N_m2=(EI_,), mass_per_length_kg_m=(mu,),
-                        joint_mass_kg=(0.0,), joint_stiffness_N_m_rad=(joint_stiffness,),
-                        gear_ratio=(1.0,), motor_inertia_kg_m2=(1.0,), joint_friction_N_m_s_rad=(0.0,),
-                        payload_kg=payload, gravity_m_s2=G)
-    return FlexibleArm(mech, (Station(0, L, 0.0),))
+    joint = JointMechanics(0.0, joint_stiffness, gear_ratio=1.0, motor_inertia_kg_m2=1.0,
+                           friction_N_m_s_rad=0.0)
+    mech = Mechanics((LinkMechanics(EI_, mu),), (joint,), payload, damping_ratio=0.015)
+    return FlexibleArm(mech, (L,), G, (Station(0, L, 0.0),))
 
 
 def tip(arm, y):
@@ -74,7 +74,7 @@ def test_clamped_free_frequencies(tip_mass):
 
 
 def test_energy_is_conserved_without_damping_and_torque():
-    arm = FlexibleArm(paper_mechanics())
+    arm = FlexibleArm(paper_mechanics(), (L,) * 3, G)
     q0 = np.radians([90.0, -90.0, -45.0])
     x = np.concatenate([q0, arm.static_equilibrium(q0)])
     v = np.zeros(arm.nx)
@@ -96,7 +96,7 @@ def test_energy_is_conserved_without_damping_and_torque():
 def test_damping_ratio_of_the_first_mode():
     """Stiffness-proportional damping puts the design ratio on the first mode (motors held)."""
     mech = paper_mechanics()
-    arm = FlexibleArm(mech)
+    arm = FlexibleArm(mech, (L,) * 3, G)
     n = arm.n
     y = np.concatenate([np.zeros(n), np.zeros(arm.ny - n)])
     M, _ = arm.arm_terms(arm.evaluate(y, np.zeros_like(y)))

@@ -29,10 +29,33 @@ def run(config, moves, seconds, seed=0):
     return plant, [plant.step(q[k], qd[k], qdd[k]) for k in range(t.size)]
 
 
+def distal_inertia_kg_m2(mech, lengths_m, i):
+    """Rigid inertia about joint i (0-based) of links i.., distal joint masses and payload, arm
+    stretched straight [kg m^2]."""
+    total, start = 0.0, 0.0
+    for k in range(i, mech.n_links):
+        L, mu = lengths_m[k], mech.links[k].mass_per_length_kg_m
+        total += mu * ((start + L) ** 3 - start**3) / 3.0
+        if k > i:
+            total += mech.joints[k].mass_kg * start**2
+        start += L
+    return total + mech.payload_kg * start**2
+
+
+def stiffer(mech, factor):
+    """The same arm with links and gearboxes ``factor`` times stiffer (rigid limit checks)."""
+    return dataclasses.replace(
+        mech, links=tuple(dataclasses.replace(x, EI_N_m2=x.EI_N_m2 * factor) for x in mech.links),
+        joints=tuple(dataclasses.replace(j, stiffness_N_m_rad=j.stiffness_N_m_rad * factor)
+                     for j in mech.joints))
+
+
 def load_side_gains(mech, bandwidth_hz=8.0):
     """A drive tuning for a (nearly) rigid arm: the velocity loop on the whole inertia."""
     omega = 2 * np.pi * bandwidth_hz
-    kv = [(mech.distal_inertia_kg_m2(i) + mech.reflected_motor_inertia_kg_m2[i]) * omega for i in range(3)]
+    lengths = PlantConfig().robot.link_lengths_m
+    kv = [(distal_inertia_kg_m2(mech, lengths, i) + mech.joints[i].reflected_motor_inertia_kg_m2) * omega
+          for i in range(3)]
     return DriveGains(kp_1_s=(omega / 4,) * 3, kv_N_m_s_rad=tuple(kv),
                       ki_N_m_rad=tuple(k * omega / 4 for k in kv), torque_limit_N_m=(1e5,) * 3)
 
@@ -40,7 +63,7 @@ def load_side_gains(mech, bandwidth_hz=8.0):
 def rigid_error(stiffness):
     """Max deviation of the noise-free accelerometers from eqs (7)-(11) on the commanded
     trajectory, below 20 Hz (the stiffer the arm, the higher its vibration), static sag removed."""
-    mech = paper_mechanics().stiff(stiffness)
+    mech = stiffer(paper_mechanics(), stiffness)
     config = PlantConfig(mechanics=mech, imu_errors=PERFECT, gains=load_side_gains(mech), realism=None)
     moves = MoveSequence([Q0, QF], [0.2], [1.0])
     plant, samples = run(config, moves, 1.6)
@@ -115,7 +138,7 @@ def test_drives_track_and_respect_torque_limits():
 def test_one_midpoint_pass_stays_close_to_two_on_a_fast_move():
     """The hardware-in-the-loop plant's cheaper step: IMU inclinations within 0.2 mdeg of the
     two-pass reference over the 1 s paper move and its ringing (measured: 0.117 mdeg)."""
-    from controller.scenarios import SCENARIOS
+    from benchmarks.scenarios import SCENARIOS
 
     moves = SCENARIOS["paper-sim-1s"].moves(1)
     t = np.arange(int(4.0 / 5e-4)) * 5e-4

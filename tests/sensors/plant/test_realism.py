@@ -8,12 +8,12 @@ import pytest
 from controller.trajectory import MoveSequence
 from estimation.inclination import inclination
 from estimation.robot import paper_rig
+from estimation.specs import G0_M_S2
 from sensors.models import Stim300Errors
 from sensors.plant.mechanics import paper_mechanics
 from sensors.plant.plant import FlexiblePlant, PlantConfig
 from sensors.plant.realism import RigRealism
 from sensors.plant.record import record
-from sensors.specs import G0_M_S2
 
 Q0 = np.radians([90.0, -90.0, -45.0])
 
@@ -28,9 +28,10 @@ def test_the_rig_is_drawn_with_the_stated_spreads():
     rotvec = np.array([r.mount_rotvec_rad for r in rigs])
     assert np.std(rotvec) == pytest.approx(math.radians(0.2), rel=0.1)
     nominal = paper_mechanics()
-    ei = np.array([np.array(r.mechanics.EI_N_m2) / nominal.EI_N_m2 for r in rigs])
-    k = np.array([np.array(r.mechanics.joint_stiffness_N_m_rad) / nominal.joint_stiffness_N_m_rad
-                  for r in rigs])
+    ei = np.array([[a.EI_N_m2 / b.EI_N_m2 for a, b in zip(r.mechanics.links, nominal.links, strict=True)]
+                   for r in rigs])
+    k = np.array([[a.stiffness_N_m_rad / b.stiffness_N_m_rad
+                   for a, b in zip(r.mechanics.joints, nominal.joints, strict=True)] for r in rigs])
     payload = np.array([r.mechanics.payload_kg / nominal.payload_kg for r in rigs])
     for factor, sigma in ((ei, 0.15), (k, 0.15), (payload, 0.20)):
         assert np.mean(factor) == pytest.approx(1.0, abs=0.03)
@@ -72,10 +73,10 @@ def test_a_recording_keeps_the_nominal_robot_and_the_truth_apart():
     moves = MoveSequence([Q0], [], [])
     config = PlantConfig(rig_seed=4)
     rec = record(config, moves, 0.3, seed=4)
-    assert rec.robot.mechanics == paper_mechanics().to_recording()  # what a user writes down
+    assert rec.robot.mechanics == paper_mechanics()  # what a user writes down
     np.testing.assert_array_equal(rec.robot.link_R_imus, paper_rig().link_R_imus)
     truth = rec.true_robot()
-    assert truth.mechanics == FlexiblePlant(config, Q0, np.random.default_rng(0)).rig.mechanics.to_recording()
+    assert truth.mechanics == FlexiblePlant(config, Q0, np.random.default_rng(0)).rig.mechanics
     assert rec.tracker.frame == "tracker" and not rec.tracker.registered
     base = rec.tracker.with_registration(truth.base_T_tracker).base_p_target_m
     from estimation.kinematics import deflected_point_pose

@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from sensors.specs import STIM300
+from estimation.specs import STIM300
 from sensors.stim300.codec import LAYOUTS, Scaling, decode, encode
 from sensors.stim300.emulator import (
     BatchEncoder,
@@ -65,7 +65,7 @@ def test_group_paces_every_emulator_at_the_rate_from_one_thread():
     length = LAYOUTS[0x90].length
     assert received == [400 * length, 400 * length]
     # 400 datagrams at 2 kHz take 0.2 s: paced, not burst (keeping pace under load is the HIL
-    # run's realtime check, tests/controller/test_hil.py)
+    # run's realtime check, tests/sensors/plant/test_hil_source.py)
     assert elapsed > 0.15
 
 

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sensors.specs import G0_M_S2
+from estimation.specs import G0_M_S2
 from sensors.stim300.capture import capture_to_stream
 from sensors.stim300.parser import Parser
 

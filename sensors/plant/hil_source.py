@@ -1,6 +1,7 @@
-"""Hardware-in-the-loop source for the live loop: the plant in its own process, the IMUs as
-STIM300 datagrams on pseudo-terminals read by the real driver, encoders and commands over a
-127.0.0.1 socket (``sensors.plant.hil``) — the code path of the hardware, minus the hardware."""
+"""Hardware-in-the-loop source for the live loop (a ``sensors.source.LoopSource``): the plant in
+its own process, the IMUs as STIM300 datagrams on pseudo-terminals read by the real driver,
+encoders and commands over a 127.0.0.1 socket (``sensors.plant.hil``) — the code path of the
+hardware, minus the hardware."""
 
 from __future__ import annotations
 
@@ -13,11 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.loop import SourceBlock
-from controller.trajectory import MoveSequence
 from sensors.plant.hil import PlantLink, start_process
 from sensors.plant.plant import PlantConfig, true_rig
 from sensors.plant.realism import recorded_truth
+from sensors.source import SourceBlock, Trajectory
 from sensors.stim300.driver import Stim300Serial
 from sensors.stim300.live import LiveImuSource
 
@@ -25,7 +25,7 @@ from sensors.stim300.live import LiveImuSource
 class HilSource:
     """``LoopSource`` over the HIL plant process; loop time 0 is when ``start`` is called.
 
-    ``moves`` is the desired trajectory: its rates feed the frames' ``qd``/``qdd`` (as the
+    ``moves`` is the desired trajectory (``Trajectory``): its rates feed the frames' ``qd``/``qdd`` (as the
     reference of a live source on hardware). ``midpoint_passes`` of the plant (default 1, see
     ``PlantConfig``): the plant stands in for hardware and must keep up with the wall clock;
     measured on this 2-core machine, a two-pass step took 285-360 us of its 500 us as the
@@ -35,9 +35,9 @@ class HilSource:
     streams = ("tracker", "truth")
 
     def __init__(self, config: PlantConfig, q0_rad: np.ndarray, seed: int, duration_s: float,
-                 moves: MoveSequence, baudrate: int = 1843200, midpoint_passes: int = 1) -> None:
+                 moves: Trajectory, baudrate: int = 1843200, midpoint_passes: int = 1) -> None:
         config = replace(config, midpoint_passes=midpoint_passes)
-        self.robot = replace(config.robot, mechanics=config.mechanics.to_recording())
+        self.robot = replace(config.robot, mechanics=config.mechanics)
         rig = true_rig(config, np.random.default_rng(seed))  # the plant process draws the same
         self.tracker_frame, self.truth_rig = recorded_truth(rig, self.robot)
         self.moves = moves

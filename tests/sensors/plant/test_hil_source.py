@@ -12,12 +12,12 @@ import time
 import numpy as np
 import pytest
 
+from benchmarks.scenarios import SCENARIOS, plant_config
 from benchmarks.soak_hil import largest_correction_step
 from controller.compensation import CompensationParams
-from controller.hil import HilSource
 from controller.loop import run_loop
-from controller.scenarios import SCENARIOS, plant_config
 from estimation import create
+from sensors.plant.hil_source import HilSource
 from sensors.recorder import Recorder
 from sensors.recording import load
 

@@ -4,7 +4,7 @@ codec, the sensor model and the emulator alike."""
 import numpy as np
 import pytest
 
-from sensors.specs import G0_M_S2, STIM300, STIM300_BY_RANGE, at960_sigma_m, stim300_spec
+from estimation.specs import G0_M_S2, STIM300, STIM300_BY_RANGE, at960_sigma_m, stim300_spec
 from sensors.stim300.codec import ACC_RANGES_G, AccUnit, Scaling, acc_scale
 from sensors.stim300.emulator import to_datagram
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from controller.trajectory import MoveSequence, quintic
 from estimation.robot import RobotModel, paper_rig
-from sensors.plant.mechanics import ArmMechanics, paper_mechanics
+from sensors.plant.mechanics import paper_mechanics
 from sensors.plant.plant import PlantConfig
 from sensors.plant.record import record
 from sensors.recording import Recording
@@ -162,7 +162,7 @@ def plant_config(name: str, payload_kg: float | None = None,
     if payload < 0:
         raise ValueError(f"payload: expected >= 0 kg, got {payload}")
     config = config or PlantConfig()
-    return replace(config, mechanics=config.mechanics.with_payload(payload))
+    return replace(config, mechanics=replace(config.mechanics, payload_kg=payload))
 
 
 def robot_config(robot: RobotModel) -> PlantConfig:
@@ -173,7 +173,7 @@ def robot_config(robot: RobotModel) -> PlantConfig:
     if robot.mechanics is None:
         raise ValueError("simulate --robot: the robot file has no mechanics (the plant needs EI, "
                          "masses and joint stiffness)")
-    return PlantConfig(robot=robot, mechanics=ArmMechanics.from_robot(robot))
+    return PlantConfig(robot=robot, mechanics=robot.mechanics)
 
 
 def simulate(name: str, seed: int = 1, payload_kg: float | None = None,

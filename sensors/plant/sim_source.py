@@ -1,0 +1,66 @@
+"""The simulated plant as a live-loop source, stepped in this process."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from estimation.interface import Frame
+from sensors.plant.drives import JointCommand
+from sensors.plant.plant import FlexiblePlant
+from sensors.plant.realism import recorded_truth
+from sensors.plant.record import TruthSampler
+from sensors.source import SourceBlock
+
+
+class SimSource:
+    """The simulated plant in this process: ``poll(t)`` steps it to ``t``, the drives
+    interpolating along the last command (``JointCommand``).
+
+    ``qd``/``qdd`` of the frames come from the commanded trajectory (as a live source with a
+    reference would), ``q`` from the latest encoder sample.
+    """
+
+    streams = ("tracker", "truth")
+
+    def __init__(self, plant: FlexiblePlant, truth_rate_hz: float = 50.0) -> None:
+        self.plant = plant
+        self.robot = replace(plant.robot, mechanics=plant.config.mechanics)
+        self.tracker_frame, self.truth_rig = recorded_truth(plant.rig, self.robot)
+        self.truth_base_T_tracker = None if plant.rig is None else plant.rig.base_T_tracker
+        """The simulated tracker's registration, for evaluation only (None: base frame)."""
+        self._truth = TruthSampler(plant, truth_rate_hz)
+        n = self.robot.n_links
+        self._command = JointCommand(0.0, plant.motor_angles, np.zeros(n), np.zeros(n))
+        self._q_enc = plant.motor_angles
+
+    def start(self) -> None:
+        pass
+
+    def poll(self, t_s: float) -> SourceBlock:
+        n = self.robot.n_links
+        block = SourceBlock(imu=[[] for _ in range(n)])
+        while self.plant.t < t_s - 0.5 * self.plant.dt:
+            q_ref, qd_ref, qdd_ref = self._command.at(self.plant.t)
+            s = self.plant.step(q_ref, qd_ref, qdd_ref)
+            if s.encoders_rad is not None:
+                self._q_enc = s.encoders_rad
+                block.encoders.append((s.t_s, s.encoders_rad))
+            if s.tracker_m is not None:
+                block.tracker.append((s.t_s, s.tracker_m))
+            if (truth := self._truth.sample(s)) is not None:
+                block.truth.append(truth)
+            if s.gyro_rad_s is not None:
+                for k in range(n):
+                    block.imu[k].append((s.t_imu_s, s.gyro_rad_s[k], s.acc_m_s2[k], s.imu_status[k]))
+                block.frames.append(Frame(s.t_imu_s, self._q_enc, qd_ref, qdd_ref, s.gyro_rad_s,
+                                          s.acc_m_s2, s.imu_status == 0))
+        return block
+
+    def send(self, t_s: float, q_ref: np.ndarray, qd_ref: np.ndarray, qdd_ref: np.ndarray) -> None:
+        self._command = JointCommand(t_s, np.asarray(q_ref, float), np.asarray(qd_ref, float),
+                                     np.asarray(qdd_ref, float))
+
+    def close(self) -> None:
+        pass
