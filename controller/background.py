@@ -99,8 +99,10 @@ class BackgroundEstimator:
         self._feeder.start()
 
     def update(self, frame: Frame) -> Estimate:
-        """Hand ``frame`` to the child; the newest answer carried forward to ``frame.t``."""
-        self._carry(frame)
+        """Hand ``frame`` to the child; the newest answer carried forward to ``frame.t``, flagged
+        invalid for a link whose IMU sample in ``frame`` is not usable (as the estimator in the
+        child flags its own answer to it)."""
+        usable = self._carry(frame)
         self._ring.put(frame)
         self._wake.set()
         answer = self._answer
@@ -115,7 +117,7 @@ class BackgroundEstimator:
         fresh = age <= self.max_age_s
         self.stale_updates += not fresh
         return Estimate(frame.t, answer.inclination + (self._carried - self._carried_at(answer.t)),
-                        answer.deflection, answer.deflection_std, answer.valid & fresh)
+                        answer.deflection, answer.deflection_std, answer.valid & fresh & usable)
 
     @property
     def answer(self) -> Estimate | None:
@@ -141,8 +143,9 @@ class BackgroundEstimator:
             self._answered.wait(0.01)
             self._answered.clear()
 
-    def _carry(self, frame: Frame) -> None:
-        """Integrate each link's in-plane rate up to ``frame.t`` (the gyro's, else the encoders')."""
+    def _carry(self, frame: Frame) -> np.ndarray:
+        """Integrate each link's in-plane rate up to ``frame.t`` (the gyro's, else the encoders');
+        returns which links' IMU samples were usable."""
         rate = np.sum(self._axial * frame.gyro, axis=1)
         usable = frame.valid & np.isfinite(rate)
         rate = np.where(usable, rate, np.cumsum(frame.qd))
@@ -150,6 +153,7 @@ class BackgroundEstimator:
             self._carried = self._carried + rate * (frame.t - self._t_prev)
         self._t_prev = frame.t
         self._pending.append((frame.t, self._carried))
+        return usable
 
     def _carried_at(self, t_s: float) -> np.ndarray:
         """The carried angle at the answered frame of stamp ``t_s`` (the frames before it are

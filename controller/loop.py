@@ -25,17 +25,35 @@ from controller.compensation import CompensationController, CompensationParams, 
 from controller.damping import DampingController
 from controller.trajectory import MoveSequence
 from estimation import create
+from estimation.guard import FrameGuard, GuardParams
 from estimation.interface import Estimate, Estimator, Frame
 from estimation.robot import RobotModel
+from estimation.specs import STIM300
 from sensors.recorder import Recorder
 from sensors.source import LoopSource, SourceBlock
 
 
+@dataclass
+class _Readings:
+    """One frame's fields while faults are injected into it."""
+
+    t: float
+    q: np.ndarray
+    gyro: np.ndarray
+    acc: np.ndarray
+    valid: np.ndarray
+
+
+IMU_FAULTS = ("nan", "invalid", "silent", "stuck", "saturated")
+
+
 @dataclass(frozen=True)
 class ImuFault:
-    """An estimator-input fault on IMU ``link`` (1-based) for ``start_s <= t < stop_s``:
-    ``nan`` (readings NaN, flagged valid), ``invalid`` (status flag set) or ``silent`` (no
-    samples: flagged invalid, readings held at the last ones before the fault)."""
+    """A fault on IMU ``link`` (1-based) for ``start_s <= t < stop_s``: ``nan`` (readings NaN,
+    flagged valid), ``invalid`` (status flag set), ``silent`` (no samples: flagged invalid,
+    readings held at the last ones before the fault), ``stuck`` (readings held, flagged valid:
+    a device repeating its last datagram) or ``saturated`` (readings pinned at the STIM300's
+    saturation, flagged valid: a source that drops the status word)."""
 
     link: int
     start_s: float
@@ -43,22 +61,81 @@ class ImuFault:
     kind: str = "invalid"
 
     def __post_init__(self) -> None:
-        if self.kind not in ("nan", "invalid", "silent"):
-            raise ValueError(f"kind: expected 'nan', 'invalid' or 'silent', got {self.kind!r}")
-        if not self.stop_s > self.start_s:
-            raise ValueError(f"ImuFault: stop_s {self.stop_s} must be after start_s {self.start_s}")
+        if self.kind not in IMU_FAULTS:
+            raise ValueError(f"kind: expected one of {IMU_FAULTS}, got {self.kind!r}")
+        _check_window(self)
+
+    def inject(self, r: _Readings, t_s: float, held: dict) -> None:
+        k = self.link - 1
+        if t_s < self.start_s:
+            held[self] = (r.gyro[k].copy(), r.acc[k].copy())
+        if not self.start_s <= t_s < self.stop_s:
+            return
+        if self.kind == "nan":
+            r.gyro[k] = r.acc[k] = np.nan
+        elif self.kind == "saturated":
+            r.gyro[k] = np.where(r.gyro[k] < 0, -1.0, 1.0) * STIM300.gyro_saturation_rad_s
+            r.acc[k] = np.where(r.acc[k] < 0, -1.0, 1.0) * STIM300.acc_overload_m_s2
+        elif self.kind in ("silent", "stuck") and self in held:
+            r.gyro[k], r.acc[k] = held[self]
+        if self.kind in ("invalid", "silent"):
+            r.valid[k] = False
+
+
+@dataclass(frozen=True)
+class ClockFault:
+    """Frames stamped ``size_s`` early (``backwards``) or late (``jump``) for ``start_s <= t <
+    stop_s`` (stop_s = inf: the source's clock has stepped for good)."""
+
+    start_s: float
+    stop_s: float
+    kind: str = "jump"
+    size_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("backwards", "jump"):
+            raise ValueError(f"kind: expected 'backwards' or 'jump', got {self.kind!r}")
+        _check_window(self)
+
+    def inject(self, r: _Readings, t_s: float, held: dict) -> None:
+        if self.start_s <= t_s < self.stop_s:
+            r.t += self.size_s if self.kind == "jump" else -self.size_s
+
+
+@dataclass(frozen=True)
+class EncoderFault:
+    """Joint ``joint``'s (1-based) encoder reads ``size_rad`` off for ``start_s <= t < stop_s``
+    (a bit error: one or a few frames)."""
+
+    joint: int
+    start_s: float
+    stop_s: float
+    size_rad: float = 0.5
+
+    def __post_init__(self) -> None:
+        _check_window(self)
+
+    def inject(self, r: _Readings, t_s: float, held: dict) -> None:
+        if self.start_s <= t_s < self.stop_s:
+            r.q[self.joint - 1] += self.size_rad
+
+
+def _check_window(fault) -> None:
+    if not fault.stop_s > fault.start_s:
+        raise ValueError(f"{type(fault).__name__}: stop_s {fault.stop_s} must be after start_s "
+                         f"{fault.start_s}")
 
 
 class FaultySource:
-    """Wraps a source and injects ``ImuFault``s into the frames the estimator sees (the raw
-    sensor rows that are recorded stay as measured)."""
+    """Wraps a source and injects faults (``ImuFault``, ``ClockFault``, ``EncoderFault``) into
+    the frames the estimator sees (the raw sensor rows that are recorded stay as measured)."""
 
-    def __init__(self, source: LoopSource, faults: list[ImuFault]) -> None:
+    def __init__(self, source: LoopSource, faults: list) -> None:
         self.source = source
         self.faults = list(faults)
         self.robot = source.robot
         self.streams = source.streams
-        self._held: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._held: dict = {}
 
     def start(self) -> None:
         self.source.start()
@@ -75,28 +152,18 @@ class FaultySource:
         return block
 
     def _apply(self, frame: Frame) -> Frame:
-        gyro, acc, valid = frame.gyro.copy(), frame.acc.copy(), frame.valid.copy()
+        r = _Readings(frame.t, frame.q.copy(), frame.gyro.copy(), frame.acc.copy(), frame.valid.copy())
         for fault in self.faults:
-            k = fault.link - 1
-            if not fault.start_s <= frame.t < fault.stop_s:
-                if frame.t < fault.start_s:
-                    self._held[k] = (frame.gyro[k].copy(), frame.acc[k].copy())
-                continue
-            if fault.kind == "nan":
-                gyro[k] = acc[k] = np.nan
-            else:
-                valid[k] = False
-                if fault.kind == "silent" and k in self._held:
-                    gyro[k], acc[k] = self._held[k]
-        return Frame(frame.t, frame.q, frame.qd, frame.qdd, gyro, acc, valid)
+            fault.inject(r, frame.t, self._held)
+        return Frame(r.t, r.q, frame.qd, frame.qdd, r.gyro, r.acc, r.valid)
 
 
 @dataclass
 class LoopReport:
     """How a run went: periods run, deadline misses (a period finished after t_k + T in real
     time), the loop's time budget (compute per period: mean, 99th percentile, max [s]),
-    frames estimated, per joint the periods its correction was frozen, and the estimator's
-    diagnostics at the end."""
+    frames estimated, per joint the periods its correction was frozen, and the estimator's,
+    the damping's and the input check's (``estimation.guard``) diagnostics at the end."""
 
     period_s: float
     periods: int = 0
@@ -109,6 +176,7 @@ class LoopReport:
     freeze_count: np.ndarray | None = None
     estimator_diagnostics: dict = field(default_factory=dict)
     damping_diagnostics: dict = field(default_factory=dict)
+    guard_diagnostics: dict = field(default_factory=dict)
 
     def summary(self) -> str:
         return (f"{self.periods} periods of {self.period_s * 1e3:g} ms, {self.frames} frames; "
@@ -122,13 +190,16 @@ class LoopReport:
 @dataclass
 class LoopTrace:
     """In-memory streams of a run (for tests and figures without a recorder): per period the
-    command time, desired and commanded joint angles, correction, frozen flags; the tracker."""
+    command time, desired and commanded joint angles, correction, frozen flags, the newest
+    estimate's static deflection and valid flags (NaN and False before the first); the tracker."""
 
     t_s: list = field(default_factory=list)
     q_desired_rad: list = field(default_factory=list)
     q_command_rad: list = field(default_factory=list)
     correction_rad: list = field(default_factory=list)
     frozen: list = field(default_factory=list)
+    deflection_rad: list = field(default_factory=list)
+    estimate_valid: list = field(default_factory=list)
     tracker_t_s: list = field(default_factory=list)
     tracker_m: list = field(default_factory=list)
 
@@ -147,6 +218,10 @@ CLOSED_LOOP_DEFAULTS: dict[str, dict] = {"complementary": {"lowpass_stages": 2}}
 benchmarking: the complementary chain's default is the paper's single 0.1 Hz section, which
 passes 6.5 % of the loaded arm's 1.5 Hz first mode and rings the simulated rig up in closed loop
 (the resonance check refuses it); two sections pass 0.4 %."""
+
+
+DEFAULT_GUARD = GuardParams()
+"""The loop's input check by default (``estimation.guard``)."""
 
 
 def loop_estimator(name: str, robot: RobotModel, **params) -> Estimator:
@@ -183,7 +258,8 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
              progress: Callable[[float, LoopReport], None] | None = None,
              stop: Callable[[], bool] = lambda: False,
              background: bool | None = None,
-             damping: DampingController | None = None) -> LoopReport:
+             damping: DampingController | None = None,
+             guard: GuardParams | None = DEFAULT_GUARD) -> LoopReport:
     """Run the closed loop for ``duration_s`` (see module docstring); returns the report.
 
     ``compensate=False`` runs the same loop without correction (the baseline); ``compensation``
@@ -194,6 +270,9 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
     of the estimator's class, robot and params, and the given one is left untouched); None: when
     its class says an update can exceed the period (``Estimator.blocking_update``). ``damping``
     adds its offset and rate (``controller.damping``) to the references, over the compensation.
+    ``guard`` checks every frame before the estimator and the damping see it
+    (``estimation.guard.FrameGuard``: stuck, saturated and non-finite IMUs, clock outliers,
+    encoder glitches); None passes the source's frames on unchecked.
     """
     if not (control_rate_hz > 0 and math.isfinite(control_rate_hz)):
         raise ValueError(f"control_rate_hz: expected a positive rate, got {control_rate_hz!r}")
@@ -207,6 +286,7 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
     t_cmd = (np.arange(periods) + 1) * period
     q_des, qd_des, qdd_des = moves(t_cmd)
     report = LoopReport(period)
+    checker = None if guard is None else FrameGuard(robot, guard)
     budgets = np.zeros(periods)
     latest: Estimate | None = None
     q_latest: np.ndarray | None = None
@@ -233,6 +313,8 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
                 estimator.wait_until_within(FAST_LAG_S)
             block = source.poll(t_k)
             tic = time.perf_counter()
+            if checker is not None:
+                block.frames = [checker.check(frame) for frame in block.frames]
             for frame in block.frames:
                 latest = estimator.update(frame)
                 q_latest = frame.q
@@ -250,7 +332,7 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
                         latest if block.frames else None)
                 recorder.tick(t_k)
             if trace is not None:
-                _trace(trace, block, command, q_des[k], q_ref)
+                _trace(trace, block, command, q_des[k], q_ref, latest)
             budgets[k] = time.perf_counter() - tic
             report.frames += len(block.frames)
             report.periods = k + 1
@@ -277,6 +359,8 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
     report.estimator_diagnostics = estimator.diagnostics
     if damping is not None:
         report.damping_diagnostics = damping.diagnostics
+    if checker is not None:
+        report.guard_diagnostics = checker.diagnostics
     return report
 
 
@@ -299,12 +383,15 @@ def _record(recorder: Recorder, block: SourceBlock, t_cmd: float, q: np.ndarray,
 
 
 def _trace(trace: LoopTrace, block: SourceBlock, command, q_desired: np.ndarray,
-           q_ref: np.ndarray) -> None:
+           q_ref: np.ndarray, estimate: Estimate | None) -> None:
     trace.t_s.append(command.t)
     trace.q_desired_rad.append(q_desired)
     trace.q_command_rad.append(q_ref)
     trace.correction_rad.append(command.correction)
     trace.frozen.append(command.frozen)
+    n = q_ref.size
+    trace.deflection_rad.append(np.full(n, np.nan) if estimate is None else estimate.deflection)
+    trace.estimate_valid.append(np.zeros(n, bool) if estimate is None else estimate.valid)
     for t, p in block.tracker:
         trace.tracker_t_s.append(t)
         trace.tracker_m.append(p)

@@ -52,6 +52,9 @@ class ComplementaryState:
     theta_acc_rad: np.ndarray
     lowpass_rad: np.ndarray
     """(stages, n): the low-pass sections; the last row is the static deflection."""
+    chain_rad: np.ndarray
+    """Each link's encoder chain at the last frame, the parent's inclination plus the joint angle
+    [rad] (NaN before the first frame): an invalid sample coasts along its change."""
 
 
 def compensated_specific_force(robot: RobotModel, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
@@ -113,18 +116,20 @@ class ComplementaryEstimator(Estimator):
         self._theta = [0.0] * n
         self._theta_acc = [0.0] * n
         self._lowpass = [[0.0] * n for _ in range(self._stages)]
+        self._chain = [math.nan] * n
 
     @property
     def state(self) -> ComplementaryState:
         return ComplementaryState(self._t_prev, np.array(self._initialized), np.array(self._theta),
-                                  np.array(self._theta_acc), np.array(self._lowpass))
+                                  np.array(self._theta_acc), np.array(self._lowpass),
+                                  np.array(self._chain))
 
     @state.setter
     def state(self, value: ComplementaryState) -> None:
         if not isinstance(value, ComplementaryState):
             raise TypeError(f"state: expected ComplementaryState, got {type(value).__name__}")
         n = self.robot.n_links
-        for name in ("initialized", "theta_rad", "theta_acc_rad"):
+        for name in ("initialized", "theta_rad", "theta_acc_rad", "chain_rad"):
             if np.shape(getattr(value, name)) != (n,):
                 raise ValueError(f"state.{name}: expected shape ({n},)")
         if np.shape(value.lowpass_rad) != (self._stages, n):
@@ -134,6 +139,7 @@ class ComplementaryEstimator(Estimator):
         self._theta = np.asarray(value.theta_rad, dtype=float).tolist()
         self._theta_acc = np.asarray(value.theta_acc_rad, dtype=float).tolist()
         self._lowpass = np.asarray(value.lowpass_rad, dtype=float).tolist()
+        self._chain = np.asarray(value.chain_rad, dtype=float).tolist()
 
     @property
     def diagnostics(self) -> dict[str, Any]:
@@ -165,7 +171,10 @@ class ComplementaryEstimator(Estimator):
             ok = bool(valid[i]) and math.isfinite(theta_acc) and math.isfinite(omega)
             self._invalid[i] += not ok
             started = ok and not self._initialized[i]
-            theta = self._step_link(i, ok, theta_acc, omega, dt)
+            chain = theta_parent + q[i]
+            chain_step = chain - self._chain[i] if math.isfinite(self._chain[i]) else 0.0
+            self._chain[i] = chain
+            theta = self._step_link(i, ok, theta_acc, omega, dt, chain_step)
             if not self._initialized[i]:
                 theta = theta_parent + q[i]  # follow the parent rigidly: dq = 0
             dq = filters.link_deflection(theta, q[i], theta_parent)
@@ -181,8 +190,11 @@ class ComplementaryEstimator(Estimator):
         return Estimate(frame.t, np.array(theta_out), np.array(static_out), None,
                         np.array(valid_out))
 
-    def _step_link(self, i: int, ok: bool, theta_acc: float, omega: float, dt: float) -> float:
-        """Eq (6) for link i: start from theta_acc, blend while valid, coast on the gyro otherwise."""
+    def _step_link(self, i: int, ok: bool, theta_acc: float, omega: float, dt: float,
+                   chain_step: float) -> float:
+        """Eq (6) for link i: start from theta_acc, blend while valid; on a sample that is not
+        (flagged invalid, or not finite) coast along the encoder chain, ``chain_step`` [rad]:
+        the deflection is held, the inclination follows the joints and the parent link."""
         if ok and not self._initialized[i]:
             self._initialized[i] = True
             self._theta_acc[i] = self._theta[i] = theta_acc
@@ -192,8 +204,8 @@ class ComplementaryEstimator(Estimator):
             self._theta_acc[i] = theta_acc
             self._theta[i] = filters.complementary_step(self._theta[i], omega, dt, theta_acc,
                                                         self._alpha[i])
-        elif self._initialized[i] and math.isfinite(omega):
-            self._theta[i] += omega * dt
+        elif self._initialized[i]:
+            self._theta[i] += chain_step
         return self._theta[i]
     def _batch_inputs(self, fb) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per-link in-plane rate omega [rad/s], accelerometer inclination theta_acc [rad] and the
@@ -228,12 +240,15 @@ class ComplementaryEstimator(Estimator):
         static_in = np.zeros((size, n))
         initialized = np.zeros((size, n), dtype=bool)
         for i in range(n):
+            chain = (theta[:, i - 1] if i > 0 else 0.0) + fb.q[:, i]
+            chain_step = np.diff(chain, prepend=self._chain[i] if math.isfinite(self._chain[i])
+                                 else chain[:1])
+            if size:
+                self._chain[i] = float(chain[-1])
             theta[:, i], initialized[:, i] = self._run_link(i, omega[:, i], theta_acc[:, i],
-                                                            ok[:, i], dt)
-        # links not yet initialised follow their parent rigidly (dq = 0), as in ``update``
-        for i in range(n):
-            parent = theta[:, i - 1] if i > 0 else 0.0
-            theta[:, i] = np.where(initialized[:, i], theta[:, i], parent + fb.q[:, i])
+                                                            ok[:, i], dt, chain_step)
+            # a link not yet initialised follows its parent rigidly (dq = 0), as in ``update``
+            theta[:, i] = np.where(initialized[:, i], theta[:, i], chain)
         dq = filters.deflection(theta, fb.q)
         for i in range(n):
             for stage in range(self._stages):
@@ -246,8 +261,9 @@ class ComplementaryEstimator(Estimator):
         return Estimates(fb.t.copy(), theta, static_in, None, ok & initialized)
 
     def _run_link(self, i: int, omega: np.ndarray, theta_acc: np.ndarray, ok: np.ndarray,
-                  dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Eq (6) over time for link i: returns theta (T,) and the initialised mask (T,)."""
+                  dt: np.ndarray, chain_step: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Eq (6) over time for link i: returns theta (T,) and the initialised mask (T,); samples
+        that are not ``ok`` coast along the encoder chain's steps (``_step_link``)."""
         size = omega.size
         theta = np.zeros(size)
         initialized = np.ones(size, dtype=bool)
@@ -267,8 +283,10 @@ class ComplementaryEstimator(Estimator):
             acc_u = theta_acc.copy()
             acc_u[hits] = filters.unwrap_from(theta_acc[hits], acc_prev)
         alpha = self._alpha[i]
-        v = (omega if all_ok else np.where(np.isfinite(omega), omega, 0.0)) * dt  # gyro coasting
-        u = alpha * v + (1.0 - alpha) * acc_u
+        with np.errstate(invalid="ignore"):
+            gyro_step = omega * dt
+        u = alpha * gyro_step + (1.0 - alpha) * acc_u
+        v = gyro_step if all_ok else np.where(ok, gyro_step, chain_step)
         if not self._initialized[i]:
             theta[start] = theta_prev
             start += 1

@@ -113,7 +113,9 @@ class SmootherParams:
     huber_k: float = 2.0
     """Huber threshold on the whitened accelerometer residual [-]; 0 turns the kernel off."""
     coast_rad_sqrt_s: float = 0.01
-    """Inclination noise density while the gyro is invalid and the encoders carry it [rad/sqrt(s)]."""
+    """Inclination noise density while the gyro is invalid and the encoders carry it
+    [rad/sqrt(s)]; for a gap inside a keyframe the link's bending rate over it bounds the error
+    more tightly (``coast_variance``)."""
     static_model_error: float = 0.1
     """Relative 1-sigma of the mechanics' sag [-] (prior of d)."""
     static_initial_rad: float = 0.01
@@ -202,6 +204,7 @@ class _Interval:
     count: list[int] = field(init=False)
     a_joint2: list[float] = field(init=False)
     bending2: list[float] = field(init=False)
+    gyro_count: list[int] = field(init=False)
     samples: int = 0
     speed2_dt: float = 0.0
     speed2_max: float = 0.0
@@ -211,7 +214,7 @@ class _Interval:
         n = self.n
         self.gyro, self.coast_s, self.force_sum = [0.0] * n, [0.0] * n, [0j] * n
         self.force_sum2, self.count = [0.0] * n, [0] * n
-        self.a_joint2, self.bending2 = [0.0] * n, [0.0] * n
+        self.a_joint2, self.bending2, self.gyro_count = [0.0] * n, [0.0] * n, [0] * n
 
 
 @dataclass(frozen=True)
@@ -363,7 +366,7 @@ class FactorGraphSmoother(Estimator):
             th_k = theta + kf.gyro[i] - b * dt
             K = [key(k, i, kind, n) for kind in range(4)]
             P = [key(k - 1, i, kind, n) for kind in range(4)]
-            var_gyro = p.gyro_arw_rad_sqrt_s**2 * (dt - kf.coast_s[i]) + p.coast_rad_sqrt_s**2 * kf.coast_s[i]
+            var_gyro = p.gyro_arw_rad_sqrt_s**2 * dt + coast_variance(p, kf, i)
             graph.add(_linear({P[THETA]: -1.0, K[THETA]: 1.0, P[BIAS]: dt}, kf.gyro[i],
                               math.sqrt(max(var_gyro, 1e-18)), {P[THETA]: theta, K[THETA]: th_k, P[BIAS]: b}))
             graph.add(gtsam.BetweenFactorDouble(P[BIAS], K[BIAS], 0.0, _sigma(
@@ -417,6 +420,7 @@ class FactorGraphSmoother(Estimator):
             if gyro_ok:
                 iv.gyro[i] += omega[i] * dt
                 iv.bending2[i] += (omega[i] - qd_cum) ** 2
+                iv.gyro_count[i] += 1
             else:
                 iv.gyro[i] += qd_cum * dt
                 iv.coast_s[i] += dt
@@ -444,8 +448,10 @@ class FactorGraphSmoother(Estimator):
                      / (2.0 * (count[i] - 1)) / self._g**2) if count[i] > 1 else self._acc_var
                  for i in range(n)]
         dt = t - iv.t0
-        # the bending rate's mean square: the gyro beyond the joints' rates, less gyro noise
-        bending2 = [max(0.0, iv.bending2[i] / max(iv.samples, 1) - self._gyro_var) for i in range(n)]
+        # the bending rate's mean square over the samples with a gyro: the gyro beyond the joints'
+        # rates, less gyro noise
+        bending2 = [max(0.0, iv.bending2[i] / max(iv.gyro_count[i], 1) - self._gyro_var)
+                    for i in range(n)]
         a_joint2 = [iv.a_joint2[i] / iv.count[i] if iv.count[i] else 0.0 for i in range(n)]
         disturbance = self._track_disturbance(dt, z, z_var, count, iv.gyro)
         kf = Keyframe(t, list(q), dt, list(iv.gyro), list(iv.coast_s), z, z_var, list(iv.count),
@@ -798,6 +804,21 @@ class FactorGraphSmoother(Estimator):
 
 def _sigma(s: float) -> gtsam.noiseModel.Base:
     return gtsam.noiseModel.Isotropic.Sigma(1, s)
+
+
+def coast_variance(params: SmootherParams, kf: Keyframe, i: int) -> float:
+    """What the encoders standing in for link i's gyro add to keyframe ``kf``'s gyro integral
+    [rad^2]. The encoders miss the link's bending: a gap of tau loses its bending rate times tau.
+    Inside a keyframe with gyro samples on both sides, that rate is the keyframe's own RMS bending
+    rate (``bending2``), so a gap of a few samples costs (rate tau)^2, not the coasting density's
+    random walk (which for 2 ms would add 4000 times the keyframe's gyro noise and loosen the
+    chain as if the gyro were lost); a whole keyframe coasted has no such measure and takes the
+    random walk, which also caps the bending bound."""
+    coast = kf.coast_s[i]
+    walk = params.coast_rad_sqrt_s**2 * coast
+    if coast >= kf.dt:
+        return walk
+    return min(walk, kf.bending2[i] * coast * coast)
 
 
 def _linear(coefficients: dict[int, float], rhs: float, sigma: float, at: dict[int, float]):

@@ -154,6 +154,8 @@ def run(args: argparse.Namespace) -> int:
                       progress=progress, stop=stopping.is_set, damping=damping)
     print(f"{args.record}: {report.summary()}")
     print(f"estimator diagnostics: {report.estimator_diagnostics}")
+    faults = {k: np.asarray(v).tolist() for k, v in report.guard_diagnostics.items() if np.any(v)}
+    print(f"input check: {faults or 'no fault'}")
     if damping is not None:
         print(f"damping: {report.damping_diagnostics}")
     return 0 if not stopping.is_set() else 130

@@ -52,3 +52,40 @@ class LoopSource(Protocol):
 
     def close(self) -> None: ...
 
+
+class ReplaySource:
+    """A recording's frames as a live source (open loop: what is sent goes nowhere): ``poll(t)``
+    returns the frames stamped up to ``t`` [s] after the recording's first frame, which is loop
+    time 0. ``desired`` is the recording's own joint trajectory (its encoder angles, rates and
+    accelerations, interpolated) to run the loop along."""
+
+    streams: tuple[str, ...] = ()
+
+    def __init__(self, recording) -> None:
+        self.robot = recording.robot
+        self.batch = recording.frame_batch()
+        self.t0_s = float(self.batch.t[0])
+        self._next = 0
+
+    def desired(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A ``Trajectory``: the recorded q, qd, qdd at loop times ``t_s``."""
+        t = np.atleast_1d(np.asarray(t_s, float)) + self.t0_s
+        fb = self.batch
+        return tuple(np.stack([np.interp(t, fb.t, x[:, j]) for j in range(x.shape[1])], axis=1)
+                     for x in (fb.q, fb.qd, fb.qdd))
+
+    def start(self) -> None:
+        pass
+
+    def poll(self, t_s: float) -> SourceBlock:
+        fb = self.batch
+        stop = int(np.searchsorted(fb.t, self.t0_s + t_s, side="right"))
+        frames = [fb.frame(k) for k in range(self._next, stop)]
+        self._next = stop
+        return SourceBlock(frames=frames, imu=[[] for _ in range(self.robot.n_links)])
+
+    def send(self, t_s: float, q_ref: np.ndarray, qd_ref: np.ndarray, qdd_ref: np.ndarray) -> None:
+        pass
+
+    def close(self) -> None:
+        pass

@@ -93,6 +93,24 @@ def test_rigid_paper_move_compensation(rigid_exact):
     assert np.degrees(np.abs(es.inclination - truth).max()) < 0.05
 
 
+@pytest.mark.parametrize("batch", [False, True])
+def test_an_imu_out_during_a_move_coasts_along_the_encoder_chain(rigid_exact, batch):
+    """Link 2's gyro and accelerometer NaN for 0.3 s in the middle of the rigid 1 s move: its
+    inclination follows joints 1 and 2, its deflection stays the rigid arm's zero (holding the
+    inclination instead would leave it off by the joints' motion, degrees)."""
+    fb = rigid_exact.frame_batch()
+    gap = (fb.t >= 1.35) & (fb.t < 1.65)  # the move runs from 1 to 2 s
+    gyro, acc = fb.gyro.copy(), fb.acc.copy()
+    gyro[gap, 1] = acc[gap, 1] = np.nan
+    assert np.ptp(link_angles(fb.q)[gap, 1]) > np.radians(5.0)  # link 2 turns in the gap
+    est = estimation.create("complementary", rigid_exact.robot)
+    fb = dataclasses.replace(fb, gyro=gyro, acc=acc)
+    out = est.run(fb) if batch else streaming(est, fb)
+    assert not out.valid[gap, 1].any() and out.valid[~gap].all()
+    assert np.degrees(np.abs(out.deflection).max()) < 0.01
+    assert np.degrees(np.abs(out.inclination[:, 1] - link_angles(fb.q)[:, 1]).max()) < 0.05
+
+
 def test_invalid_frames_never_give_nan_and_are_counted(rigid_noisy):
     fb = rigid_noisy.frame_batch().slice(0, 400)
     fb = dataclasses.replace(fb, valid=np.zeros_like(fb.valid))

@@ -69,3 +69,29 @@ def test_start_up_at_rest_under_load_begins_at_the_sag(name, paper_exp_unbiased)
     after = fb.t >= fb.t[0] + 0.25
     error = np.abs(deflection[after] - truth).max(axis=0)
     assert np.all(error < np.radians(0.05)), np.degrees(error) * 1e3
+
+
+@pytest.fixture(scope="module")
+def paper_sim():
+    from sensors.recording import load
+    from tests.conftest import DATASETS
+
+    return load(DATASETS / "paper-sim-1s")
+
+
+@pytest.mark.parametrize("name", ESTIMATORS)
+def test_a_gap_of_a_few_samples_costs_only_what_the_arm_did_in_it(name, paper_sim):
+    """Every IMU out for 2 ms (4 samples) 2 s after the 1 s move, the links still ringing (link 2
+    by about 0.25 deg): the encoders carry the inclinations through the gap, and 10 s later the
+    static deflection is within 1 mdeg of the run without the gap (a coasting noise that grew
+    like a random walk, 0.01 rad/sqrt(s), loosened the filters there as if the gyros were lost
+    for good)."""
+    fb = paper_sim.frame_batch()
+    gap = (fb.t >= 5.0) & (fb.t < 5.002)
+    gyro, acc = fb.gyro.copy(), fb.acc.copy()
+    gyro[gap] = acc[gap] = np.nan
+    clean = create(name, paper_sim.robot).run(fb)
+    holed = create(name, paper_sim.robot).run(dataclasses.replace(fb, gyro=gyro, acc=acc))
+    assert holed.valid[fb.t > 5.1].all()
+    difference = np.abs(holed.deflection[-1] - clean.deflection[-1])
+    assert np.degrees(difference).max() < 1e-3, np.degrees(difference) * 1e3
