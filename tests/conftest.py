@@ -1,5 +1,4 @@
 
-import numpy as np
 import pytest
 
 from benchmarks.shipped import datasets_dir
@@ -52,13 +51,3 @@ def fresh_paper_sims():
     from benchmarks.scenarios import simulate
 
     return [simulate("paper-sim-1s", seed=seed).known_arm() for seed in (11, 12, 13)]
-
-
-def settled_nees(estimates, recording) -> np.ndarray:
-    """Settled-window error / sigma of a run, (samples, n)."""
-    from benchmarks import metrics
-
-    fb = recording.frame_batch()
-    settled = metrics.windows(fb.t, fb.qd).settled
-    truth = metrics.at_times(estimates.t, recording.truth.t_s, recording.truth.static_deflection_rad)
-    return ((estimates.deflection - truth) / estimates.deflection_std)[settled]

@@ -6,6 +6,7 @@ from filterpy.kalman import KalmanFilter, rts_smoother
 
 import estimation
 from benchmarks import metrics
+from benchmarks.nees import settled_normalised_errors
 from estimation.interface import Estimates
 from estimation.kalman import (
     KalmanEstimator,
@@ -15,7 +16,7 @@ from estimation.kalman import (
 )
 from estimation.specs import G0_M_S2
 from sensors.recording import load
-from tests.conftest import DATASETS, settled_nees
+from tests.conftest import DATASETS
 from tests.estimation.test_complementary import damaged
 
 FLEXIBLE = ["paper-exp-5s", "paper-sim-1s", "paper-sim-1s-payload-10kg", "joint3-2s",
@@ -179,6 +180,7 @@ def test_motion_error_lower_than_complementary_on_every_link(name):
 @pytest.mark.accuracy
 def test_deflection_std_is_consistent_over_seeds(fresh_paper_sims):
     """RMS of error / sigma over the settled windows of three fresh simulated runs."""
-    z = np.concatenate([settled_nees(KalmanEstimator(rec.robot).run(rec), rec) for rec in fresh_paper_sims])
+    z = np.concatenate([settled_normalised_errors(KalmanEstimator(rec.robot).run(rec), rec)
+                        for rec in fresh_paper_sims])
     nees = np.sqrt(np.mean(z**2, axis=0))
     assert np.all((nees > 0.5) & (nees < 2.0)), nees
