@@ -1,3 +1,4 @@
+from concurrent.futures import ProcessPoolExecutor
 
 import pytest
 
@@ -48,6 +49,12 @@ def paper_exp_unbiased():
 def fresh_paper_sims():
     """Three fresh flexible-plant runs of the paper's 1 s move (seeds not in datasets/), the arm
     known but for the accelerometer biases."""
+    with ProcessPoolExecutor(max_workers=2) as pool:  # one per core
+        return list(pool.map(known_paper_sim, (11, 12, 13)))
+
+
+def known_paper_sim(seed: int):
+    """``paper-sim-1s`` simulated with ``seed``, the arm known but for the accelerometer biases."""
     from benchmarks.scenarios import simulate
 
-    return [simulate("paper-sim-1s", seed=seed).known_arm() for seed in (11, 12, 13)]
+    return simulate("paper-sim-1s", seed=seed).known_arm()

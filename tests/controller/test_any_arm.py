@@ -1,6 +1,7 @@
 """Any arm, end to end: a 2-link and a 4-link robot file simulate, estimate, bench and run in
 closed loop; their kinematics against an independent computation."""
 
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 
 import numpy as np
@@ -61,20 +62,25 @@ def test_simulate_estimate_and_bench(arm_recording):
         assert reflector["shape_floor_settled_rms_m"] < reflector["paper_floor_settled_rms_m"]
 
 
-@pytest.mark.parametrize("n", [2, 4])
-def test_closed_loop_reduces_the_settled_error(n):
+def settled_tracker_error_m(n: int, compensate: bool) -> float:
+    """RMS tracker error after 8 s of the n-link arm at rest, 10 s in closed loop (kalman)."""
     robot = arm(n)
     moves = SCENARIOS["rest"].moves(1, n)
-    errors = {}
-    for compensate in (False, True):
-        config = replace(plant_config("rest", 3.0, robot_config(robot)), realism=None)
-        source = SimSource(FlexiblePlant(config, moves(np.zeros(1))[0][0], np.random.default_rng(2)))
-        trace = LoopTrace()
-        run_loop(source, loop_estimator("kalman", source.robot), moves, 10.0, compensate=compensate,
-                 trace=trace)
-        t = np.array(trace.tracker_t_s)
-        desired = target_position(robot, moves(t)[0])
-        error = np.linalg.norm(np.array(trace.tracker_m) - desired, axis=1)[t > 8.0]
-        errors[compensate] = float(np.sqrt(np.mean(error**2)))
-    assert errors[False] > 1e-3  # the arm sags a millimetre or more
-    assert errors[True] < 0.2 * errors[False], errors
+    config = replace(plant_config("rest", 3.0, robot_config(robot)), realism=None)
+    source = SimSource(FlexiblePlant(config, moves(np.zeros(1))[0][0], np.random.default_rng(2)))
+    trace = LoopTrace()
+    run_loop(source, loop_estimator("kalman", source.robot), moves, 10.0, compensate=compensate,
+             trace=trace)
+    t = np.array(trace.tracker_t_s)
+    desired = target_position(robot, moves(t)[0])
+    error = np.linalg.norm(np.array(trace.tracker_m) - desired, axis=1)[t > 8.0]
+    return float(np.sqrt(np.mean(error**2)))
+
+
+@pytest.mark.parametrize("n", [2, 4])
+def test_closed_loop_reduces_the_settled_error(n):
+    """Without and with compensation (both runs at once, one per core)."""
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        without, with_ = pool.map(settled_tracker_error_m, (n, n), (False, True))
+    assert without > 1e-3  # the arm sags a millimetre or more
+    assert with_ < 0.2 * without, (without, with_)

@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 import warnings
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 
 import numpy as np
@@ -47,15 +48,30 @@ def settled_reflector_rms(trace, robot, moves) -> float:
     return float(np.sqrt(np.mean(error[settled] ** 2)))
 
 
+def paper_exp_loop(estimator: str | None):
+    """``paper-exp-5s`` in closed loop with ``estimator`` compensating (None: the complementary
+    chain, uncompensated)."""
+    return closed_loop("paper-exp-5s", estimator or "complementary", estimator is not None)
+
+
 @pytest.fixture(scope="module")
-def uncompensated():
-    _, trace, robot, moves = closed_loop("paper-exp-5s", "complementary", False)
+def paper_exp_loops():
+    """The uncompensated run and one per estimator, two at a time (one per core), the longest
+    first: the same runs as one after the other, in about half the time."""
+    runs = sorted(available(), key=lambda name: name != "smoother") + [None]
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        return dict(zip(runs, pool.map(paper_exp_loop, runs), strict=True))
+
+
+@pytest.fixture(scope="module")
+def uncompensated(paper_exp_loops):
+    _, trace, robot, moves = paper_exp_loops[None]
     return settled_reflector_rms(trace, robot, moves)
 
 
 @pytest.mark.parametrize("estimator", sorted(available()))
-def test_compensation_removes_90_percent_of_the_sag(estimator, uncompensated):
-    report, trace, robot, moves = closed_loop("paper-exp-5s", estimator, True)
+def test_compensation_removes_90_percent_of_the_sag(estimator, uncompensated, paper_exp_loops):
+    report, trace, robot, moves = paper_exp_loops[estimator]
     compensated = settled_reflector_rms(trace, robot, moves)
     assert uncompensated > 0.03  # the rig sags by tens of millimetres at the reflector
     assert compensated <= 0.1 * uncompensated
