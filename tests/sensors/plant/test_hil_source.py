@@ -45,9 +45,16 @@ def test_hil_closes_the_loop_through_the_devices(hil_run):
     assert report.periods == int(DURATION_S * 1000)
     assert "deadline misses" in report.summary()
     assert source.process.returncode is not None  # the plant process ended with the loop
-    for driver in source.drivers:  # every byte over the pseudo-terminals parsed clean
+    for driver in source.drivers:
         stats = driver.stats.parser
-        assert stats.datagrams > 1000 and stats.crc_errors == 0 and stats.bytes_skipped == 0
+        assert stats.datagrams > 1000
+        # damage on the pseudo-terminals comes only with lost datagrams: a plant behind the wall
+        # clock writes in bursts, the terminal's buffer overflows and the emulator drops bytes
+        # (a CI run here on an idle machine: plant 234 ms behind, 42-100 kB dropped per port, 2
+        # CRC errors); bytes damaged in place would show CRC errors without a counter gap.
+        # A clean stream is checked as realtime below.
+        damaged = stats.crc_errors + stats.bytes_skipped
+        assert damaged == 0 or stats.counter_gaps > 0, stats
     assert len(rec.imus) == 3 and all(imu.t_s.size > 1000 for imu in rec.imus)
     # frames reached the estimator and its estimates the recording (one row per period that
     # received frames: how many periods did depends on the wall clock, checked as realtime below)
@@ -73,5 +80,8 @@ def test_hil_keeps_the_wall_clock(hil_run):
     assert report.frames > 0.9 * 2000 * DURATION_S
     assert all(imu.t_s.size > 0.9 * 2000 * DURATION_S for imu in rec.imus)
     assert rec.encoders.t_s.size > 0.9 * 1000 * DURATION_S
+    for driver in source.drivers:  # the plant kept pace: every byte parsed clean
+        stats = driver.stats.parser
+        assert stats.crc_errors == 0 and stats.bytes_skipped == 0, stats
     # frames arrive spread over the periods, not in bursts (under load: 655 of 10 000 periods)
     assert rec.estimates.t_s.size > 1000
