@@ -178,11 +178,18 @@ def main(argv: list[str] | None = None) -> int:
     recording = load(args.recording or datasets_dir() / "paper-sim-1s")
     fb = recording.frame_batch()
     duration = args.duration or float(fb.t[-1] - fb.t[0])
+    estimators = args.estimators.split(",")
+    unknown = sorted(set(estimators) - set(available()))
+    if unknown:
+        parser.error(f"--estimators: unknown {unknown}; available: {sorted(available())}")
+    if not duration > args.start + args.length + RECOVERY_S:
+        parser.error(f"--duration: the run must go on past the recovery at "
+                     f"{args.start + args.length + RECOVERY_S:g} s, got {duration:g} s")
     names = args.faults.split(",") if args.faults else None
     unknown = sorted(set(names or ()) - set(cases(recording.robot.n_links)))
     if unknown:
         parser.error(f"--faults: unknown {unknown}; known: {sorted(cases(recording.robot.n_links))}")
-    cells = matrix(recording, args.estimators.split(","), args.start, args.length, duration, names)
+    cells = matrix(recording, estimators, args.start, args.length, duration, names)
     print(f"{'estimator':14s} {'fault':16s} {'end diff [mdeg]':>16s}  result")
     for c in cells:
         result = "ok" if not c.failures else "FAIL: " + "; ".join(c.failures)

@@ -22,7 +22,8 @@ import numpy as np
 
 from benchmarks import metrics
 from benchmarks.scenarios import SCENARIOS, simulate
-from estimation import create
+from estimation import available, create
+from estimation.interface import estimator_class
 
 
 def settled_normalised_errors(estimates, recording) -> np.ndarray:
@@ -46,6 +47,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--arm", choices=("known", "nominal"), default="known")
     args = parser.parse_args(argv)
     names = args.estimators.split(",")
+    with_std = sorted(name for name in available() if estimator_class(name).provides_std)
+    unknown = sorted(set(names) - set(with_std))
+    if unknown:
+        parser.error(f"--estimators: {unknown} report no deflection_std; those that do: {with_std}")
     for scenario in args.scenarios.split(","):
         if scenario not in SCENARIOS:
             parser.error(f"unknown scenario {scenario!r}; available: {sorted(SCENARIOS)}")
