@@ -11,12 +11,14 @@ accelerometer readings by the biases. From the pair:
   inclination of the shipped reading minus that of the twin's, through eq (4). No estimator
   that takes inclination at rest from the accelerometers can remove it (a bias and a sag of the
   same pose are indistinguishable); an estimator at the floor is exact but for it;
-* each estimator's settled static-deflection RMS per link, the arm known but for the bias
-  (``Recording.known_arm``: the true mounts and mechanics), on the shipped recording and on its
-  twin (what is left without accelerometer bias: white noise, ringing, the estimator itself),
-  and its settled reflector prediction by the paper's model and by the static shape;
+* each estimator's static-deflection RMS per link, settled and in motion, the arm known but for
+  the bias (``Recording.known_arm``: the true mounts and mechanics), on the shipped recording and
+  on its twin (what is left without accelerometer bias: white noise, ringing, the estimator
+  itself), and its settled reflector prediction by the paper's model and by the static shape;
 * the issues' at-rest checks (the Kalman and smoother issues: within 5 % of the complementary
-  chain on every link; fast-joint3 at most 2x paper-exp-5s) evaluated for the floor itself.
+  chain on every link; fast-joint3 at most 2x paper-exp-5s) evaluated for the floor itself, and
+  the Kalman issue's motion ordering (its motion error below the complementary chain's on every
+  link) on the shipped recording and on its twin: where the two disagree, the bias decides it.
 
 ``--seed N`` simulates both recordings of each pair from the named recordings' scenarios with
 seed N instead of loading the shipped ones: the same comparison on data no estimator was tuned
@@ -68,9 +70,10 @@ def settled_rms(recording: Recording, error_rad: np.ndarray) -> np.ndarray:
     return metrics.rms(error_rad, metrics.windows(fb.t, fb.qd).settled)
 
 
-def estimator_settled(recording: Recording, name: str) -> tuple[np.ndarray, dict[str, float]]:
-    """Settled static-deflection RMS per link [rad] of estimator ``name``'s batch run, and its
-    settled reflector prediction RMS [m] by each model (``metrics.REFLECTOR_MODELS``)."""
+def estimator_errors(recording: Recording, name: str) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+    """Static-deflection RMS per link [rad] of estimator ``name``'s batch run in the settled and
+    motion windows (``metrics.deflection_errors``), and its settled reflector prediction RMS [m]
+    by each model (``metrics.REFLECTOR_MODELS``)."""
     recording = recording.known_arm()
     fb, truth, tracker = recording.frame_batch(), recording.truth, metrics.tracker_in_base(recording)
     estimates = estimation.create(name, recording.robot).run(fb)
@@ -78,20 +81,22 @@ def estimator_settled(recording: Recording, name: str) -> tuple[np.ndarray, dict
     deflection = metrics.deflection_errors(estimates, truth.t_s, truth.static_deflection_rad, win)
     reflector = metrics.reflector_errors(recording.robot, fb, estimates, tracker.t_s,
                                          tracker.base_p_target_m, win)
-    return deflection["settled"], {m: reflector[f"{m}_settled_rms_m"] for m in metrics.REFLECTOR_MODELS}
+    return deflection, {m: reflector[f"{m}_settled_rms_m"] for m in metrics.REFLECTOR_MODELS}
 
 
 def measure(folder: str, estimators: list[str], seed: int | None = None,
             datasets: Path | None = None) -> dict[str, np.ndarray]:
     """Floor and settled RMS of each estimator on the shipped recording (in ``datasets``, or,
     with ``seed``, its scenario simulated with that seed) and its twin: deflection per link
-    [rad] under the estimator's name, reflector [m] under ``"<name> <model>"``."""
+    [rad] under the estimator's name (in motion under ``"<name> motion"``), reflector [m] under
+    ``"<name> <model>"``."""
     shipped = load(datasets_dir(datasets) / folder) if seed is None else simulate_shipped(folder, seed=seed)
     twin = unbiased_twin(folder, seed)
     out = {"floor": settled_rms(shipped, floor_deflection(shipped, twin))}
     for name in estimators:
         for suffix, recording in (("", shipped), (" unbiased", twin)):
-            out[name + suffix], reflector = estimator_settled(recording, name)
+            deflection, reflector = estimator_errors(recording, name)
+            out[name + suffix], out[f"{name}{suffix} motion"] = deflection["settled"], deflection["motion"]
             for model, value in reflector.items():
                 out[f"{name}{suffix} {model}"] = np.array([value])
     return out
@@ -134,8 +139,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'recording':27s} " + " ".join(f"{label:>24s}" for label in labels))
     for folder, row in results.items():
         print(f"{folder:27s} " + " ".join(f"{_fmt(row[label]):>24s}" for label in labels))
-    print("\nsettled reflector prediction RMS [mm], paper model FK(q + dq) / shape model")
     labels = labels[1:]
+    print("\nstatic-deflection RMS per link in motion [mdeg]")
+    print(f"{'recording':27s} " + " ".join(f"{label:>24s}" for label in labels))
+    for folder, row in results.items():
+        print(f"{folder:27s} " + " ".join(f"{_fmt(row[label + ' motion']):>24s}" for label in labels))
+    print("\nsettled reflector prediction RMS [mm], paper model FK(q + dq) / shape model")
     print(f"{'recording':27s} " + " ".join(f"{label:>24s}" for label in labels))
     for folder, row in results.items():
         cells = ["/".join(f"{row[f'{label} {m}'][0] * 1e3:.2f}" for m in metrics.REFLECTOR_MODELS)
@@ -149,6 +158,12 @@ def main(argv: list[str] | None = None) -> int:
     if {"fast-joint3", "paper-exp-5s"} <= results.keys():
         ratio = results["fast-joint3"]["floor"] / results["paper-exp-5s"]["floor"]
         print(f"  fast-joint3 / paper-exp-5s floor per link: {np.round(ratio, 2).tolist()} (check: <= 2)")
+    if {"kalman", "complementary"} <= set(estimators):
+        print("\nmotion checks: kalman < complementary per link, shipped / unbiased twin:")
+        for folder, row in results.items():
+            shipped, twin = (row[f"kalman{s} motion"] < row[f"complementary{s} motion"]
+                             for s in ("", " unbiased"))
+            print(f"  {folder:27s} {shipped.tolist()} / {twin.tolist()}")
     return 0
 
 
