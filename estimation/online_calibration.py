@@ -219,12 +219,15 @@ class OnlineCalibration:
         return accepted
 
     def report(self) -> dict:
-        """Rests and moves seen, solves, the values the newest solve determines and leaves
-        undetermined, and ``determined_after_moves`` per value (None: not yet)."""
+        """Rests and moves seen, solves, the newest solve's ``values`` and their 1-sigma
+        (``sigma``; empty before one), the values it determines and leaves undetermined, and
+        ``determined_after_moves`` per value (None: not yet)."""
         undetermined = [] if self.latest is None else list(self.latest.undetermined)
         names = [] if self.latest is None else list(self.latest.values)
         return {"rests": len(self.collector.rests), "moves": max(len(self.collector.rests) - 1, 0),
                 "solves": self.solves, "failed_solves": len(self.failures),
+                "values": {} if self.latest is None else dict(self.latest.values),
+                "sigma": {} if self.latest is None else dict(self.latest.sigma),
                 "determined": [n for n in names if n not in undetermined],
                 "undetermined": undetermined,
                 "determined_after_moves": {n: self.determined_after.get(n) for n in names}}

@@ -603,6 +603,24 @@ class FactorGraphSmoother(Estimator):
             out["calibration"] = {**self._online.report(), "in_use_after_moves": self._adopted_moves}
         return out
 
+    def window(self) -> dict[int, float]:
+        """The keyframes in the fixed-lag window: index -> time [s], oldest first (empty before
+        the first keyframe; the window holds those no older than ``lag_s`` before the newest)."""
+        if not self._times:
+            return {}
+        newest = max(self._times.values())
+        return {k: t for k, t in sorted(self._times.items()) if t >= newest - self.params.lag_s}
+
+    def window_estimate(self, k: int) -> np.ndarray:
+        """The fixed-lag smoother's current estimate of keyframe ``k``'s variables, (n, 4) per
+        link: theta [rad], gyro bias [rad/s], deflection beyond the pose model [rad] and gamma,
+        the accelerometer bias as an angle [rad] (columns THETA, BIAS, DEFLECTION, ACC_BIAS).
+        KeyError for a keyframe not in ``window()``."""
+        if k not in self.window():
+            raise KeyError(f"keyframe {k} is not in the fixed-lag window {list(self.window())}")
+        return np.array([[self._smoother.calculateEstimateDouble(key(k, i, kind, self.n))
+                          for kind in range(4)] for i in range(self.n)])
+
     # -- online ----------------------------------------------------------------------------------
 
     def _online_keyframe(self, kf: Keyframe) -> None:

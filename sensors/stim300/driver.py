@@ -148,6 +148,11 @@ class Stim300Serial:
     def stats(self) -> DriverStats:
         return DriverStats(self.parser.stats, self._reconnects, self._bytes_read)
 
+    @property
+    def port_baudrate(self) -> int | None:
+        """The bit rate the open port is set to (pyserial's view of it); None while closed."""
+        return None if self._serial is None else self._serial.baudrate
+
     def open(self) -> None:
         """Open the port raw: 8N1, no flow control, no CR/NL translation (pyserial sets raw mode)."""
         self._serial = serial.Serial(

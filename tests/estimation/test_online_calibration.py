@@ -188,10 +188,9 @@ def test_a_stream_after_a_batch_run_keeps_calibrating_on_its_own_gyro_origin(rob
         smoother.update(tour.frame(k))
     report = smoother.diagnostics["calibration"]
     assert report["rests"] == 5 and report["in_use_after_moves"] == 4
-    latest = smoother._online.latest
     for i in range(3):  # the rests of the stream join those of the batch, not its gyro angles
         key = f"imu{i + 1}.mount_rad"
-        assert abs(latest.values[key] - TRUE_MOUNT[i]) < 3 * latest.sigma[key], key
+        assert abs(report["values"][key] - TRUE_MOUNT[i]) < 3 * report["sigma"][key], key
 
 
 def test_a_solve_that_fails_is_counted_and_the_stream_goes_on(robot, tour, monkeypatch):

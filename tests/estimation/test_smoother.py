@@ -64,13 +64,17 @@ def test_fixed_lag_far_end_equals_batch_solution(paper_exp, segment):
     keyframes, _ = batch.keyframes(frames)
     graph, values = batch.batch_graph(keyframes)
     solution = gtsam.LevenbergMarquardtOptimizer(graph, values).optimize()
-    oldest = min(k for k, t in online._times.items() if t >= keyframes[-1].t - params.lag_s)
-    assert keyframes[-1].t - keyframes[oldest].t > 1.9
+    window = online.window()
+    oldest = min(window)
+    assert window[oldest] == keyframes[oldest].t and keyframes[-1].t - keyframes[oldest].t > 1.9
+    assert max(window) == len(keyframes) - 1
+    estimate = online.window_estimate(oldest)
     for i in range(3):
         for kind in (THETA, BIAS, DEFLECTION, ACC_BIAS):
-            k_ = key(oldest, i, kind, 3)
-            assert online._smoother.calculateEstimateDouble(k_) == pytest.approx(
-                solution.atDouble(k_), abs=1e-6), (i, kind)
+            assert estimate[i, kind] == pytest.approx(solution.atDouble(key(oldest, i, kind, 3)),
+                                                      abs=1e-6), (i, kind)
+    with pytest.raises(KeyError, match="not in the fixed-lag window"):
+        online.window_estimate(oldest - 1)
 
 
 def test_restart_from_saved_state_continues_identically(paper_exp, segment):

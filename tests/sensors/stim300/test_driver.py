@@ -234,6 +234,6 @@ def test_non_standard_bit_rate_opens_and_reads():
         driver = Stim300Serial(emu.path, baudrate=1843200, datagram_id=0x93,
                                request_configuration=False)
         samples = read_all(driver, 200, timeout=3)
-        assert driver._serial.baudrate == 1843200
+        assert driver.port_baudrate == 1843200
         driver.close()
     assert len(samples) >= 200
