@@ -25,13 +25,14 @@ the accelerometer's inclination misses: its bias seen as an angle [rad]). Factor
   dynamic deflection dominates; the pose model m carries the static part); all three links in
   one graph.
 
-Every factor is linear in the variables; the linear ones with several keys are
-``LinearContainerFactor(JacobianFactor)`` (no Python callback in the solver), the rest built-in
-``PriorFactorDouble`` / ``BetweenFactorDouble``; only the Huber kernel makes the problem
-nonlinear. Online, ``gtsam.IncrementalFixedLagSmoother`` (ISAM2 with wildfire threshold 0, so the
-lagged estimates equal batch) returns the newest keyframe, carried to the frame by the gyro, and
-``deflection_std`` from the marginal covariance of d. ``run`` solves the whole recording at once
-with Levenberg-Marquardt and interpolates between keyframes (acausal).
+Every factor is linear in the variables; only the Huber kernel makes the problem nonlinear.
+Three parts that read apart: ``estimation.smoother_keyframes`` turns frames into keyframes,
+``estimation.smoother_graph`` builds their factors (keys from ``gtsam.symbol_shorthand``), and
+this module solves them and answers frames. Online, ``gtsam.IncrementalFixedLagSmoother``
+(ISAM2 with wildfire threshold 0, so the lagged estimates equal batch) returns the newest
+keyframe, carried to the frame by the gyro, and ``deflection_std`` from the marginal covariance
+of d. ``run`` solves the whole recording at once with Levenberg-Marquardt and interpolates
+between keyframes (acausal).
 
 Given a robot without calibration, the smoother calibrates it from ordinary motion
 (``SmootherParams.online_calibration``, ``estimation.online_calibration``): the rests the stream
@@ -43,28 +44,35 @@ calibrated robot (``flexsag calibrate``) narrows beta's prior the same way.
 
 from __future__ import annotations
 
-import cmath
 import copy
-import itertools
 import math
-import operator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import gtsam
 import numpy as np
-from gtsam import symbol_shorthand
 
 from estimation.calibration import find_rests
 from estimation.interface import Estimate, Estimates, Estimator, Frame, FrameBatch, as_frame_batch
 from estimation.kinematics import LinkSignals
 from estimation.online_calibration import OnlineCalibration
 from estimation.robot import RobotModel
+from estimation.smoother_graph import (
+    ACC_BIAS,
+    BIAS,
+    DEFLECTION,
+    KIND_SYMBOLS,
+    THETA,
+    GraphBuilder,
+    acc_bias_key,
+    key,
+    keyframe_of,
+)
+from estimation.smoother_keyframes import Keyframe, Keyframer
 from estimation.specs import STIM300
-from estimation.statics import sag_matrix
 
-THETA, BIAS, DEFLECTION, ACC_BIAS = range(4)
-"""Variable kinds per link and keyframe."""
+__all__ = ["ACC_BIAS", "BIAS", "DEFLECTION", "KIND_SYMBOLS", "THETA", "FactorGraphSmoother", "Keyframe",
+           "SmootherParams", "SmootherState", "acc_bias_key", "key", "keyframe_of"]
 
 
 
@@ -115,7 +123,7 @@ class SmootherParams:
     coast_rad_sqrt_s: float = 0.01
     """Inclination noise density while the gyro is invalid and the encoders carry it
     [rad/sqrt(s)]; for a gap inside a keyframe the link's bending rate over it bounds the error
-    more tightly (``coast_variance``)."""
+    more tightly (``smoother_graph.coast_variance``)."""
     static_model_error: float = 0.1
     """Relative 1-sigma of the mechanics' sag [-] (prior of d)."""
     static_initial_rad: float = 0.01
@@ -164,59 +172,6 @@ class SmootherParams:
                 raise ValueError(f"{name}: expected a positive number, got {getattr(self, name)!r}")
 
 
-@dataclass
-class Keyframe:
-    """What one keyframe interval contributes, per link (lists over links): the interval ``dt``
-    [s], the gyro integral [rad] and the coasted time [s], the aligned accelerometer inclination
-    ``z`` [rad] (None without a valid sample), the samples' variance about it [rad^2] and their
-    count, the mean joint-induced
-    acceleration^2 [m^2/s^4], the bending rate's mean square beyond the gyro noise [rad^2/s^2];
-    for the arm the encoder angles q at the keyframe, the joint speed^2 integral [rad^2/s] and
-    the largest joint speed norm^2 [rad^2/s^2] and acceleration norm^2 [rad^2/s^4] of the
-    interval."""
-
-    t: float
-    q: list[float]
-    dt: float
-    gyro: list[float]
-    coast_s: list[float]
-    z: list[float | None]
-    z_var: list[float]
-    count: list[int]
-    a_joint2: list[float]
-    bending2: list[float]
-    disturbance: list[float]
-    speed2_dt: float
-    speed2_max: float
-    accel2: float
-
-
-@dataclass
-class _Interval:
-    """Running sums of the open keyframe interval (per link lists)."""
-
-    n: int
-    t0: float
-    gyro: list[float] = field(init=False)
-    coast_s: list[float] = field(init=False)
-    force_sum: list[complex] = field(init=False)
-    force_sum2: list[float] = field(init=False)
-    count: list[int] = field(init=False)
-    a_joint2: list[float] = field(init=False)
-    bending2: list[float] = field(init=False)
-    gyro_count: list[int] = field(init=False)
-    samples: int = 0
-    speed2_dt: float = 0.0
-    speed2_max: float = 0.0
-    accel2: float = 0.0
-
-    def __post_init__(self) -> None:
-        n = self.n
-        self.gyro, self.coast_s, self.force_sum = [0.0] * n, [0.0] * n, [0j] * n
-        self.force_sum2, self.count = [0.0] * n, [0] * n
-        self.a_joint2, self.bending2, self.gyro_count = [0.0] * n, [0.0] * n, [0] * n
-
-
 @dataclass(frozen=True)
 class SmootherState:
     """Snapshot for a restart: the online smoother's window as a serialized GTSAM
@@ -242,28 +197,6 @@ class SmootherState:
     """The online calibration (``OnlineCalibration.snapshot``) and the solution in use."""
 
 
-KIND_SYMBOLS = (symbol_shorthand.T, symbol_shorthand.B, symbol_shorthand.D, symbol_shorthand.G)
-"""The gtsam symbol of each kind of per-keyframe variable: theta (t), gyro bias (b), deflection
-beyond the pose model (d), the accelerometer bias seen as an angle (g)."""
-
-
-def key(k: int, link: int, kind: int, n: int) -> int:
-    """Key of variable ``kind`` of ``link`` at keyframe ``k``: its kind's symbol, index k n + link."""
-    return KIND_SYMBOLS[kind](k * n + link)
-
-
-def acc_bias_key(link: int, axis: int) -> int:
-    """Key of the turn-on bias beta of ``link`` along its link-frame ``axis`` (0: x, 1: y):
-    symbol a, index 2 link + axis."""
-    return symbol_shorthand.A(2 * link + axis)
-
-
-def keyframe_of(key_: int, n: int) -> int | None:
-    """The keyframe of a per-keyframe variable's key; None for a turn-on bias (of every keyframe)."""
-    symbol = gtsam.Symbol(key_)
-    return None if symbol.chr() == gtsam.Symbol(acc_bias_key(0, 0)).chr() else symbol.index() // n
-
-
 class FactorGraphSmoother(Estimator):
     """The factor-graph estimator (module docstring)."""
 
@@ -278,222 +211,32 @@ class FactorGraphSmoother(Estimator):
         self.n = robot.n_links
         self._g = robot.gravity_m_s2
         ts = params.sample_period_s or 1.0 / robot.imus[0].rate_hz
-        self._acc_var = (params.acc_vrw_m_s_sqrt_s**2 / ts) / self._g**2  # per sample [rad^2]
-        self._gyro_var = params.gyro_arw_rad_sqrt_s**2 / ts  # per sample [rad^2/s^2]
+        self._keyframer = Keyframer(self.n, params, self._g, ts)
         self.nominal = robot
         """The robot given; ``robot`` is the one in use (its online calibration, once adopted)."""
         self._calibrates = (params.online_calibration and robot.calibration is None
                             and robot.mechanics is not None)
-        self._invalid = [0] * self.n
         self._rejected = 0
         self._online: OnlineCalibration | None = None
         self.reset()
 
     def _use_robot(self, robot: RobotModel) -> None:
-        """Read frames and model the sag with ``robot``; the prior of the turn-on bias beta
-        narrows to a calibration's 1-sigma (plus the bias instability since)."""
+        """Read frames and build the graph with ``robot`` (``GraphBuilder``: its pose model, the
+        prior of the turn-on bias beta narrowed to a calibration's 1-sigma)."""
         self.robot = robot
         self._signals = LinkSignals(robot, self.params.compensate)
-        self._model = sag_matrix(robot) if robot.mechanics is not None else None
-        self._model_rows = self._model.tolist() if self._model is not None else None
-        p = self.params
-        sigma = (robot.calibration or {}).get("sigma", {})
-        names = [[f"imu{i + 1}.acc_bias_{a}_m_s2" for a in "xy"] for i in range(self.n)]
-        self._beta_sigma = [[(math.hypot(sigma[k], p.acc_bias_instability_m_s2) if k in sigma
-                              else p.acc_bias_m_s2) / self._g for k in row] for row in names]
-
-    # -- model ---------------------------------------------------------------------------------
+        self.graph_builder = GraphBuilder(robot, self.params)
+        """The factors of keyframes for the robot in use."""
 
     def model_deflection(self, q: np.ndarray) -> np.ndarray:
-        """m(q): the mechanics' static deflection dq (..., n) [rad] (eq 4 on ``statics``)."""
-        q = np.asarray(q, dtype=float)
-        if self._model is None:
-            return np.zeros_like(q)
-        S = np.cos(np.cumsum(q, axis=-1)) @ self._model.T
-        return np.diff(S, axis=-1, prepend=0.0)
-
-    def _model_floats(self, q: list[float]) -> list[float]:
-        """``model_deflection`` of one pose in Python floats (the streaming path)."""
-        if self._model_rows is None:
-            return [0.0] * self.n
-        cosines = [math.cos(x) for x in itertools.accumulate(q)]
-        S = [sum(map(operator.mul, row, cosines)) for row in self._model_rows]
-        return [S[0]] + [S[i] - S[i - 1] for i in range(1, self.n)]
-
-    def _prior_factors(self, kf: Keyframe, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
-                       k: int) -> list[list[float]]:
-        """Priors of keyframe ``k`` (the first): theta from the accelerometer, b, d and the
-        turn-on bias beta; gamma tied to beta. Returns k's initial values."""
-        p, n = self.params, self.n
-        model = self._model_floats(kf.q)
-        first = []
-        for i in range(n):
-            theta0 = kf.z[i] if kf.z[i] is not None else sum(kf.q[:i + 1]) + sum(model[:i + 1])
-            sd = math.hypot(p.static_initial_rad, p.static_model_error * model[i])
-            start = [(theta0, 0.1), (0.0, p.gyro_bias_initial_rad_s), (0.0, sd)]
-            if self._warm is not None:  # a restart on a new calibration: from the estimate
-                start = self._warm[i]
-            priors = [(key(k, i, kind, n), *start[kind]) for kind in (THETA, BIAS, DEFLECTION)]
-            priors += [(acc_bias_key(i, axis), 0.0, self._beta_sigma[i][axis]) for axis in (0, 1)]
-            for k_, mean, sigma in priors:
-                graph.add(gtsam.PriorFactorDouble(k_, mean, _sigma(sigma)))
-                values.insert(k_, mean)
-            values.insert(key(k, i, ACC_BIAS, n), 0.0)
-            self._tie_acc_bias(graph, k, i, start[THETA][0])
-            first.append([start[THETA][0], start[BIAS][0], start[DEFLECTION][0], 0.0])
-        self._warm = None
-        return first
-
-    def _tie_acc_bias(self, graph: gtsam.NonlinearFactorGraph, k: int, i: int, theta: float) -> None:
-        """gamma_k + cos(theta) beta_x - sin(theta) beta_y = 0: the turn-on bias (beta_x,
-        beta_y) = b / g, fixed in the IMU, seen as an inclination error at the link's angle."""
-        n = self.n
-        coefficients = {key(k, i, ACC_BIAS, n): 1.0, acc_bias_key(i, 0): math.cos(theta),
-                        acc_bias_key(i, 1): -math.sin(theta)}
-        graph.add(_linear(coefficients, 0.0, self.params.acc_bias_instability_m_s2 / self._g,
-                          dict.fromkeys(coefficients, 0.0)))
-
-    def _factors(self, kf: Keyframe, k: int, guess: list[list[float]],
-                 graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> list[list[float]]:
-        """Factors linking keyframe k-1 to keyframe k (``kf``) and k's own; initial values of k
-        from ``guess`` (per link [theta, b, d, gamma] at k-1). Returns k's initial values."""
-        p, n = self.params, self.n
-        model = self._model_floats(kf.q)
-        new = []
-        for i in range(n):
-            theta, b, d, gamma = guess[i]
-            dt = kf.dt
-            th_k = theta + kf.gyro[i] - b * dt
-            K = [key(k, i, kind, n) for kind in range(4)]
-            P = [key(k - 1, i, kind, n) for kind in range(4)]
-            var_gyro = p.gyro_arw_rad_sqrt_s**2 * dt + coast_variance(p, kf, i)
-            graph.add(_linear({P[THETA]: -1.0, K[THETA]: 1.0, P[BIAS]: dt}, kf.gyro[i],
-                              math.sqrt(max(var_gyro, 1e-18)), {P[THETA]: theta, K[THETA]: th_k, P[BIAS]: b}))
-            graph.add(gtsam.BetweenFactorDouble(P[BIAS], K[BIAS], 0.0, _sigma(
-                p.gyro_bias_rw_rad_s_sqrt_s * math.sqrt(dt))))
-            d_var = p.static_rw_rad_sqrt_s**2 * dt + p.static_pose_rad_sqrt_s**2 * kf.speed2_dt
-            graph.add(gtsam.BetweenFactorDouble(P[DEFLECTION], K[DEFLECTION], 0.0, _sigma(math.sqrt(d_var))))
-            self._tie_acc_bias(graph, k, i, th_k)
-            if kf.z[i] is not None:
-                vibration = p.vibration_acceleration_s**2 * kf.bending2[i]
-                var_z = (kf.z_var[i] / kf.count[i] + p.compensation_error**2 * kf.a_joint2[i] / self._g**2
-                         + vibration + 2.0 * p.disturbance_correlation_s / dt * kf.disturbance[i])
-                noise = _sigma(math.sqrt(var_z))
-                if p.huber_k > 0:
-                    huber = gtsam.noiseModel.mEstimator.Huber.Create(p.huber_k)
-                    noise = gtsam.noiseModel.Robust.Create(huber, noise)
-                graph.add(gtsam.BetweenFactorDouble(K[ACC_BIAS], K[THETA], kf.z[i], noise))
-            if kf.speed2_max > p.static_rest_speed_rad_s**2:
-                new.append(self._insert(values, K, th_k, b, d, gamma))
-                continue
-            var_dyn = (p.dynamic_rest_rad**2 + p.inertial_deflection_s2**2 * kf.accel2
-                       + p.vibration_deflection_s**2 * kf.bending2[i])
-            parent = {key(k, i - 1, THETA, n): -1.0} if i else {}
-            lin = {K[THETA]: th_k, K[DEFLECTION]: d}
-            if i:
-                lin[key(k, i - 1, THETA, n)] = new[i - 1][0]
-            graph.add(_linear({K[THETA]: 1.0, K[DEFLECTION]: -1.0, **parent}, kf.q[i] + model[i],
-                              math.sqrt(var_dyn), lin))
-            new.append(self._insert(values, K, th_k, b, d, gamma))
-        return new
-
-    @staticmethod
-    def _insert(values: gtsam.Values, keys: list[int], *guess: float) -> list[float]:
-        for k_, value in zip(keys, guess, strict=True):
-            values.insert(k_, value)
-        return list(guess)
-
-    # -- keyframes from frames -------------------------------------------------------------------
-
-    def _accumulate(self, t: float, dt: float, ok, omega, fx, fy, a_joint, q, qd, qdd) -> None:
-        """Add one frame to the open interval."""
-        iv = self._interval
-        iv.samples += 1
-        speed2 = sum(x * x for x in qd)
-        iv.speed2_dt += dt * speed2
-        iv.speed2_max = max(iv.speed2_max, speed2)
-        iv.accel2 = max(iv.accel2, sum(x * x for x in qdd))
-        qd_cum = 0.0
-        for i in range(self.n):
-            qd_cum += qd[i]
-            gyro_ok = ok[i] and math.isfinite(omega[i])
-            if gyro_ok:
-                iv.gyro[i] += omega[i] * dt
-                iv.bending2[i] += (omega[i] - qd_cum) ** 2
-                iv.gyro_count[i] += 1
-            else:
-                iv.gyro[i] += qd_cum * dt
-                iv.coast_s[i] += dt
-            acc_ok = ok[i] and math.isfinite(fx[i]) and math.isfinite(fy[i]) and (fx[i] or fy[i])
-            self._invalid[i] += not acc_ok
-            if acc_ok:
-                # the specific force carried back to the interval start by the gyro's turn
-                # (f = i g exp(-i theta) in the link frame): a vector mean, so vibration does
-                # not rectify into the angle as a mean of atan2 would
-                f = complex(fx[i], fy[i]) * cmath.exp(1j * iv.gyro[i])
-                iv.force_sum[i] += f
-                iv.force_sum2[i] += f.real * f.real + f.imag * f.imag
-                iv.count[i] += 1
-                iv.a_joint2[i] += a_joint[i] ** 2
-
-    def _close(self, t: float, q: list[float]) -> Keyframe:
-        """The keyframe of the open interval ending at ``t``; opens the next."""
-        iv, n = self._interval, self.n
-        count, total, total2 = iv.count, iv.force_sum, iv.force_sum2
-        z = [math.atan2(total[i].real, total[i].imag) + iv.gyro[i] if count[i] else None
-             for i in range(n)]
-        # the samples' own spread per axis over g^2 (white noise and faster vibration), at least
-        # the datasheet's
-        z_var = [max(self._acc_var, (total2[i] - abs(total[i]) ** 2 / count[i])
-                     / (2.0 * (count[i] - 1)) / self._g**2) if count[i] > 1 else self._acc_var
-                 for i in range(n)]
-        dt = t - iv.t0
-        # the bending rate's mean square over the samples with a gyro: the gyro beyond the joints'
-        # rates, less gyro noise
-        bending2 = [max(0.0, iv.bending2[i] / max(iv.gyro_count[i], 1) - self._gyro_var)
-                    for i in range(n)]
-        a_joint2 = [iv.a_joint2[i] / iv.count[i] if iv.count[i] else 0.0 for i in range(n)]
-        disturbance = self._track_disturbance(dt, z, z_var, count, iv.gyro)
-        kf = Keyframe(t, list(q), dt, list(iv.gyro), list(iv.coast_s), z, z_var, list(iv.count),
-                      a_joint2, bending2, disturbance, iv.speed2_dt, iv.speed2_max, iv.accel2)
-        self._interval = _Interval(n, t)
-        return kf
-
-    def _track_disturbance(self, dt: float, z, z_var, count, gyro) -> list[float]:
-        """The accelerometer's disturbance power per link [rad^2]: how much the keyframe's
-        inclination changed beyond the gyro's turn and beyond its own white noise (half the
-        excess square per keyframe, averaged over ``disturbance_time_s``), what vibration and
-        unmodelled accelerations slower than a keyframe put into it."""
-        w = min(1.0, dt / self.params.disturbance_time_s) if dt > 0 else 0.0
-        for i in range(self.n):
-            previous = self._z_prev[i]
-            if z[i] is not None and previous is not None:
-                change = math.remainder(z[i] - previous - gyro[i], 2.0 * math.pi)
-                excess = max(0.0, 0.5 * change * change - z_var[i] / count[i])
-                self._disturbance[i] += w * (excess - self._disturbance[i])
-            if z[i] is not None:
-                self._z_prev[i] = z[i]
-        return list(self._disturbance)
-
-    def _frames_to_keyframes(self, t: float, ok, omega, fx, fy, a_joint, q, qd, qdd) -> Keyframe | None:
-        """Feed one frame; a finished keyframe or None."""
-        first = self._interval is None
-        dt = 0.0 if first else t - self._t_prev
-        self._t_prev = t
-        if first:
-            self._interval = _Interval(self.n, t)
-            self._accumulate(t, 0.0, ok, omega, fx, fy, a_joint, q, qd, qdd)
-            return self._close(t, q)
-        self._accumulate(t, dt, ok, omega, fx, fy, a_joint, q, qd, qdd)
-        if t - self._interval.t0 >= 1.0 / self.params.keyframe_hz - 0.5 * dt:
-            return self._close(t, q)
-        return None
+        """m(q): the mechanics' static deflection dq (..., n) [rad] of the robot in use."""
+        return self.graph_builder.model_deflection(q)
 
     # -- state ---------------------------------------------------------------------------------
 
     def reset(self) -> None:
         """Forget the stream, and an online calibration with it (back to the robot given)."""
-        self._t_prev = -math.inf
+        self._keyframer.t_prev = -math.inf
         self._q_prev: list[float] = [0.0] * self.n
         self._k = 0  # index of the next keyframe
         self._estimate: list[list[float]] | None = None
@@ -515,10 +258,8 @@ class FactorGraphSmoother(Estimator):
     def _restart(self) -> None:
         """Start the graph again at the next frame (its first keyframe's priors)."""
         self._warm: list | None = None  # that keyframe's priors, if not the defaults
-        self._interval = None
+        self._keyframer.restart()
         self._times: dict[int, float] = {}  # keyframe index -> time, inside the lag window
-        self._z_prev: list[float | None] = [None] * self.n
-        self._disturbance = [0.0] * self.n
         self._smoother = None
 
     def _new_smoother(self) -> gtsam.IncrementalFixedLagSmoother:
@@ -541,11 +282,12 @@ class FactorGraphSmoother(Estimator):
                     linear.push_back(gtsam.JacobianFactor(factor.linearize(point)))
             graph = linear.serialize()
             linearization = {int(k_): point.atDouble(k_) for k_ in point.keys()}
-        return SmootherState(self._t_prev, tuple(self._q_prev), graph, linearization, dict(self._times),
+        kfr = self._keyframer
+        return SmootherState(kfr.t_prev, tuple(self._q_prev), graph, linearization, dict(self._times),
                              self._k,
                              None if self._estimate is None else tuple(map(tuple, self._estimate)),
-                             tuple(self._std), self._std_t, copy.deepcopy(self._interval),
-                             tuple(self._z_prev), tuple(self._disturbance),
+                             tuple(self._std), self._std_t, copy.deepcopy(kfr.interval),
+                             tuple(kfr.z_prev), tuple(kfr.disturbance),
                              None if self._online is None else (self._online.snapshot(), self._adopted_solve,
                                                                  self._adopted_moves, self.robot))
 
@@ -574,16 +316,17 @@ class FactorGraphSmoother(Estimator):
                 stamps[k_] = newest if keyframe is None else value.times[keyframe]
             self._smoother = self._new_smoother()
             self._smoother.update(graph, point, stamps)
-        self._t_prev = value.t_prev
+        kfr = self._keyframer
+        kfr.t_prev = value.t_prev
         self._q_prev = list(value.q_prev)
         self._times = dict(value.times)
         self._k = value.next_keyframe
         self._estimate = None if value.estimate is None else [list(e) for e in value.estimate]
         self._std = list(value.std)
         self._std_t = value.std_t
-        self._interval = copy.deepcopy(value.interval)
-        self._z_prev = list(value.z_prev)
-        self._disturbance = list(value.disturbance)
+        kfr.interval = copy.deepcopy(value.interval)
+        kfr.z_prev = list(value.z_prev)
+        kfr.disturbance = list(value.disturbance)
         if value.online is not None:
             online, self._adopted_solve, self._adopted_moves, robot = value.online
             self._replace_online(copy.deepcopy(online))
@@ -597,7 +340,7 @@ class FactorGraphSmoother(Estimator):
         ``OnlineCalibration.report`` as ``calibration``, with ``in_use_after_moves`` (the
         moves of the solution the smoother runs on, None before one)."""
         bias = [e[BIAS] for e in self._estimate] if self._estimate else [math.nan] * self.n
-        out = {"invalid_samples": np.array(self._invalid), "rejected_frames": self._rejected,
+        out = {"invalid_samples": np.array(self._keyframer.invalid), "rejected_frames": self._rejected,
                "gyro_bias_rad_s": np.array(bias), "keyframes": self._k}
         if self._online is not None:
             out["calibration"] = {**self._online.report(), "in_use_after_moves": self._adopted_moves}
@@ -629,9 +372,10 @@ class FactorGraphSmoother(Estimator):
         k = self._k
         if self._smoother is None:
             self._smoother = self._new_smoother()
-            self._prior_factors(kf, graph, values, k)
+            self.graph_builder.prior_factors(kf, graph, values, k, self._warm)
+            self._warm = None
         else:
-            self._factors(kf, k, self._estimate, graph, values)
+            self.graph_builder.factors(kf, k, self._estimate, graph, values)
         stamps = {int(key_): kf.t for key_ in values.keys()}
         stamps.update({acc_bias_key(i, axis): kf.t for i in range(self.n) for axis in (0, 1)})
         self._smoother.update(graph, values, stamps)
@@ -648,14 +392,15 @@ class FactorGraphSmoother(Estimator):
 
     def update(self, frame: Frame) -> Estimate:
         """Process one frame: the newest keyframe's estimate carried to the frame by the gyro."""
-        if not frame.t > self._t_prev:  # counted and answered with the last estimate, flagged invalid
+        # a frame not after the last is counted and answered with the last estimate, flagged invalid
+        if not frame.t > self._keyframer.t_prev:
             self._rejected += 1
             return self._last_estimate(frame.t)
         if self._online is not None:
             self._calibrate_online(frame)
         q, qd, qdd = frame.q.tolist(), frame.qd.tolist(), frame.qdd.tolist()
         signals = self._signals.frame(q, qd, qdd, frame.gyro.tolist(), frame.acc.tolist())
-        kf = self._frames_to_keyframes(frame.t, frame.valid.tolist(), *signals, q, qd, qdd)
+        kf = self._keyframer.feed(frame.t, frame.valid.tolist(), *signals, q, qd, qdd)
         if kf is not None:
             self._online_keyframe(kf)
         self._q_prev = q
@@ -709,7 +454,7 @@ class FactorGraphSmoother(Estimator):
         (its mount and bias), that change's 1-sigma from the calibration added to the marginal;
         d from the shifted chain less q and the new pose model."""
         q = frame.q.tolist()
-        model = self._model_floats(q)
+        model = self.graph_builder.model_floats(q)
         z_after = self._acc_inclinations(frame)
         sigma, n = calibration.sigma, self.n
         theta, offset_sd = [], []
@@ -728,9 +473,9 @@ class FactorGraphSmoother(Estimator):
     def _newest(self, t: float, valid: np.ndarray) -> Estimate:
         """The newest keyframe's estimate carried to the last frame (at the last joint angles) by
         the gyro, stamped ``t``."""
-        model = self._model_floats(self._q_prev)
-        iv = self._interval
-        theta = [e[THETA] + iv.gyro[i] - e[BIAS] * (self._t_prev - iv.t0)
+        model = self.graph_builder.model_floats(self._q_prev)
+        iv = self._keyframer.interval
+        theta = [e[THETA] + iv.gyro[i] - e[BIAS] * (self._keyframer.t_prev - iv.t0)
                  for i, e in enumerate(self._estimate)]
         deflection = [model[i] + e[DEFLECTION] for i, e in enumerate(self._estimate)]
         return Estimate(t, np.array(theta), np.array(deflection), np.array(self._std), valid)
@@ -753,32 +498,24 @@ class FactorGraphSmoother(Estimator):
                    fb.q.tolist(), fb.qd.tolist(), fb.qdd.tolist()]
         out, index = [], np.empty(len(fb), dtype=int)
         for j, row in enumerate(zip(*columns, strict=True)):
-            kf = self._frames_to_keyframes(float(fb.t[j]), *row)
+            kf = self._keyframer.feed(float(fb.t[j]), *row)
             index[j] = len(out)
             if kf is not None:
                 out.append(kf)
         return out, index
 
-    def batch_graph(self, keyframes: list[Keyframe]) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
-        """The whole recording's graph and its initial values (forward gyro integration)."""
-        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        guess = self._prior_factors(keyframes[0], graph, values, 0)
-        for k in range(1, len(keyframes)):
-            guess = self._factors(keyframes[k], k, guess, graph, values)
-        return graph, values
-
     @property
     def last_time_s(self) -> float:
-        return self._t_prev
+        return self._keyframer.t_prev
 
     def _run(self, fb: FrameBatch) -> Estimates:
         """Full batch solve over the recording (Levenberg-Marquardt), acausal: per frame the
         keyframe estimates interpolated in time, the inclination carried by the gyro. From a
         fresh state only (``Estimator.run``); afterwards the state is fresh again but for the
         last frame's stamp (``update`` continues after it, starting a new window)."""
-        if math.isfinite(self._t_prev):
+        if math.isfinite(self.last_time_s):
             raise ValueError(f"run: the smoother's batch solve is acausal and starts from a fresh "
-                             f"state, this one has seen frames up to t = {self._t_prev!r} s: reset() "
+                             f"state, this one has seen frames up to t = {self.last_time_s!r} s: reset() "
                              "first, or continue with update")
         if not len(fb):
             z = np.zeros((0, self.n))
@@ -794,7 +531,7 @@ class FactorGraphSmoother(Estimator):
             self._online.collector.recording += 1
             self._online.background = self.params.online_background
         keyframes, _ = self.keyframes(fb)
-        graph, values = self.batch_graph(keyframes)
+        graph, values = self.graph_builder.batch_graph(keyframes)
         lm = gtsam.LevenbergMarquardtParams()
         lm.setLinearSolverType(f"MULTIFRONTAL_{self.params.factorization}")
         result = gtsam.LevenbergMarquardtOptimizer(graph, values, lm).optimize()
@@ -818,36 +555,3 @@ class FactorGraphSmoother(Estimator):
         information = [[tree.marginalFactor(key(k, i, DEFLECTION, self.n), qr).information()[0, 0]
                         for i in range(self.n)] for k in range(count)]
         return 1.0 / np.sqrt(information)
-
-
-def _sigma(s: float) -> gtsam.noiseModel.Base:
-    return gtsam.noiseModel.Isotropic.Sigma(1, s)
-
-
-def coast_variance(params: SmootherParams, kf: Keyframe, i: int) -> float:
-    """What the encoders standing in for link i's gyro add to keyframe ``kf``'s gyro integral
-    [rad^2]. The encoders miss the link's bending: a gap of tau loses its bending rate times tau.
-    Inside a keyframe with gyro samples on both sides, that rate is the keyframe's own RMS bending
-    rate (``bending2``), so a gap of a few samples costs (rate tau)^2, not the coasting density's
-    random walk (which for 2 ms would add 4000 times the keyframe's gyro noise and loosen the
-    chain as if the gyro were lost); a whole keyframe coasted has no such measure and takes the
-    random walk, which also caps the bending bound."""
-    coast = kf.coast_s[i]
-    walk = params.coast_rad_sqrt_s**2 * coast
-    if coast >= kf.dt:
-        return walk
-    return min(walk, kf.bending2[i] * coast * coast)
-
-
-def _linear(coefficients: dict[int, float], rhs: float, sigma: float, at: dict[int, float]):
-    """sum_j c_j x_j = rhs with noise sigma, as a LinearContainerFactor linearised at ``at``."""
-    keys = list(coefficients)
-    residual = rhs - sum(coefficients[k_] * at[k_] for k_ in keys)
-    args = [x for k_ in keys for x in (k_, np.array([[coefficients[k_]]]))]
-    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma]))
-    jf = gtsam.JacobianFactor(*args, np.array([residual]), noise)
-    lin = gtsam.Values()
-    for k_ in keys:
-        lin.insert(k_, at[k_])
-    return gtsam.LinearContainerFactor(jf, lin)
-

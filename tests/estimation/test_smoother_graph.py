@@ -1,0 +1,42 @@
+import gtsam
+import numpy as np
+import pytest
+
+from estimation.smoother import FactorGraphSmoother
+from estimation.smoother_graph import ACC_BIAS, BIAS, DEFLECTION, THETA, acc_bias_key, key, keyframe_of
+
+
+def test_every_factor_jacobian_matches_the_numerical_gradient(paper_exp):
+    """For each factor of the batch graph (priors, gyro, bias / deflection / accelerometer-bias
+    random walks, Huber accelerometer, chain): the gradient of its error from gtsam's
+    linearisation equals central differences of the error itself."""
+    est = FactorGraphSmoother(paper_exp.robot)
+    keyframes, _ = est.keyframes(paper_exp.frame_batch().slice(0, 4000))  # 2 s of rest
+    graph, values = est.graph_builder.batch_graph(keyframes)
+    rng = np.random.default_rng(0)
+    for k_ in values.keys():  # away from the initial guess, Huber kernels active
+        values.update(k_, values.atDouble(k_) + rng.normal(0.0, 1e-3))
+    checked = set()
+    for j in range(graph.size()):
+        factor = graph.at(j)
+        jf = gtsam.JacobianFactor(factor.linearize(values))
+        A, b = jf.jacobian()
+        gradient = -A.T @ b
+        for col, k_ in enumerate(factor.keys()):
+            h = 1e-7
+            plus, minus = gtsam.Values(values), gtsam.Values(values)
+            plus.update(k_, values.atDouble(k_) + h)
+            minus.update(k_, values.atDouble(k_) - h)
+            numerical = (factor.error(plus) - factor.error(minus)) / (2 * h)
+            assert numerical == pytest.approx(gradient[col], rel=1e-4, abs=1e-6 * (1 + abs(gradient[col])))
+        checked.add(type(factor).__name__)
+    assert {"PriorFactorDouble", "BetweenFactorDouble", "LinearContainerFactor"} <= checked
+
+
+def test_keys_are_gtsam_symbols_that_name_the_variable():
+    """t, b, d, g per keyframe and link (index k n + link), a for the turn-on biases."""
+    assert gtsam.DefaultKeyFormatter(key(7, 2, THETA, 3)) == "t23"
+    assert [gtsam.DefaultKeyFormatter(key(0, 1, kind, 3)) for kind in (BIAS, DEFLECTION, ACC_BIAS)] == \
+        ["b1", "d1", "g1"]
+    assert gtsam.DefaultKeyFormatter(acc_bias_key(2, 1)) == "a5"
+    assert keyframe_of(key(7, 2, DEFLECTION, 3), 3) == 7 and keyframe_of(acc_bias_key(1, 0), 3) is None

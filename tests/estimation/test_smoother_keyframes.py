@@ -1,0 +1,67 @@
+import math
+
+import numpy as np
+import pytest
+
+from estimation.smoother import SmootherParams
+from estimation.smoother_keyframes import Keyframer
+from estimation.specs import G0_M_S2
+
+RATE_HZ = 2000.0
+
+
+def _feed_turning_link(keyframer, seconds, omega_rad_s, theta0_rad, gyro_out=()):
+    """Link 1 turns at ``omega_rad_s`` (its gyro and its noise-free accelerometer agree), link 2
+    rests at theta0 with the joints; the gyro of link 2 is invalid at the frames ``gyro_out``.
+    Returns the keyframes and the true inclination of link 1 at each."""
+    keyframes, truth = [], []
+    for j in range(int(seconds * RATE_HZ)):
+        t = j / RATE_HZ
+        theta = [theta0_rad + omega_rad_s * t, theta0_rad]
+        fx = [G0_M_S2 * math.sin(x) for x in theta]  # eq (5): theta = atan2(f_x, f_y)
+        fy = [G0_M_S2 * math.cos(x) for x in theta]
+        omega = [omega_rad_s, math.nan if j in gyro_out else 0.0]
+        kf = keyframer.feed(t, [True, True], omega, fx, fy, [0.0, 0.0], [theta0_rad, 0.0],
+                            [0.0, 0.0], [0.0, 0.0])
+        if kf is not None:
+            keyframes.append(kf)
+            truth.append(theta[0])
+    return keyframes, np.array(truth)
+
+
+def test_keyframes_follow_the_gyro_and_the_accelerometer_of_each_interval():
+    params = SmootherParams(keyframe_hz=40.0)
+    keyframer = Keyframer(2, params, G0_M_S2, 1.0 / RATE_HZ)
+    omega = 0.2  # rad/s: 5 mrad per keyframe, the carried-back mean must not lag it
+    keyframes, truth = _feed_turning_link(keyframer, 1.0, omega, 0.3, gyro_out={1010, 1011})
+    t = np.array([kf.t for kf in keyframes])
+    # the first frame is a keyframe of its own, then one per 1 / keyframe_hz
+    assert t[0] == 0.0 and np.allclose(np.diff(t), 1.0 / 40.0)
+    assert [kf.count[0] for kf in keyframes[:3]] == [1, 50, 50]
+    # z is the inclination at the keyframe's end (each sample carried by the gyro), to rounding
+    z = np.array([kf.z[0] for kf in keyframes])
+    np.testing.assert_allclose(z, truth, rtol=0, atol=1e-12)
+    np.testing.assert_allclose([kf.gyro[0] for kf in keyframes[1:]], omega / 40.0, rtol=1e-9)
+    # noise-free samples: their variance is the datasheet's floor, no disturbance is tracked
+    acc_var = (params.acc_vrw_m_s_sqrt_s**2 * RATE_HZ) / G0_M_S2**2
+    assert all(kf.z_var[0] == pytest.approx(acc_var) for kf in keyframes)
+    assert max(max(kf.disturbance) for kf in keyframes) < 1e-20
+    # two frames without link 2's gyro: coasted on the encoders (at rest: no turn), counted
+    coasted = [kf for kf in keyframes if kf.coast_s[1] > 0]
+    assert len(coasted) == 1 and coasted[0].coast_s[1] == pytest.approx(2.0 / RATE_HZ)
+    assert coasted[0].gyro[1] == 0.0 and keyframer.invalid == [0, 0]
+
+
+def test_a_jump_of_the_accelerometer_is_tracked_as_disturbance_and_a_restart_forgets_it():
+    keyframer = Keyframer(2, SmootherParams(keyframe_hz=40.0), G0_M_S2, 1.0 / RATE_HZ)
+    _feed_turning_link(keyframer, 0.5, 0.0, 0.3)
+    theta = 0.31  # 10 mrad off the gyro's account
+    kf = None
+    for j in range(1000, 1101):  # two keyframes of it
+        kf = keyframer.feed(j / RATE_HZ, [True, False], [0.0, 0.0],
+                            [G0_M_S2 * math.sin(theta), 0.0], [G0_M_S2 * math.cos(theta), 0.0],
+                            [0.0, 0.0], [0.3, 0.0], [0.0, 0.0], [0.0, 0.0]) or kf
+    assert kf is not None and kf.disturbance[0] > 1e-6 and kf.z[1] is None
+    assert keyframer.invalid == [0, 101]  # link 2 flagged invalid: its accelerometer not used
+    keyframer.restart()
+    assert keyframer.interval is None and keyframer.disturbance == [0.0, 0.0]
