@@ -11,6 +11,9 @@ accelerometer readings by the biases. From the pair:
   inclination of the shipped reading minus that of the twin's, through eq (4). No estimator
   that takes inclination at rest from the accelerometers can remove it (a bias and a sag of the
   same pose are indistinguishable); an estimator at the floor is exact but for it;
+* the *carried floor*: the floor of the first rest held through the recording, what an
+  estimator leaves at a later rest when it carries the first rest's accelerometer inclination
+  across the move by the gyro (the bias's projection at the first pose instead of the last);
 * each estimator's static-deflection RMS per link, settled and in motion, the arm known but for
   the bias (``Recording.known_arm``: the true mounts and mechanics), on the shipped recording and
   on its twin (what is left without accelerometer bias: white noise, ringing, the estimator
@@ -64,6 +67,16 @@ def floor_deflection(shipped: Recording, twin: Recording) -> np.ndarray:
     return np.diff(theta_offset, axis=1, prepend=0.0)
 
 
+def carried_floor(recording: Recording, floor_rad: np.ndarray) -> np.ndarray:
+    """The floor (T, n) of the last frame before the first motion, held at every frame (the
+    floor itself where the recording never moves)."""
+    fb = recording.frame_batch()
+    motion = np.flatnonzero(metrics.windows(fb.t, fb.qd).motion)
+    if not motion.size or motion[0] == 0:
+        return floor_rad
+    return np.broadcast_to(floor_rad[motion[0] - 1], floor_rad.shape)
+
+
 def settled_rms(recording: Recording, error_rad: np.ndarray) -> np.ndarray:
     """RMS over the settled window of a per-frame error (T, n) -> (n,) [rad]."""
     fb = recording.frame_batch()
@@ -92,7 +105,9 @@ def measure(folder: str, estimators: list[str], seed: int | None = None,
     ``"<name> <model>"``."""
     shipped = load(datasets_dir(datasets) / folder) if seed is None else simulate_shipped(folder, seed=seed)
     twin = unbiased_twin(folder, seed)
-    out = {"floor": settled_rms(shipped, floor_deflection(shipped, twin))}
+    floor = floor_deflection(shipped, twin)
+    out = {"floor": settled_rms(shipped, floor),
+           "carried floor": settled_rms(shipped, carried_floor(shipped, floor))}
     for name in estimators:
         for suffix, recording in (("", shipped), (" unbiased", twin)):
             deflection, reflector = estimator_errors(recording, name)
@@ -134,12 +149,12 @@ def main(argv: list[str] | None = None) -> int:
         results = dict(zip(args.names, rows, strict=True))
     if args.seed is not None:
         print(f"scenarios of the shipped recordings simulated with seed {args.seed}")
-    labels = ["floor"] + [f"{e}{s}" for e in estimators for s in ("", " unbiased")]
+    labels = ["floor", "carried floor"] + [f"{e}{s}" for e in estimators for s in ("", " unbiased")]
     print("settled static-deflection RMS per link [mdeg]")
     print(f"{'recording':27s} " + " ".join(f"{label:>24s}" for label in labels))
     for folder, row in results.items():
         print(f"{folder:27s} " + " ".join(f"{_fmt(row[label]):>24s}" for label in labels))
-    labels = labels[1:]
+    labels = labels[2:]
     print("\nstatic-deflection RMS per link in motion [mdeg]")
     print(f"{'recording':27s} " + " ".join(f"{label:>24s}" for label in labels))
     for folder, row in results.items():

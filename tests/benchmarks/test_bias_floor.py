@@ -3,7 +3,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from benchmarks.bias_floor import floor_deflection, main
+from benchmarks import metrics
+from benchmarks.bias_floor import carried_floor, floor_deflection, main
 from estimation.kinematics import link_in_plane
 
 BIAS_IMU_M_S2 = np.array([[3e-3, -2e-3, 1e-3], [-4e-3, 1e-3, 0.0], [1e-3, 4e-3, -2e-3]])  # ~0.4 mg
@@ -44,3 +45,13 @@ def test_bad_arguments_are_clear_errors(argv, message, capsys):
     with pytest.raises(SystemExit) as exit_:
         main(argv)
     assert exit_.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_carried_floor_is_the_first_rest_held(rigid_exact):
+    fb = rigid_exact.frame_batch()
+    motion = metrics.windows(fb.t, fb.qd).motion
+    assert motion.any() and not motion[0]
+    floor = np.random.default_rng(2).normal(size=(len(fb), 3))
+    carried = carried_floor(rigid_exact, floor)
+    before = np.flatnonzero(motion)[0] - 1
+    np.testing.assert_array_equal(carried, np.broadcast_to(floor[before], floor.shape))
