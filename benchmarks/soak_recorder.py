@@ -1,6 +1,6 @@
 """Soak of the recorder under ``kill -9`` (issue: foundations, item 9).
 
-    python benchmarks/soak_recorder.py [--kills 50] [--block 0.05] [--seed 1]
+    python benchmarks/soak_recorder.py [--kills 50] [--block 0.05] [--seed 1] [--background]
 
 Each round starts a child that records as the live loop does (three 2 kHz IMUs, encoders and
 commands at 1 kHz, through ``sensors.recorder.Recorder``, as fast as it can) and reports every
@@ -10,12 +10,19 @@ dropped with a warning) and every stream reaches the last block reported (at mos
 being filled is lost); a child killed before its first block leaves a folder that ``load``
 refuses with a message naming what is missing, counted apart. Printed: rounds, blocks
 reported, rows cut mid-write, the worst loss beyond the reported block.
-``tests/benchmarks/test_soak_recorder.py`` runs the short form (3 kills).
+``--background`` records through ``sensors.background_recorder.BackgroundRecorder`` (what
+``flexsag run`` uses), paced at real time (its writer keeps up with a live loop, not with one
+run as fast as it can: what it cannot keep up with the loop drops and counts): the delay counts
+from the moment its writer child is up (starting it takes about a second), a block is reported
+once committed, and the folder is loaded once the writer, which outlives the killed loop, has
+ended.
+``tests/benchmarks/test_soak_recorder.py`` runs the short form (3 kills of each).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import tempfile
@@ -26,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from estimation.robot import paper_rig
+from sensors.background_recorder import BackgroundRecorder
 from sensors.recorder import Recorder
 from sensors.recording import RecordingError, TruncatedRowWarning, load
 
@@ -33,12 +41,20 @@ IMU_RATE_HZ = 2000.0
 PERIOD_S = 1e-3
 
 
-def child(folder: Path, block_s: float) -> None:
-    """Record until killed; print ``block T`` after each block is on disk."""
+WRITER_EXIT_S = 30.0
+"""How long the background recorder's writer may take to end after the loop is killed [s]."""
+
+
+def child(folder: Path, block_s: float, background: bool) -> None:
+    """Record until killed; print ``block T`` after each block is on disk (committed to the
+    writer, ``background``; its pid first as ``writer PID``)."""
     robot = paper_rig()
-    recorder = Recorder(folder, robot, ("commands",), block_s=block_s, source="simulated")
+    recorder = (BackgroundRecorder if background else Recorder)(folder, robot, ("commands",),
+                                                                 block_s=block_s, source="simulated")
+    if background:
+        print(f"writer {recorder.pid}", flush=True)  # the kill's delay starts now
     rng = np.random.default_rng(0)
-    n, k = robot.n_links, 0
+    n, k, start = robot.n_links, 0, time.monotonic()
     while True:
         t = k * PERIOD_S
         for j in range(2):
@@ -50,14 +66,31 @@ def child(folder: Path, block_s: float) -> None:
         if recorder.tick(t):
             print(f"block {t!r}", flush=True)
         k += 1
+        if background:  # paced at the loop's real time, which the writer keeps up with
+            time.sleep(max(0.0, start + k * PERIOD_S - time.monotonic()))
 
 
-def one_kill(folder: Path, block_s: float, delay_s: float) -> dict:
+def _wait_for_exit(pid: int, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.01)
+    raise RuntimeError(f"the writer {pid} did not end within {timeout_s} s of the loop's death")
+
+
+def one_kill(folder: Path, block_s: float, delay_s: float, background: bool = False) -> dict:
     process = subprocess.Popen([sys.executable, "-m", "benchmarks.soak_recorder", "--child", str(folder),
-                                "--block", str(block_s)], stdout=subprocess.PIPE, text=True)
+                                "--block", str(block_s), *(["--background"] if background else [])],
+                               stdout=subprocess.PIPE, text=True)
+    writer = int(process.stdout.readline().split()[1]) if background else None  # its child is up
     time.sleep(delay_s)
     process.kill()
     out, _ = process.communicate()
+    if writer is not None:
+        _wait_for_exit(writer, WRITER_EXIT_S)
     reported = [float(line.split()[1]) for line in out.splitlines() if line.startswith("block ")]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", TruncatedRowWarning)
@@ -75,10 +108,11 @@ def one_kill(folder: Path, block_s: float, delay_s: float) -> dict:
             "reached": bool(last >= t_reported - 2 * PERIOD_S), "beyond_s": float(t_reported - last)}
 
 
-def soak(kills: int, block_s: float, seed: int) -> list[dict]:
+def soak(kills: int, block_s: float, seed: int, background: bool = False) -> list[dict]:
     rng = np.random.default_rng(seed)
     with tempfile.TemporaryDirectory() as tmp:
-        return [one_kill(Path(tmp) / f"run{k}", block_s, float(rng.uniform(0.3, 2.0))) for k in range(kills)]
+        return [one_kill(Path(tmp) / f"run{k}", block_s, float(rng.uniform(0.3, 2.0)), background)
+                for k in range(kills)]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -86,12 +120,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--kills", type=int, default=50)
     parser.add_argument("--block", type=float, default=0.05)
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--background", action="store_true",
+                        help="record through the background recorder (flexsag run's)")
     parser.add_argument("--child", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child is not None:
-        child(args.child, args.block)
+        child(args.child, args.block, args.background)
         return 0
-    rounds = soak(args.kills, args.block, args.seed)
+    rounds = soak(args.kills, args.block, args.seed, args.background)
     failed = [k for k, r in enumerate(rounds) if not r["reached"]]
     started = sum(r["started"] for r in rounds)
     early = sorted({r["error"] for r in rounds if not r["started"]})

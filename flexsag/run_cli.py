@@ -83,10 +83,10 @@ def run(args: argparse.Namespace) -> int:
     from controller.damping import DampingController, DampingParams
     from controller.loop import loop_estimator, make_controller, run_loop
     from flexsag.cli import load_robot
+    from sensors.background_recorder import BackgroundRecorder
     from sensors.plant.hil_source import HilSource
     from sensors.plant.plant import FlexiblePlant
     from sensors.plant.sim_source import SimSource
-    from sensors.recorder import Recorder
 
     if args.fast and args.plant == "hil":
         raise ValueError("--fast: hardware-in-the-loop runs in real time only")
@@ -127,19 +127,20 @@ def run(args: argparse.Namespace) -> int:
                    f"{', unbiased accelerometers' if args.unbiased_accelerometers else ''}, "
                    f"payload {config.mechanics.payload_kg:g} kg, seed {args.seed}, "
                    + ("ideal rig" if config.realism is None else f"rig seed {config.rig_seed}"))
-    recorder = Recorder(args.record, source.robot,
-                        (*source.streams, "reference", "commands", "estimates"),
-                        estimate_std=estimator.provides_std, block_s=args.block,
-                        source="simulated", description=description,
-                        encoder_rate_hz=config.encoder.rate_hz,
-                        tracker_rate_hz=config.tracker.rate_hz, tracker_frame=source.tracker_frame,
-                        truth_rig=source.truth_rig,
-                        extra={"loop": {"robot_file": None if args.robot is None else str(args.robot),
-                                        "estimator": args.estimator, "compensation": mode,
-                                        "damping": damping is not None,
-                                        "unbiased_accelerometers": args.unbiased_accelerometers,
-                                        "control_rate_hz": args.rate, "plant": args.plant,
-                                        "scenario": args.scenario, "realtime": not args.fast}})
+    recorder = BackgroundRecorder(args.record, source.robot,
+                                  (*source.streams, "reference", "commands", "estimates"),
+                                  estimate_std=estimator.provides_std, block_s=args.block,
+                                  source="simulated", description=description,
+                                  encoder_rate_hz=config.encoder.rate_hz,
+                                  tracker_rate_hz=config.tracker.rate_hz,
+                                  tracker_frame=source.tracker_frame, truth_rig=source.truth_rig,
+                                  extra={"loop": {
+                                      "robot_file": None if args.robot is None else str(args.robot),
+                                      "estimator": args.estimator, "compensation": mode,
+                                      "damping": damping is not None,
+                                      "unbiased_accelerometers": args.unbiased_accelerometers,
+                                      "control_rate_hz": args.rate, "plant": args.plant,
+                                      "scenario": args.scenario, "realtime": not args.fast}})
     stopping = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stopping.set())

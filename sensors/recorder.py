@@ -56,19 +56,17 @@ class Recorder:
         self.block_s = block_s
         self.fsync = fsync
         self.blocks_written = 0
-        n = robot.n_links
         info = metadata(robot, streams, ".csv", **meta)
-        headers = {f"imu{k + 1}": IMU_COLUMNS + ["status"] for k in range(n)}
-        headers["encoders"] = ["t_s"] + joint_columns("q", "rad", n)
-        layouts = {"reference": reference_columns(n), "tracker": TRACKER_COLUMNS,
-                   "truth": truth_columns(n), "commands": commands_columns(n),
-                   "estimates": estimates_columns(n, estimate_std)}
-        headers.update({name: layouts[name] for name in streams})
+        headers = stream_columns(robot, streams, estimate_std)
         tmp = self.folder / "recording.json.tmp"
         tmp.write_text(json.dumps(info, indent=2) + "\n")
         self._files: dict[str, TextIO] = {}
         self._rows: dict[str, list[str]] = {}
+        self.columns = headers
+        """Each stream's CSV header (``stream_columns``)."""
         self._width = {name: len(h) for name, h in headers.items()}
+        self._integer = {name: [j for j, c in enumerate(h) if c in INTEGER_COLUMNS]
+                         for name, h in headers.items()}
         for name, header in headers.items():
             fh = (self.folder / f"{name}.csv").open("w", encoding="ascii")
             fh.write(",".join(header) + "\n")
@@ -94,6 +92,21 @@ class Recorder:
         if len(row) != self._width[stream]:
             raise ValueError(f"{stream}: expected {self._width[stream]} values with t_s, got {len(row)}")
         rows.append(",".join(map(_cell, row)))
+
+    def write_rows(self, stream: str, rows: np.ndarray) -> None:
+        """Queue rows (m, columns) of ``stream`` as numbers, the time stamp first; the
+        ``INTEGER_COLUMNS`` written as integers, so that the text equals ``write``'s."""
+        if stream not in self._rows:
+            raise KeyError(f"{stream!r}: not a stream of this recording ({sorted(self._rows)})")
+        rows = np.asarray(rows, dtype=float)
+        if rows.ndim != 2 or rows.shape[1] != self._width[stream]:
+            raise ValueError(f"{stream}: expected rows of {self._width[stream]} values with t_s, "
+                             f"got shape {rows.shape}")
+        integer = self._integer[stream]
+        for row in rows.tolist():
+            for j in integer:
+                row[j] = int(row[j])
+            self._rows[stream].append(",".join(map(_cell, row)))
 
     def tick(self, t_s: float) -> bool:
         """Call once per control period with the loop time: writes a block when one is due."""
@@ -134,6 +147,24 @@ class Recorder:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+INTEGER_COLUMNS = frozenset({"status"})
+"""Columns whose values are integers (the STIM300 status byte)."""
+
+
+def stream_columns(robot: RobotModel, streams: tuple[str, ...],
+                   estimate_std: bool = False) -> dict[str, list[str]]:
+    """The CSV header of every file of a recording of ``robot``: the IMUs and the encoders,
+    then the optional ``streams``."""
+    n = robot.n_links
+    headers = {f"imu{k + 1}": IMU_COLUMNS + ["status"] for k in range(n)}
+    headers["encoders"] = ["t_s"] + joint_columns("q", "rad", n)
+    layouts = {"reference": reference_columns(n), "tracker": TRACKER_COLUMNS,
+               "truth": truth_columns(n), "commands": commands_columns(n),
+               "estimates": estimates_columns(n, estimate_std)}
+    headers.update({name: layouts[name] for name in streams})
+    return headers
 
 
 def _cell(value: float | int | bool) -> str:
