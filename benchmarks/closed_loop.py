@@ -4,6 +4,7 @@ estimator and compensation mode removes.
     python benchmarks/closed_loop.py [--scenarios LIST] [--estimators LIST] [--modes tool,paper]
                                      [--unbiased] [--jobs N] [--seed N] [--rig-seed N]
                                      [--ideal | --robot FILE] [--param ESTIMATOR.NAME=VALUE ...]
+                                     [--background-tool]
 
 Each cell runs the live loop (``controller.loop.run_loop``, as fast as possible, ``SimSource``)
 on a scenario with each estimator at its closed-loop defaults (``loop_estimator``), plus the
@@ -17,6 +18,9 @@ move (``response``). ``--unbiased`` zeroes the drawn accelerometer biases (the t
 The plant is the realistic rig of ``--rig-seed`` (default ``--seed``; ``sensors.plant.realism``),
 or with ``--ideal`` the ideal one; the estimator and the controller use the nominal robot part,
 or ``--robot FILE`` (e.g. from ``flexsag calibrate`` on a tour of the same rig seed).
+``--background-tool`` runs the tool mode's step off the control path, as ``flexsag run`` does
+(``controller.tool_worker``; its offsets then trail by the step's time, and the runs are no
+longer repeatable to the bit).
 """
 
 from __future__ import annotations
@@ -54,11 +58,12 @@ class Rig:
 
 def closed_loop_trace(scenario: str, estimator: str | None, mode: str, unbiased: bool, seed: int,
                       params: dict | None = None, rig: Rig = Rig(),
-                      damping: DampingParams | None = None, duration_s: float | None = None):
+                      damping: DampingParams | None = None, duration_s: float | None = None,
+                      background_tool: bool = False):
     """(trace arrays with the tracker in the base frame, robot, moves) of one fast closed-loop
     run; ``estimator`` None: no compensation (the complementary chain runs, unused);
     ``damping``: with active damping (``controller.damping``); ``duration_s``: instead of the
-    scenario's."""
+    scenario's; ``background_tool``: the tool step off the control path."""
     sc = SCENARIOS[scenario]
     moves = sc.moves(seed)
     config = plant_config(scenario)
@@ -72,7 +77,8 @@ def closed_loop_trace(scenario: str, estimator: str | None, mode: str, unbiased:
     trace = LoopTrace()
     duration = duration_s or sc.duration_s or moves.end_s + 12.0
     run_loop(source, est, moves, duration, compensate=estimator is not None, compensation=mode,
-             trace=trace, controller=None if estimator is None else make_controller(robot, est, None, mode),
+             trace=trace, controller=None if estimator is None else make_controller(
+                 robot, est, None, mode, background_tool=background_tool),
              damping=None if damping is None else DampingController(robot, damping))
     arrays = trace.arrays()
     if (T := source.truth_base_T_tracker) is not None:
@@ -106,8 +112,10 @@ def response(t: np.ndarray, error_m: np.ndarray, end_s: float, sag_m: np.ndarray
 
 
 def cell(scenario: str, estimator: str | None, mode: str, unbiased: bool, seed: int,
-         params: dict, sag_m: np.ndarray | None = None, rig: Rig = Rig()) -> dict:
-    trace, robot, moves = closed_loop_trace(scenario, estimator, mode, unbiased, seed, params, rig)
+         params: dict, sag_m: np.ndarray | None = None, rig: Rig = Rig(),
+         background_tool: bool = False) -> dict:
+    trace, robot, moves = closed_loop_trace(scenario, estimator, mode, unbiased, seed, params, rig,
+                                            background_tool=background_tool)
     t, error = tracker_error(trace, robot)
     out = response(t, error, moves.end_s, np.zeros(3) if sag_m is None else sag_m)
     return {"scenario": scenario, "estimator": estimator or "none", "mode": mode if estimator else "off",
@@ -127,6 +135,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--robot", type=Path, help="robot file the estimator and controller use")
     parser.add_argument("--param", action="append", default=[], metavar="ESTIMATOR.NAME=VALUE",
                         help="an estimator parameter, e.g. complementary.lowpass_stages=1")
+    parser.add_argument("--background-tool", action="store_true",
+                        help="the tool step off the control path, as flexsag run runs it")
     args = parser.parse_args(argv)
     scenarios = args.scenarios.split(",")
     estimators = args.estimators.split(",")
@@ -155,13 +165,16 @@ def main(argv: list[str] | None = None) -> int:
         sag = {r["scenario"]: r["final_m"] for r in baselines}
         rows = baselines + list(pool.map(cell, *zip(*jobs, strict=True), [args.unbiased] * len(jobs),
                                          [args.seed] * len(jobs), [params] * len(jobs),
-                                         [sag[s] for s, _, _ in jobs], [rig] * len(jobs)))
+                                         [sag[s] for s, _, _ in jobs], [rig] * len(jobs),
+                                         [args.background_tool] * len(jobs)))
     off = {r["scenario"]: r["settled_m"] for r in baselines}
     plant = "ideal rig" if args.ideal else f"rig seed {args.rig_seed or args.seed}"
     print(f"closed loop, seed {args.seed}, {plant}"
           + (f", robot file {args.robot}" if args.robot else ", nominal robot")
           + f"{', unbiased accelerometers' if args.unbiased else ''}"
-          f"{', params ' + str(params) if params else ''}: settled tracker - FK(q_desired) RMS")
+          f"{', params ' + str(params) if params else ''}"
+          f"{', tool step in the background' if args.background_tool else ''}: "
+          "settled tracker - FK(q_desired) RMS")
     print(f"{'scenario':14s} {'estimator':14s} {'mode':6s} {'settled mm':>10s} {'reduction':>10s} "
           f"{'overshoot':>10s} {'2% settle s':>11s}")
     for r in rows:

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controller.tool_worker import ToolWorker
 from estimation import statics
 from estimation.filters import lowpass_coefficient, lowpass_step
 from estimation.interface import Estimate
@@ -190,6 +191,49 @@ def lowest_resonance_hz(robot: RobotModel, q_rad: np.ndarray | None = None) -> f
     return float(natural_frequencies_hz(robot, q_rad)[0])
 
 
+class ToolCompensation:
+    """The tool mode's offsets, one warm-started fixed-point step (``tool_step``) per ``step``:
+    the held estimate's residual over the mechanics' deflection at the pose it was measured at,
+    low-passed (``residual_cutoff_hz``; the first residual starts the filter), added to the
+    mechanics' deflection at q_ref. The shapes' iterations start from the last ones: a step
+    costs ~0.6 ms (``benchmarks/speed_controller.py``), which ``ToolWorker`` takes off the
+    control path."""
+
+    def __init__(self, robot: RobotModel, residual_cutoff_hz: float | None) -> None:
+        self.robot = robot
+        self.residual_cutoff_hz = residual_cutoff_hz
+        n = robot.n_links
+        self.offsets = np.zeros(n)
+        self._residual: list[np.ndarray] | None = None  # the low-pass sections' states
+        self._shape_held: statics.StaticShape | None = None  # warm starts of the shapes
+        self._shape_held_q = self._model_held = np.zeros(n)
+        self._shape_ref: statics.StaticShape | None = None
+
+    @staticmethod
+    def _passes(last: statics.StaticShape | None) -> int | None:
+        """Iterate the first shape to convergence, then track it (``TRACKING_PASSES``)."""
+        return None if last is None else TRACKING_PASSES
+
+    def step(self, q_desired: np.ndarray, held: np.ndarray, held_q: np.ndarray) -> np.ndarray:
+        """The offsets (n,) [rad] after one step towards the fixed point at ``q_desired``, for
+        the held estimate ``held`` measured at the encoder angles ``held_q``."""
+        if self._shape_held is None or np.abs(held_q - self._shape_held_q).max() > SAME_POSE_RAD:
+            self._shape_held = statics.static_shape(self.robot, held_q, order=2, start=self._shape_held,
+                                                    passes=self._passes(self._shape_held))
+            self._shape_held_q = held_q
+            self._model_held = statics.imu_deflection(self.robot, self._shape_held)
+        residual = held - self._model_held
+        if self.residual_cutoff_hz is not None:
+            if self._residual is None:  # the first residual starts the filter
+                self._residual = [residual] * RESIDUAL_STAGES
+            beta = lowpass_coefficient(self.residual_cutoff_hz, TOOL_UPDATE_S)
+            for k in range(RESIDUAL_STAGES):
+                residual = self._residual[k] = lowpass_step(self._residual[k], residual, beta)
+        self.offsets, self._shape_ref = tool_step(self.robot, q_desired, residual, self.offsets,
+                                                  self._shape_ref, passes=self._passes(self._shape_ref))
+        return self.offsets
+
+
 class CompensationController:
     """q_ref = q_desired - slew_limited(level * clamp(correction)), the correction by
     ``compensation`` mode (module docstring); ``update`` once per period."""
@@ -198,7 +242,7 @@ class CompensationController:
                  cutoff_hz: float | None = None, lowest_resonance_hz: float | None = None,
                  damping_ratio: float | None = None, lowpass_stages: int = 1, *,
                  robot: RobotModel | None = None, compensation: str = "tool",
-                 force: bool = False) -> None:
+                 force: bool = False, background_tool: bool = False) -> None:
         self.params = params or CompensationParams()
         self.n = n_joints
         if compensation not in COMPENSATION_MODES:
@@ -220,10 +264,10 @@ class CompensationController:
         self._held = np.zeros(n_joints)
         self._held_q: np.ndarray | None = None
         self._offsets = np.zeros(n_joints)
-        self._residual: list[np.ndarray] | None = None  # the low-pass sections' states
-        self._shape_held: statics.StaticShape | None = None  # warm starts of the shapes
-        self._shape_held_q = self._model_held = np.zeros(n_joints)
-        self._shape_ref: statics.StaticShape | None = None
+        self._tool: ToolCompensation | ToolWorker | None = None
+        if compensation == "tool":
+            tool = ToolWorker if background_tool else ToolCompensation
+            self._tool = tool(robot, self.params.residual_cutoff_hz)
         self._next_tool_update = -math.inf
         self._level = 0.0
         self._target_level = 0.0
@@ -252,38 +296,33 @@ class CompensationController:
         shape = 0.5 - 0.5 * math.cos(math.pi * s)
         return self._ramp_from + (self._target_level - self._ramp_from) * shape
 
-    @staticmethod
-    def _passes(last: statics.StaticShape | None) -> int | None:
-        """Iterate the first shape to convergence, then track it (``TRACKING_PASSES``)."""
-        return None if last is None else TRACKING_PASSES
-
     def _tool_correction(self, t: float, q_desired: np.ndarray) -> np.ndarray:
-        """The offsets of ``tool_reference``: one warm-started fixed-point step (``tool_step``)
-        per ``TOOL_UPDATE_S``, from the held estimate's residual over the model at the pose it
-        was measured at, low-passed (``residual_cutoff_hz``; the first residual starts the
-        filter). The shapes' iterations start from the last ones: a step costs ~0.6 ms
-        (``benchmarks/speed_controller.py``)."""
+        """The offsets of ``tool_reference`` (``ToolCompensation``): a step per ``TOOL_UPDATE_S``
+        from the held estimate, in this period or, with ``background_tool``, in ``ToolWorker``'s
+        child (the newest offsets it has answered; zero before the first)."""
         if self._held_q is None:  # no estimate yet: nothing to correct
             return self._offsets
         if t >= self._next_tool_update:
             self._next_tool_update = t + TOOL_UPDATE_S
-            if self._shape_held is None or np.abs(self._held_q - self._shape_held_q).max() > SAME_POSE_RAD:
-                self._shape_held = statics.static_shape(self.robot, self._held_q, order=2,
-                                                        start=self._shape_held,
-                                                        passes=self._passes(self._shape_held))
-                self._shape_held_q = self._held_q
-                self._model_held = statics.imu_deflection(self.robot, self._shape_held)
-            residual = self._held - self._model_held
-            cutoff = self.params.residual_cutoff_hz
-            if cutoff is not None:
-                if self._residual is None:  # the first residual starts the filter
-                    self._residual = [residual] * RESIDUAL_STAGES
-                beta = lowpass_coefficient(cutoff, TOOL_UPDATE_S)
-                for k in range(RESIDUAL_STAGES):
-                    residual = self._residual[k] = lowpass_step(self._residual[k], residual, beta)
-            self._offsets, self._shape_ref = tool_step(self.robot, q_desired, residual, self._offsets,
-                                                       self._shape_ref, passes=self._passes(self._shape_ref))
+            if isinstance(self._tool, ToolWorker):
+                self._tool.post(t, q_desired, self._held, self._held_q)
+            else:
+                self._offsets = self._tool.step(q_desired, self._held, self._held_q)
+        if isinstance(self._tool, ToolWorker):
+            self._offsets = self._tool.offsets
         return self._offsets
+
+    def wait_for_tool(self, t: float, lag_s: float) -> None:
+        """With ``background_tool``: block until the offsets answer a request no older than
+        ``lag_s`` before ``t`` (``ToolWorker.wait_until_within``; a simulated plant faster than
+        real time waits here, outside the control period)."""
+        if isinstance(self._tool, ToolWorker):
+            self._tool.wait_until_within(t, lag_s)
+
+    def close(self) -> None:
+        """End ``ToolWorker``'s child, if one runs."""
+        if isinstance(self._tool, ToolWorker):
+            self._tool.close()
 
     def update(self, t: float, q_desired: np.ndarray, estimate: Estimate | None,
                q_measured: np.ndarray | None = None) -> Command:

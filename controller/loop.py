@@ -231,13 +231,14 @@ def loop_estimator(name: str, robot: RobotModel, **params) -> Estimator:
 
 def make_controller(robot: RobotModel, estimator: Estimator, params: CompensationParams | None,
                     compensation: str = "tool", force: bool = False,
-                    compensate: bool = True) -> CompensationController:
+                    compensate: bool = True, background_tool: bool = False) -> CompensationController:
     """A controller for ``robot`` (``compensation`` mode) that checks the estimator's static
     low-pass (if it has one) against the first resonance of the robot model's mechanics and
     refuses one that would ring the arm up unless ``force`` (``ResonanceError``); a controller
     that will not ``compensate`` (the baseline) feeds nothing back and is not checked. An
     estimator with a static low-pass of its own is not low-passed again by the tool mode
-    (``CompensationParams.residual_cutoff_hz``)."""
+    (``CompensationParams.residual_cutoff_hz``). ``background_tool``: the tool mode's step runs
+    off the control path (``controller.tool_worker``; ``run_loop`` closes it)."""
     cutoff = getattr(estimator.params, "cutoff_hz", None) if compensate else None
     stages = getattr(estimator.params, "lowpass_stages", 1)
     damping = robot.mechanics.damping_ratio if robot.mechanics is not None else None
@@ -246,7 +247,8 @@ def make_controller(robot: RobotModel, estimator: Estimator, params: Compensatio
     if getattr(estimator.params, "cutoff_hz", None) is not None:  # a static low-pass of its own
         params = replace(params, residual_cutoff_hz=None)
     return CompensationController(robot.n_links, params, cutoff, resonance, damping, stages,
-                                  robot=robot, compensation=compensation, force=force)
+                                  robot=robot, compensation=compensation, force=force,
+                                  background_tool=background_tool)
 
 
 def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, duration_s: float, *,
@@ -296,8 +298,7 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
         background = getattr(type(estimator), "blocking_update", False)
     if background:  # the last step before the run, whose end closes it
         estimator = BackgroundEstimator(estimator)
-    if realtime:
-        gc.freeze()  # what exists now is never collected again: no long gen-2 pauses mid-run
+    gc.freeze()  # what exists now is never collected again: no long gen-2 pauses mid-run
     source.start()
     t0 = time.monotonic()
     try:
@@ -309,8 +310,10 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
                 wait = t0 + t_k - time.monotonic()
                 if wait > 0:
                     time.sleep(wait)
-            elif isinstance(estimator, BackgroundEstimator):
-                estimator.wait_until_within(FAST_LAG_S)
+            else:  # a simulated plant faster than real time waits for what runs beside it
+                if isinstance(estimator, BackgroundEstimator):
+                    estimator.wait_until_within(FAST_LAG_S)
+                controller.wait_for_tool(t_cmd[k], FAST_LAG_S)
             block = source.poll(t_k)
             tic = time.perf_counter()
             if checker is not None:
@@ -344,10 +347,10 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
                 progress(t_k, report)
     finally:
         source.close()
+        controller.close()
         if recorder is not None:
             recorder.close()
-        if realtime:
-            gc.unfreeze()
+        gc.unfreeze()
         if isinstance(estimator, BackgroundEstimator):
             estimator.close()
     used = budgets[:report.periods]

@@ -110,7 +110,8 @@ def run(args: argparse.Namespace) -> int:
     try:  # a refused setting stops here, before anything is recorded
         robot = source.robot if described is None else described  # a calibrated file: its values
         estimator = loop_estimator(args.estimator, robot, **parse_params(args.param))
-        controller = make_controller(robot, estimator, None, args.compensation, args.force, compensate)
+        controller = make_controller(robot, estimator, None, args.compensation, args.force, compensate,
+                                     background_tool=True)
         damping = None
         if args.damping:
             damping = DampingController(robot, DampingParams.from_dict(parse_params(args.damping_param)),
