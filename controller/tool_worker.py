@@ -13,12 +13,13 @@ error in ``error``; nothing raises into the loop.
 
 from __future__ import annotations
 
+import os
 import threading
 from typing import Any
 
 import numpy as np
 
-from estimation.child_process import ChildProcess, serve
+from estimation.child_process import BACKGROUND_NICENESS, ChildProcess, serve
 from estimation.robot import RobotModel
 
 
@@ -101,6 +102,7 @@ def _serve() -> None:
     ("step", q_desired, held, held_q) answers its offsets."""
     from controller.compensation import ToolCompensation
 
+    os.nice(BACKGROUND_NICENESS)
     held: dict[str, Any] = {}
 
     def handle(request: tuple) -> Any:

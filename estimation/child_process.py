@@ -19,6 +19,11 @@ from typing import Any
 
 import numpy as np
 
+BACKGROUND_NICENESS = 10
+"""A child that works beside the control loop (its recorder, its tool step) lowers its own
+scheduling priority by this much (``os.nice``), so that on a machine with fewer cores than busy
+processes the scheduler preempts it, not the loop."""
+
 
 class ArrayRing:
     """Rows handed from one thread to another in preallocated arrays (``capacity`` rows, one

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from estimation.child_process import ChildProcess
+from estimation.child_process import BACKGROUND_NICENESS, ChildProcess
 from estimation.robot import RobotModel
 from sensors.recorder import Recorder, stream_columns
 
@@ -196,6 +196,7 @@ def _serve() -> None:
     to the caller); then every ``POLL_S`` the committed rows are appended, until ("close",)
     (answered with the rows written per stream after a last pass) or the end of the input (the
     loop died: a last pass, then the files are closed). The mapped file is removed as it ends."""
+    os.nice(BACKGROUND_NICENESS)
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
 
     def answer(value: tuple) -> None:
