@@ -87,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
     from sensors.plant.hil_source import HilSource
     from sensors.plant.plant import FlexiblePlant
     from sensors.plant.sim_source import SimSource
+    from sensors.recorder import Recorder
 
     if args.fast and args.plant == "hil":
         raise ValueError("--fast: hardware-in-the-loop runs in real time only")
@@ -110,8 +111,13 @@ def run(args: argparse.Namespace) -> int:
     try:  # a refused setting stops here, before anything is recorded
         robot = source.robot if described is None else described  # a calibrated file: its values
         estimator = loop_estimator(args.estimator, robot, **parse_params(args.param))
+        # beside the loop: the tool step and the recording (children of this process), with the
+        # simulated plant; the HIL plant runs from its construction on and pins this process to
+        # one core, so children started after it would cost its run their start-up (about 1 s
+        # each) and share the loop's core: there both stay in the loop
+        beside = args.plant == "sim"
         controller = make_controller(robot, estimator, None, args.compensation, args.force, compensate,
-                                     background_tool=True)
+                                     background_tool=beside)
         damping = None
         if args.damping:
             damping = DampingController(robot, DampingParams.from_dict(parse_params(args.damping_param)),
@@ -128,20 +134,21 @@ def run(args: argparse.Namespace) -> int:
                    f"{', unbiased accelerometers' if args.unbiased_accelerometers else ''}, "
                    f"payload {config.mechanics.payload_kg:g} kg, seed {args.seed}, "
                    + ("ideal rig" if config.realism is None else f"rig seed {config.rig_seed}"))
-    recorder = BackgroundRecorder(args.record, source.robot,
-                                  (*source.streams, "reference", "commands", "estimates"),
-                                  estimate_std=estimator.provides_std, block_s=args.block,
-                                  source="simulated", description=description,
-                                  encoder_rate_hz=config.encoder.rate_hz,
-                                  tracker_rate_hz=config.tracker.rate_hz,
-                                  tracker_frame=source.tracker_frame, truth_rig=source.truth_rig,
-                                  extra={"loop": {
-                                      "robot_file": None if args.robot is None else str(args.robot),
-                                      "estimator": args.estimator, "compensation": mode,
-                                      "damping": damping is not None,
-                                      "unbiased_accelerometers": args.unbiased_accelerometers,
-                                      "control_rate_hz": args.rate, "plant": args.plant,
-                                      "scenario": args.scenario, "realtime": not args.fast}})
+    recorder_class = BackgroundRecorder if beside else Recorder
+    recorder = recorder_class(args.record, source.robot,
+                              (*source.streams, "reference", "commands", "estimates"),
+                              estimate_std=estimator.provides_std, block_s=args.block,
+                              source="simulated", description=description,
+                              encoder_rate_hz=config.encoder.rate_hz,
+                              tracker_rate_hz=config.tracker.rate_hz,
+                              tracker_frame=source.tracker_frame, truth_rig=source.truth_rig,
+                              extra={"loop": {
+                                  "robot_file": None if args.robot is None else str(args.robot),
+                                  "estimator": args.estimator, "compensation": mode,
+                                  "damping": damping is not None,
+                                  "unbiased_accelerometers": args.unbiased_accelerometers,
+                                  "control_rate_hz": args.rate, "plant": args.plant,
+                                  "scenario": args.scenario, "realtime": not args.fast}})
     stopping = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stopping.set())
