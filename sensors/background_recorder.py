@@ -36,7 +36,7 @@ import numpy as np
 
 from estimation.child_process import BACKGROUND_NICENESS, ChildProcess
 from estimation.robot import RobotModel
-from sensors.recorder import Recorder, stream_columns
+from sensors.recorder import BlockTicks, Recorder, stream_columns
 
 POLL_S = 0.005
 """How often the child looks for committed blocks [s]."""
@@ -69,7 +69,7 @@ class SharedRows:
         return self.rings[name][np.arange(start, stop) % self.capacity]
 
 
-class BackgroundRecorder:
+class BackgroundRecorder(BlockTicks):
     """``Recorder``'s arguments; ``capacity_rows``: each stream's ring, how far the child may
     fall behind before the loop drops rows (65536: 33 s of a 2 kHz IMU)."""
 
@@ -96,7 +96,6 @@ class BackgroundRecorder:
             with contextlib.suppress(FileNotFoundError):  # the child removes it as it ends
                 os.unlink(path)
             raise
-        self._next_block_s: float | None = None
         self._closed = False
         self.blocks_written = 0
         """Blocks committed to the child."""
@@ -119,30 +118,18 @@ class BackgroundRecorder:
             self.lost_rows += 1
             return
         row = self._shared.rings[stream][written % self._shared.capacity]
+        count = 1 + sum(v.size if isinstance(v, np.ndarray) else 1 for v in values)
+        if count != row.size:
+            raise ValueError(f"{stream}: expected {row.size} values with t_s, got {count}")
         row[0], j = t_s, 1
-        try:
-            for v in values:
-                if isinstance(v, np.ndarray):
-                    row[j:j + v.size] = v.ravel()
-                    j += v.size
-                else:
-                    row[j] = v
-                    j += 1
-        except ValueError:  # more values than the row has room for
-            j = -1
-        if j != row.size:
-            raise ValueError(f"{stream}: expected {row.size} values with t_s, got a different count")
+        for v in values:
+            if isinstance(v, np.ndarray):
+                row[j:j + v.size] = v.ravel()
+                j += v.size
+            else:
+                row[j] = v
+                j += 1
         self._written[stream] = written + 1
-
-    def tick(self, t_s: float) -> bool:
-        """Call once per control period with the loop time: commits a block when one is due."""
-        if self._next_block_s is None:
-            self._next_block_s = t_s + self.block_s
-        if t_s < self._next_block_s:
-            return False
-        self.flush()
-        self._next_block_s = t_s + self.block_s
-        return True
 
     def flush(self) -> None:
         """Commit what is queued now as a block (the child appends it on its own time)."""

@@ -30,7 +30,28 @@ from sensors.recording import (
 )
 
 
-class Recorder:
+class BlockTicks:
+    """``tick`` once per control period with the loop time: ``flush`` is called every
+    ``block_s`` of it, from the first tick on (a recorder's blocks)."""
+
+    block_s: float
+    _next_block_s: float | None = None
+
+    def tick(self, t_s: float) -> bool:
+        """Call once per control period with the loop time: flushes a block when one is due."""
+        if self._next_block_s is None:
+            self._next_block_s = t_s + self.block_s
+        if t_s < self._next_block_s:
+            return False
+        self.flush()
+        self._next_block_s = t_s + self.block_s
+        return True
+
+    def flush(self) -> None:
+        raise NotImplementedError
+
+
+class Recorder(BlockTicks):
     """Append rows to the files of one recording folder.
 
     Args:
@@ -74,7 +95,6 @@ class Recorder:
             self._rows[name] = []
         self._flush_files()
         os.replace(tmp, self.folder / "recording.json")
-        self._next_block_s: float | None = None
 
     def write(self, stream: str, t_s: float, *values: Any) -> None:
         """Queue one row of ``stream`` (``imu1``, ``encoders``, ``commands``, ...): the time stamp
@@ -107,16 +127,6 @@ class Recorder:
             for j in integer:
                 row[j] = int(row[j])
             self._rows[stream].append(",".join(map(_cell, row)))
-
-    def tick(self, t_s: float) -> bool:
-        """Call once per control period with the loop time: writes a block when one is due."""
-        if self._next_block_s is None:
-            self._next_block_s = t_s + self.block_s
-        if t_s < self._next_block_s:
-            return False
-        self.flush()
-        self._next_block_s = t_s + self.block_s
-        return True
 
     def flush(self) -> None:
         """Append every queued row to its file now."""
