@@ -25,25 +25,41 @@ from typing import Any
 
 import numpy as np
 
-from estimation.child_process import ArrayRing, ChildProcess, serve
+from estimation.child_process import ChildProcess, serve
 from estimation.interface import Estimate, Estimator, Frame, estimator_class
 
 FIELDS = ("t", "q", "qd", "qdd", "gyro", "acc", "valid")
 """A ``Frame``'s fields, in order."""
 
 
-class FrameRing(ArrayRing):
-    """The frames the loop hands over (``ArrayRing`` of a ``Frame``'s fields): the loop's thread
-    puts one frame at a time, the feeder takes the frames written since its last batch."""
+class FrameRing:
+    """The frames the loop hands over, in preallocated arrays (``capacity`` frames): the loop's
+    thread writes one frame at a time (a few array rows, no object to pickle), the feeder reads
+    the rows written since its last batch as arrays. One writer, one reader."""
 
     def __init__(self, n_links: int, capacity: int) -> None:
         shapes = {"t": (), "q": (n_links,), "qd": (n_links,), "qdd": (n_links,),
                   "gyro": (n_links, 3), "acc": (n_links, 3), "valid": (n_links,)}
-        fields = {name: (shape, bool if name == "valid" else float) for name, shape in shapes.items()}
-        super().__init__(fields, capacity, "frames")
+        self.capacity = capacity
+        self.rows = {name: np.empty((capacity, *shape), bool if name == "valid" else float)
+                     for name, shape in shapes.items()}
+        self.written = 0
+        """Frames written so far (the next one goes to row ``written % capacity``)."""
 
     def put(self, frame: Frame) -> None:
-        super().put(*(getattr(frame, name) for name in FIELDS))
+        k = self.written % self.capacity
+        for name in FIELDS:
+            self.rows[name][k] = getattr(frame, name)
+        self.written += 1
+
+    def take(self, start: int, stop: int) -> dict[str, np.ndarray]:
+        """Frames ``start:stop`` (counted from the first written) as arrays; a ``RuntimeError``
+        if the writer has overwritten some of them."""
+        if self.written - start > self.capacity:
+            raise RuntimeError(f"the background estimator fell {self.written - start} frames behind "
+                               f"(room for {self.capacity})")
+        rows = np.arange(start, stop) % self.capacity
+        return {name: self.rows[name][rows] for name in FIELDS}
 
 
 class BackgroundEstimator:

@@ -17,46 +17,10 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
-
 BACKGROUND_NICENESS = 10
 """A child that works beside the control loop (its recorder, its tool step) lowers its own
 scheduling priority by this much (``os.nice``), so that on a machine with fewer cores than busy
 processes the scheduler preempts it, not the loop."""
-
-
-class ArrayRing:
-    """Rows handed from one thread to another in preallocated arrays (``capacity`` rows, one
-    array per field of ``fields``: name -> (shape of one row, dtype)): the writer puts one row at
-    a time (a few array copies, no object to pickle on its path), the reader takes the rows
-    written since its last take as arrays. One writer, one reader; ``what`` names the rows
-    (plural) in the error of a reader that fell behind."""
-
-    def __init__(self, fields: dict[str, tuple[tuple[int, ...], Any]], capacity: int,
-                 what: str = "rows") -> None:
-        if not (isinstance(capacity, int) and capacity > 0):
-            raise ValueError(f"capacity: expected a positive number of rows, got {capacity!r}")
-        self.capacity = capacity
-        self.what = what
-        self.rows = {name: np.empty((capacity, *shape), dtype) for name, (shape, dtype) in fields.items()}
-        self.written = 0
-        """Rows written so far (the next one goes to row ``written % capacity``)."""
-
-    def put(self, *values: Any) -> None:
-        """One row: a value per field, in the fields' order."""
-        k = self.written % self.capacity
-        for array, value in zip(self.rows.values(), values, strict=True):
-            array[k] = value
-        self.written += 1
-
-    def take(self, start: int, stop: int) -> dict[str, np.ndarray]:
-        """Rows ``start:stop`` (counted from the first written) as arrays; a ``RuntimeError`` if
-        the writer has overwritten some of them."""
-        if self.written - start > self.capacity:
-            raise RuntimeError(f"the reader fell {self.written - start} {self.what} behind "
-                               f"(room for {self.capacity})")
-        index = np.arange(start, stop) % self.capacity
-        return {name: array[index] for name, array in self.rows.items()}
 
 
 class ChildProcess:
