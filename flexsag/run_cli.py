@@ -108,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         source = HilSource(config, q0, args.seed, duration, moves)
     compensate = not args.no_compensation
+    controller = None
     try:  # a refused setting stops here, before anything is recorded
         robot = source.robot if described is None else described  # a calibrated file: its values
         estimator = loop_estimator(args.estimator, robot, **parse_params(args.param))
@@ -124,31 +125,33 @@ def run(args: argparse.Namespace) -> int:
                                         1.0 / args.rate)
         elif args.damping_param:
             raise ValueError("--damping-param: needs --damping")
-    except Exception:
+        mode = args.compensation if compensate else "off"
+        description = (f"flexsag run --plant {args.plant}: {args.scenario} closed loop, estimator "
+                       f"{args.estimator} {estimator.params}, compensation {mode}"
+                       f"{', damping ' + str(damping.params) if damping else ''}"
+                       f"{', unbiased accelerometers' if args.unbiased_accelerometers else ''}, "
+                       f"payload {config.mechanics.payload_kg:g} kg, seed {args.seed}, "
+                       + ("ideal rig" if config.realism is None else f"rig seed {config.rig_seed}"))
+        recorder_class = BackgroundRecorder if beside else Recorder
+        recorder = recorder_class(args.record, source.robot,
+                                  (*source.streams, "reference", "commands", "estimates"),
+                                  estimate_std=estimator.provides_std, block_s=args.block,
+                                  source="simulated", description=description,
+                                  encoder_rate_hz=config.encoder.rate_hz,
+                                  tracker_rate_hz=config.tracker.rate_hz,
+                                  tracker_frame=source.tracker_frame, truth_rig=source.truth_rig,
+                                  extra={"loop": {
+                                      "robot_file": None if args.robot is None else str(args.robot),
+                                      "estimator": args.estimator, "compensation": mode,
+                                      "damping": damping is not None,
+                                      "unbiased_accelerometers": args.unbiased_accelerometers,
+                                      "control_rate_hz": args.rate, "plant": args.plant,
+                                      "scenario": args.scenario, "realtime": not args.fast}})
+    except Exception:  # the children started so far end with it
+        if controller is not None:
+            controller.close()
         source.close()
         raise
-    mode = args.compensation if compensate else "off"
-    description = (f"flexsag run --plant {args.plant}: {args.scenario} closed loop, estimator "
-                   f"{args.estimator} {estimator.params}, compensation {mode}"
-                   f"{', damping ' + str(damping.params) if damping else ''}"
-                   f"{', unbiased accelerometers' if args.unbiased_accelerometers else ''}, "
-                   f"payload {config.mechanics.payload_kg:g} kg, seed {args.seed}, "
-                   + ("ideal rig" if config.realism is None else f"rig seed {config.rig_seed}"))
-    recorder_class = BackgroundRecorder if beside else Recorder
-    recorder = recorder_class(args.record, source.robot,
-                              (*source.streams, "reference", "commands", "estimates"),
-                              estimate_std=estimator.provides_std, block_s=args.block,
-                              source="simulated", description=description,
-                              encoder_rate_hz=config.encoder.rate_hz,
-                              tracker_rate_hz=config.tracker.rate_hz,
-                              tracker_frame=source.tracker_frame, truth_rig=source.truth_rig,
-                              extra={"loop": {
-                                  "robot_file": None if args.robot is None else str(args.robot),
-                                  "estimator": args.estimator, "compensation": mode,
-                                  "damping": damping is not None,
-                                  "unbiased_accelerometers": args.unbiased_accelerometers,
-                                  "control_rate_hz": args.rate, "plant": args.plant,
-                                  "scenario": args.scenario, "realtime": not args.fast}})
     stopping = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stopping.set())
