@@ -31,8 +31,9 @@ Three parts that read apart: ``estimation.smoother_keyframes`` turns frames into
 this module solves them and answers frames. Online, ``gtsam.IncrementalFixedLagSmoother``
 (ISAM2 with wildfire threshold 0, so the lagged estimates equal batch) returns the newest
 keyframe, carried to the frame by the gyro, and ``deflection_std`` from the marginal covariance
-of d. ``run`` solves the whole recording at once with Levenberg-Marquardt and interpolates
-between keyframes (acausal).
+of d. ``run`` builds the whole recording's graph in bulk and solves it at once
+(``estimation.smoother_batch``: square-root information smoothing, Huber by reweighting, equal
+to GTSAM's solve of the same graph) and interpolates between keyframes (acausal).
 
 Given a robot without calibration, the smoother calibrates it from ordinary motion
 (``SmootherParams.online_calibration``, ``estimation.online_calibration``): the rests the stream
@@ -52,6 +53,7 @@ from typing import Any
 import gtsam
 import numpy as np
 
+from estimation import smoother_batch
 from estimation.calibration import find_rests
 from estimation.interface import Estimate, Estimates, Estimator, Frame, FrameBatch, as_frame_batch
 from estimation.kinematics import LinkSignals
@@ -68,7 +70,7 @@ from estimation.smoother_graph import (
     key,
     keyframe_of,
 )
-from estimation.smoother_keyframes import Keyframe, Keyframer
+from estimation.smoother_keyframes import Keyframe, Keyframer, Keyframes
 from estimation.specs import STIM300
 
 __all__ = ["ACC_BIAS", "BIAS", "DEFLECTION", "KIND_SYMBOLS", "THETA", "FactorGraphSmoother", "Keyframe",
@@ -141,9 +143,9 @@ class SmootherParams:
     relinearize_threshold: float = 1e-4
     """ISAM2 relinearizes variables whose estimate moved by more than this [rad, rad/s]."""
     factorization: str = "QR"
-    """ISAM2's and the batch solve's factorization, "QR" or "CHOLESKY" (Cholesky declares the
-    bias chain, a random walk of ~1e-8 rad/s per keyframe under a 1e-4 rad/s prior,
-    indeterminate)."""
+    """ISAM2's factorization, "QR" or "CHOLESKY" (Cholesky declares the bias chain, a random walk
+    of ~1e-8 rad/s per keyframe under a 1e-4 rad/s prior, indeterminate); the batch solve is
+    Householder QR (``estimation.smoother_batch``)."""
     static_rest_speed_rad_s: float = 1e-3
     """The chain factor ties theta to the static deflection only in keyframe intervals whose
     joint speed (norm) stays below this [rad/s]; in motion the dynamic deflection dominates and
@@ -490,26 +492,18 @@ class FactorGraphSmoother(Estimator):
 
     # -- batch -----------------------------------------------------------------------------------
 
-    def keyframes(self, source: Any) -> tuple[list[Keyframe], np.ndarray]:
-        """The keyframes of a recording (and each frame's keyframe interval index)."""
+    def keyframes(self, source: Any) -> Keyframes:
+        """The keyframes of a recording, a new graph's (``Keyframer.batch``)."""
         fb = as_frame_batch(source)
         self._restart()
-        columns = [fb.valid.tolist(), *(x.tolist() for x in self._signals.batch(fb)),
-                   fb.q.tolist(), fb.qd.tolist(), fb.qdd.tolist()]
-        out, index = [], np.empty(len(fb), dtype=int)
-        for j, row in enumerate(zip(*columns, strict=True)):
-            kf = self._keyframer.feed(float(fb.t[j]), *row)
-            index[j] = len(out)
-            if kf is not None:
-                out.append(kf)
-        return out, index
+        return self._keyframer.batch(fb.t, fb.valid, *self._signals.batch(fb), fb.q, fb.qd, fb.qdd)
 
     @property
     def last_time_s(self) -> float:
         return self._keyframer.t_prev
 
     def _run(self, fb: FrameBatch) -> Estimates:
-        """Full batch solve over the recording (Levenberg-Marquardt), acausal: per frame the
+        """Full batch solve over the recording (``estimation.smoother_batch``), acausal: per frame the
         keyframe estimates interpolated in time, the inclination carried by the gyro. From a
         fresh state only (``Estimator.run``); afterwards the state is fresh again but for the
         last frame's stamp (``update`` continues after it, starting a new window)."""
@@ -530,28 +524,11 @@ class FactorGraphSmoother(Estimator):
             # its rests are those of another recording of the same arm (no gyro factor across)
             self._online.collector.recording += 1
             self._online.background = self.params.online_background
-        keyframes, _ = self.keyframes(fb)
-        graph, values = self.graph_builder.batch_graph(keyframes)
-        lm = gtsam.LevenbergMarquardtParams()
-        lm.setLinearSolverType(f"MULTIFRONTAL_{self.params.factorization}")
-        result = gtsam.LevenbergMarquardtOptimizer(graph, values, lm).optimize()
+        keyframes = self.keyframes(fb)
+        solution = smoother_batch.solve(self.graph_builder.batch_system(keyframes))
         n = self.n
-        tk = np.array([kf.t for kf in keyframes])
-        est = np.array([[[result.atDouble(key(k, i, kind, n)) for kind in range(4)] for i in range(n)]
-                        for k in range(len(keyframes))])  # (K, n, 4)
-        std = self._batch_std(graph, result, len(keyframes))
-        interp = lambda a: np.stack([np.interp(fb.t, tk, a[:, i]) for i in range(n)], axis=1)  # noqa: E731
-        deflection = self.model_deflection(fb.q) + interp(est[:, :, DEFLECTION])
-        inclination = interp(est[:, :, THETA])
-        return Estimates(fb.t.copy(), inclination, deflection, interp(std), fb.valid.copy())
-
-    def _batch_std(self, graph, result, count: int) -> np.ndarray:
-        """Marginal 1-sigma of d at every keyframe (K, n), from the Bayes tree of the linearised
-        graph, eliminated and marginalised by QR (``gtsam.Marginals`` uses Cholesky, which
-        declares the bias chain of a short recording indeterminate)."""
-        linear = graph.linearize(result)
-        qr = gtsam.EliminateQR
-        tree = linear.eliminateMultifrontal(gtsam.Ordering.ColamdGaussianFactorGraph(linear), qr)
-        information = [[tree.marginalFactor(key(k, i, DEFLECTION, self.n), qr).information()[0, 0]
-                        for i in range(self.n)] for k in range(count)]
-        return 1.0 / np.sqrt(information)
+        interp = lambda a: np.stack([np.interp(fb.t, keyframes.t, a[:, i]) for i in range(n)], axis=1)  # noqa: E731
+        deflection = self.model_deflection(fb.q) + interp(solution.x[:, :, DEFLECTION])
+        inclination = interp(solution.x[:, :, THETA])
+        std = interp(solution.deflection_std)
+        return Estimates(fb.t.copy(), inclination, deflection, std, fb.valid.copy())

@@ -13,14 +13,15 @@ from __future__ import annotations
 import itertools
 import math
 import operator
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, NamedTuple
 
 import gtsam
 import numpy as np
 from gtsam import symbol_shorthand
 
 from estimation.robot import RobotModel
-from estimation.smoother_keyframes import Keyframe
+from estimation.smoother_keyframes import Keyframe, Keyframes
 from estimation.statics import sag_matrix
 
 if TYPE_CHECKING:
@@ -132,12 +133,39 @@ class GraphBuilder:
         graph.add(_linear(coefficients, 0.0, self.params.acc_bias_instability_m_s2 / self._g,
                           dict.fromkeys(coefficients, 0.0)))
 
+    def sigmas(self, kf: Keyframe | Keyframes) -> Sigmas:
+        """The factors' 1-sigma of one keyframe (arrays (n,)) or many ((K, n))."""
+        p = self.params
+        dt, speed2_dt = np.asarray(kf.dt)[..., None], np.asarray(kf.speed2_dt)[..., None]
+        coast_s, bending2 = np.asarray(kf.coast_s, dtype=float), np.asarray(kf.bending2, dtype=float)
+        gyro = np.sqrt(np.maximum(p.gyro_arw_rad_sqrt_s**2 * dt + coast_variance(p, dt, coast_s, bending2),
+                                  1e-18))
+        static = np.sqrt(p.static_rw_rad_sqrt_s**2 * dt + p.static_pose_rad_sqrt_s**2 * speed2_dt)
+        static = np.broadcast_to(static, gyro.shape)
+        chain = np.sqrt(p.dynamic_rest_rad**2 + p.inertial_deflection_s2**2 * np.asarray(kf.accel2)[..., None]
+                        + p.vibration_deflection_s**2 * bending2)
+        count = np.maximum(np.asarray(kf.count), 1)
+        # the samples' spread over their count, the compensation error, the vibration the gyro
+        # sees and the tracked disturbance (coloured over disturbance_correlation_s)
+        var_z = (np.asarray(kf.z_var) / count + p.compensation_error**2 * np.asarray(kf.a_joint2) / self._g**2
+                 + p.vibration_acceleration_s**2 * bending2
+                 + 2.0 * p.disturbance_correlation_s / dt * np.asarray(kf.disturbance))
+        bias = np.broadcast_to(p.gyro_bias_rw_rad_s_sqrt_s * np.sqrt(dt), gyro.shape)
+        return Sigmas(gyro, bias, static, np.sqrt(var_z), chain)
+
+    def at_rest(self, kf: Keyframe | Keyframes):
+        """Whether the keyframe interval's joint speed stayed below ``static_rest_speed_rad_s``
+        (the chain factor holds)."""
+        return np.asarray(kf.speed2_max) <= self.params.static_rest_speed_rad_s**2
+
     def factors(self, kf: Keyframe, k: int, guess: list[list[float]],
                 graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> list[list[float]]:
         """Factors linking keyframe k-1 to keyframe k (``kf``) and k's own; initial values of k
         from ``guess`` (per link [theta, b, d, gamma] at k-1). Returns k's initial values."""
-        p, n = self.params, self.n
+        n = self.n
         model = self.model_floats(kf.q)
+        sigma = self.sigmas(kf)
+        at_rest = bool(self.at_rest(kf))
         new = []
         for i in range(n):
             theta, b, d, gamma = guess[i]
@@ -145,66 +173,145 @@ class GraphBuilder:
             th_k = theta + kf.gyro[i] - b * dt
             K = [key(k, i, kind, n) for kind in range(4)]
             P = [key(k - 1, i, kind, n) for kind in range(4)]
-            var_gyro = p.gyro_arw_rad_sqrt_s**2 * dt + coast_variance(p, kf, i)
-            graph.add(_linear({P[THETA]: -1.0, K[THETA]: 1.0, P[BIAS]: dt}, kf.gyro[i],
-                              math.sqrt(max(var_gyro, 1e-18)), {P[THETA]: theta, K[THETA]: th_k, P[BIAS]: b}))
-            graph.add(gtsam.BetweenFactorDouble(P[BIAS], K[BIAS], 0.0, _sigma(
-                p.gyro_bias_rw_rad_s_sqrt_s * math.sqrt(dt))))
-            d_var = p.static_rw_rad_sqrt_s**2 * dt + p.static_pose_rad_sqrt_s**2 * kf.speed2_dt
-            graph.add(gtsam.BetweenFactorDouble(P[DEFLECTION], K[DEFLECTION], 0.0, _sigma(math.sqrt(d_var))))
+            graph.add(_linear({P[THETA]: -1.0, K[THETA]: 1.0, P[BIAS]: dt}, kf.gyro[i], float(sigma.gyro[i]),
+                              {P[THETA]: theta, K[THETA]: th_k, P[BIAS]: b}))
+            graph.add(gtsam.BetweenFactorDouble(P[BIAS], K[BIAS], 0.0, _sigma(float(sigma.bias[i]))))
+            graph.add(gtsam.BetweenFactorDouble(P[DEFLECTION], K[DEFLECTION], 0.0,
+                                                _sigma(float(sigma.static[i]))))
             self._tie_acc_bias(graph, k, i, th_k)
             if kf.z[i] is not None:
-                graph.add(gtsam.BetweenFactorDouble(K[ACC_BIAS], K[THETA], kf.z[i], self._acc_noise(kf, i)))
-            if kf.speed2_max > p.static_rest_speed_rad_s**2:
+                graph.add(gtsam.BetweenFactorDouble(K[ACC_BIAS], K[THETA], kf.z[i],
+                                                    self._acc_noise(sigma.acc[i])))
+            if not at_rest:
                 new.append(_insert(values, K, th_k, b, d, gamma))
                 continue
-            var_dyn = (p.dynamic_rest_rad**2 + p.inertial_deflection_s2**2 * kf.accel2
-                       + p.vibration_deflection_s**2 * kf.bending2[i])
             parent = {key(k, i - 1, THETA, n): -1.0} if i else {}
             lin = {K[THETA]: th_k, K[DEFLECTION]: d}
             if i:
                 lin[key(k, i - 1, THETA, n)] = new[i - 1][0]
             graph.add(_linear({K[THETA]: 1.0, K[DEFLECTION]: -1.0, **parent}, kf.q[i] + model[i],
-                              math.sqrt(var_dyn), lin))
+                              float(sigma.chain[i]), lin))
             new.append(_insert(values, K, th_k, b, d, gamma))
         return new
 
-    def _acc_noise(self, kf: Keyframe, i: int) -> gtsam.noiseModel.Base:
-        """The accelerometer factor's noise: the samples' spread over their count, the
-        compensation error, the vibration the gyro sees and the tracked disturbance (coloured
-        over ``disturbance_correlation_s``); Huber-robust with ``huber_k`` > 0."""
-        p = self.params
-        vibration = p.vibration_acceleration_s**2 * kf.bending2[i]
-        var_z = (kf.z_var[i] / kf.count[i] + p.compensation_error**2 * kf.a_joint2[i] / self._g**2
-                 + vibration + 2.0 * p.disturbance_correlation_s / kf.dt * kf.disturbance[i])
-        noise = _sigma(math.sqrt(var_z))
-        if p.huber_k > 0:
-            huber = gtsam.noiseModel.mEstimator.Huber.Create(p.huber_k)
+    def _acc_noise(self, sigma: float) -> gtsam.noiseModel.Base:
+        """The accelerometer factor's noise (``sigmas``); Huber-robust with ``huber_k`` > 0."""
+        noise = _sigma(float(sigma))
+        if self.params.huber_k > 0:
+            huber = gtsam.noiseModel.mEstimator.Huber.Create(self.params.huber_k)
             noise = gtsam.noiseModel.Robust.Create(huber, noise)
         return noise
 
-    def batch_graph(self, keyframes: list[Keyframe]) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
-        """The whole recording's graph and its initial values (forward gyro integration)."""
+    def batch_system(self, keyframes: Keyframes) -> BatchSystem:
+        """The factors of ``batch_graph`` as whitened linear rows, in bulk: the same factors,
+        the same linearisation of the turn-on bias' projection (the forward gyro integration
+        from the first keyframe's priors), for ``estimation.smoother_batch``."""
+        n, m = self.n, 4 * self.n
+        start = self.default_start(keyframes.keyframe(0))
+        first = np.zeros((ROWS * n, m + 2 * n + 1))
+        for i in range(n):
+            for kind in (THETA, BIAS, DEFLECTION):
+                mean, sd = start[i][kind]
+                first[ROWS * i + kind, [4 * i + kind, -1]] = 1.0 / sd, mean / sd
+            for axis in (0, 1):
+                first[ROWS * i + 3 + axis, m + 2 * i + axis] = 1.0 / self._beta_sigma[i][axis]
+            self._tie_rows(first[ROWS * i + 5], 4 * i + ACC_BIAS, m + 2 * i, start[i][THETA][0])
+        kf = keyframes[1:]
+        theta0, b0 = (np.array([link[kind][0] for link in start]) for kind in (THETA, BIAS))
+        guess = theta0 + np.cumsum(kf.gyro - b0 * kf.dt[:, None], axis=0)
+        sigma = self.sigmas(kf)
+        rest = self.at_rest(kf)
+        target = kf.q + self.model_deflection(kf.q)
+        one = np.ones_like(kf.dt)
+        steps = np.zeros((len(kf), ROWS * n, 2 * m + 2 * n + 1))
+        for i in range(n):
+            prev, cur = [4 * i + kind for kind in range(4)], [m + 4 * i + kind for kind in range(4)]
+            row = steps[:, ROWS * i:ROWS * (i + 1)]
+            _put(row[:, GYRO], [prev[THETA], cur[THETA], prev[BIAS], -1], [-one, one, kf.dt, kf.gyro[:, i]],
+                 sigma.gyro[:, i])
+            _put(row[:, BIAS_WALK], [prev[BIAS], cur[BIAS]], [-one, one], sigma.bias[:, i])
+            _put(row[:, STATIC_WALK], [prev[DEFLECTION], cur[DEFLECTION]], [-one, one], sigma.static[:, i])
+            self._tie_rows(row[:, TIE], cur[ACC_BIAS], 2 * m + 2 * i, guess[:, i])
+            has_z = np.isfinite(kf.z[:, i])
+            _put(row[:, ACC], [cur[THETA], cur[ACC_BIAS], -1], [one, -one, np.where(has_z, kf.z[:, i], 0.0)],
+                 np.where(has_z, sigma.acc[:, i], np.inf))
+            parent = ([m + 4 * (i - 1) + THETA], [-one]) if i else ([], [])
+            _put(row[:, CHAIN], [cur[THETA], cur[DEFLECTION], -1, *parent[0]],
+                 [one, -one, target[:, i], *parent[1]], np.where(rest, sigma.chain[:, i], np.inf))
+        robust = np.zeros(steps.shape[:2], bool)
+        robust[:, ACC::ROWS] = np.isfinite(kf.z)
+        return BatchSystem(first, steps, robust, self.params.huber_k)
+
+    def _tie_rows(self, row: np.ndarray, gamma: int, beta: int, theta) -> None:
+        """The whitened row (rows) of ``_tie_acc_bias`` at inclination ``theta``: columns
+        ``gamma`` and ``beta``, ``beta`` + 1."""
+        sd = self.params.acc_bias_instability_m_s2 / self._g
+        row[..., gamma] = 1.0 / sd
+        row[..., beta] = np.cos(theta) / sd
+        row[..., beta + 1] = -np.sin(theta) / sd
+
+    def batch_graph(self, keyframes: Keyframes) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+        """The whole recording's graph in GTSAM and its initial values (forward gyro
+        integration): the factors of the online path, the reference ``batch_system`` is
+        checked against."""
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        guess = self.prior_factors(keyframes[0], graph, values, 0)
+        guess = self.prior_factors(keyframes.keyframe(0), graph, values, 0)
         for k in range(1, len(keyframes)):
-            guess = self.factors(keyframes[k], k, guess, graph, values)
+            guess = self.factors(keyframes.keyframe(k), k, guess, graph, values)
         return graph, values
 
 
-def coast_variance(params: SmootherParams, kf: Keyframe, i: int) -> float:
-    """What the encoders standing in for link i's gyro add to keyframe ``kf``'s gyro integral
-    [rad^2]. The encoders miss the link's bending: a gap of tau loses its bending rate times tau.
-    Inside a keyframe with gyro samples on both sides, that rate is the keyframe's own RMS bending
-    rate (``bending2``), so a gap of a few samples costs (rate tau)^2, not the coasting density's
-    random walk (which for 2 ms would add 4000 times the keyframe's gyro noise and loosen the
-    chain as if the gyro were lost); a whole keyframe coasted has no such measure and takes the
-    random walk, which also caps the bending bound."""
-    coast = kf.coast_s[i]
-    walk = params.coast_rad_sqrt_s**2 * coast
-    if coast >= kf.dt:
-        return walk
-    return min(walk, kf.bending2[i] * coast * coast)
+ROWS = 6
+"""Rows per link and keyframe of the batch system, in this order:"""
+GYRO, BIAS_WALK, STATIC_WALK, TIE, ACC, CHAIN = range(ROWS)
+"""the gyro between keyframes, the bias and deflection random walks, the turn-on bias' tie, the
+accelerometer (a zero row without a sample) and the chain (a zero row in motion); a first
+keyframe's rows are the priors of theta, b, d, beta_x, beta_y and the tie."""
+
+
+@dataclass(frozen=True)
+class BatchSystem:
+    """A recording's factors as whitened linear rows [coefficients | right-hand side]; per
+    keyframe k the variables x_k = (theta, b, d, gamma) per link (column 4 link + kind) and the
+    turn-on biases beta (2 per link)."""
+
+    first: np.ndarray
+    """(ROWS n, 4n + 2n + 1): the first keyframe's priors, on [x_0 | beta | rhs]."""
+    steps: np.ndarray
+    """(K - 1, ROWS n, 4n + 4n + 2n + 1): keyframe k's factors, on [x_{k-1} | x_k | beta | rhs]."""
+    robust: np.ndarray
+    """(K - 1, ROWS n): the rows under the Huber kernel (the accelerometer's)."""
+    huber_k: float
+    """The kernel's threshold on the whitened residual; 0: no kernel."""
+
+
+class Sigmas(NamedTuple):
+    """The 1-sigma of each keyframe factor per link [rad, rad/s]: gyro between keyframes, gyro
+    bias and static deflection random walks, accelerometer, chain (eq 4)."""
+
+    gyro: np.ndarray
+    bias: np.ndarray
+    static: np.ndarray
+    acc: np.ndarray
+    chain: np.ndarray
+
+
+def coast_variance(params: SmootherParams, dt, coast_s, bending2):
+    """What the encoders standing in for a link's gyro add to a keyframe's gyro integral
+    [rad^2] (arrays broadcast). The encoders miss the link's bending: a gap of tau loses its
+    bending rate times tau. Inside a keyframe with gyro samples on both sides, that rate is the
+    keyframe's own RMS bending rate (``bending2``), so a gap of a few samples costs
+    (rate tau)^2, not the coasting density's random walk (which for 2 ms would add 4000 times
+    the keyframe's gyro noise and loosen the chain as if the gyro were lost); a whole keyframe
+    coasted has no such measure and takes the random walk, which also caps the bending bound."""
+    walk = params.coast_rad_sqrt_s**2 * coast_s
+    return np.where(coast_s >= dt, walk, np.minimum(walk, bending2 * coast_s * coast_s))
+
+
+def _put(rows: np.ndarray, columns: list[int], coefficients: list[np.ndarray], sigma: np.ndarray) -> None:
+    """Whitened rows (K, columns): ``coefficients`` (each (K,)) over ``sigma`` (K,); a row of
+    infinite sigma (a factor a keyframe does not have) stays zero."""
+    rows[:, columns] = np.stack(coefficients, axis=1) / sigma[:, None]
 
 
 def _insert(values: gtsam.Values, keys: list[int], *guess: float) -> list[float]:

@@ -17,6 +17,8 @@ import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 if TYPE_CHECKING:
     from estimation.smoother import SmootherParams
 
@@ -45,6 +47,43 @@ class Keyframe:
     speed2_dt: float
     speed2_max: float
     accel2: float
+
+
+@dataclass
+class Keyframes:
+    """Many keyframes as arrays, the fields of ``Keyframe`` stacked: (K,) for ``t``, ``dt`` and
+    the arm's ``speed2_dt``, ``speed2_max``, ``accel2``; (K, n) per link for the rest, ``z``
+    NaN where ``count`` is 0 (no valid accelerometer sample)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    dt: np.ndarray
+    gyro: np.ndarray
+    coast_s: np.ndarray
+    z: np.ndarray
+    z_var: np.ndarray
+    count: np.ndarray
+    a_joint2: np.ndarray
+    bending2: np.ndarray
+    disturbance: np.ndarray
+    speed2_dt: np.ndarray
+    speed2_max: np.ndarray
+    accel2: np.ndarray
+
+    def __len__(self) -> int:
+        return self.t.size
+
+    def __getitem__(self, index: slice) -> Keyframes:
+        """The keyframes ``index`` selects (a slice)."""
+        return Keyframes(**{name: getattr(self, name)[index] for name in self.__dataclass_fields__})
+
+    def keyframe(self, k: int) -> Keyframe:
+        """Keyframe ``k`` as the streaming keyframer gives it."""
+        lists = {name: getattr(self, name)[k].tolist() for name in
+                 ("q", "gyro", "coast_s", "z_var", "count", "a_joint2", "bending2", "disturbance")}
+        z = [float(x) if c else None for x, c in zip(self.z[k], self.count[k], strict=True)]
+        return Keyframe(float(self.t[k]), dt=float(self.dt[k]), z=z, speed2_dt=float(self.speed2_dt[k]),
+                        speed2_max=float(self.speed2_max[k]), accel2=float(self.accel2[k]), **lists)
 
 
 @dataclass
@@ -143,25 +182,96 @@ class Keyframer:
     def _close(self, t: float, q: list[float]) -> Keyframe:
         """The keyframe of the open interval ending at ``t``; opens the next."""
         iv, n = self.interval, self.n
-        count, total, total2 = iv.count, iv.force_sum, iv.force_sum2
-        z = [math.atan2(total[i].real, total[i].imag) + iv.gyro[i] if count[i] else None
-             for i in range(n)]
-        # the samples' own spread per axis over g^2 (white noise and faster vibration), at least
-        # the datasheet's
-        z_var = [max(self._acc_var, (total2[i] - abs(total[i]) ** 2 / count[i])
-                     / (2.0 * (count[i] - 1)) / self._g**2) if count[i] > 1 else self._acc_var
-                 for i in range(n)]
+        z, z_var, bending2, a_joint2 = (x.tolist() for x in self._statistics(
+            np.array(iv.force_sum), np.array(iv.force_sum2), np.array(iv.count), np.array(iv.gyro),
+            np.array(iv.bending2), np.array(iv.gyro_count), np.array(iv.a_joint2)))
+        z = [z[i] if iv.count[i] else None for i in range(n)]
         dt = t - iv.t0
-        # the bending rate's mean square over the samples with a gyro: the gyro beyond the joints'
-        # rates, less gyro noise
-        bending2 = [max(0.0, iv.bending2[i] / max(iv.gyro_count[i], 1) - self._gyro_var)
-                    for i in range(n)]
-        a_joint2 = [iv.a_joint2[i] / iv.count[i] if iv.count[i] else 0.0 for i in range(n)]
-        disturbance = self.track_disturbance(dt, z, z_var, count, iv.gyro)
+        disturbance = self.track_disturbance(dt, z, z_var, iv.count, iv.gyro)
         kf = Keyframe(t, list(q), dt, list(iv.gyro), list(iv.coast_s), z, z_var, list(iv.count),
                       a_joint2, bending2, disturbance, iv.speed2_dt, iv.speed2_max, iv.accel2)
         self.interval = Interval(n, t)
         return kf
+
+    def _statistics(self, force_sum, force_sum2, count, gyro, bending2_sum, gyro_count, a_joint2_sum):
+        """An interval's sums (arrays (..., n)) to its keyframe's z (NaN without a sample), z_var,
+        bending2 and a_joint2 (``Keyframe``)."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            z = np.where(count > 0, np.arctan2(force_sum.real, force_sum.imag) + gyro, np.nan)
+            # the samples' own spread per axis over g^2 (white noise and faster vibration), at
+            # least the datasheet's
+            spread = (force_sum2 - np.abs(force_sum) ** 2 / count) / (2.0 * (count - 1)) / self._g**2
+            z_var = np.where(count > 1, np.maximum(self._acc_var, spread), self._acc_var)
+            # the bending rate's mean square over the samples with a gyro: the gyro beyond the
+            # joints' rates, less gyro noise
+            bending2 = np.maximum(0.0, bending2_sum / np.maximum(gyro_count, 1) - self._gyro_var)
+            a_joint2 = np.where(count > 0, a_joint2_sum / count, 0.0)
+        return z, z_var, bending2, a_joint2
+
+    def batch(self, t: np.ndarray, ok, omega, fx, fy, a_joint, q, qd, qdd) -> Keyframes:
+        """``feed`` over a whole recording at once, from a restart: arrays (T,) for t and (T, n)
+        for the rest (``LinkSignals.batch``). The same keyframes as feeding the frames one by
+        one (to rounding), and the same state after: the frames past the last keyframe are fed
+        into the open interval."""
+        if self.interval is not None:
+            raise ValueError("Keyframer.batch starts a new graph: restart() first")
+        if not t.size:
+            links, arm = np.zeros((0, self.n)), np.zeros(0)
+            return self._keyframes(arm, *[links] * 7, links.astype(int), arm, arm, arm)
+        closes = self._closes(t.tolist())
+        last = closes[-1] + 1
+        starts = np.array([0] + [c + 1 for c in closes[:-1]])
+        dt = np.diff(t[:last], prepend=t[0])
+        with np.errstate(invalid="ignore"):
+            qd_cum = np.cumsum(qd[:last], axis=1)
+            gyro_ok = ok[:last] & np.isfinite(omega[:last])
+            turn = np.where(gyro_ok, omega[:last], qd_cum) * dt[:, None]
+            bending2 = np.where(gyro_ok, (omega[:last] - qd_cum) ** 2, 0.0)
+            acc_ok = (ok[:last] & np.isfinite(fx[:last]) & np.isfinite(fy[:last])
+                      & ((fx[:last] != 0) | (fy[:last] != 0)))
+        # the gyro's turn since each interval's start, to carry the specific force back to it
+        # (f = i g exp(-i theta) in the link frame)
+        running = np.cumsum(turn, axis=0)
+        running -= np.repeat(running[starts] - turn[starts], np.diff(np.append(starts, last)), axis=0)
+        f = np.where(acc_ok, fx[:last], 0.0) + 1j * np.where(acc_ok, fy[:last], 0.0)
+        f *= np.exp(1j * running)
+        speed2 = np.sum(qd[:last] ** 2, axis=1)
+        sums = [np.add.reduceat(x, starts, axis=0) for x in (
+            turn, np.where(gyro_ok, 0.0, dt[:, None]), f, f.real * f.real + f.imag * f.imag,
+            acc_ok.astype(int), np.where(acc_ok, a_joint[:last] ** 2, 0.0), bending2, gyro_ok.astype(int),
+            dt * speed2)]
+        gyro, coast_s, force_sum, force_sum2, count, a_joint2, bending2, gyro_count, speed2_dt = sums
+        self.invalid = [a + int(b) for a, b in zip(self.invalid, (~acc_ok).sum(axis=0), strict=True)]
+        keyframes = self._keyframes(
+            t[closes], q[closes], gyro, coast_s,
+            *self._statistics(force_sum, force_sum2, count, gyro, bending2, gyro_count, a_joint2),
+            count, speed2_dt, np.maximum.reduceat(speed2, starts),
+            np.maximum.reduceat(np.sum(qdd[:last] ** 2, axis=1), starts))
+        self.t_prev = float(t[last - 1])
+        self.interval = Interval(self.n, self.t_prev)
+        for j in range(last, t.size):
+            row = [x[j].tolist() for x in (ok, omega, fx, fy, a_joint, q, qd, qdd)]
+            self.feed(float(t[j]), *row)
+        return keyframes
+
+    def _closes(self, t: list[float]) -> list[int]:
+        """The frames that close a keyframe (``feed``'s rule), the first frame included."""
+        closes, t0 = [0], t[0]
+        for j in range(1, len(t)):
+            if t[j] - t0 >= 1.0 / self.params.keyframe_hz - 0.5 * (t[j] - t[j - 1]):
+                closes.append(j)
+                t0 = t[j]
+        return closes
+
+    def _keyframes(self, t, q, gyro, coast_s, z, z_var, bending2, a_joint2, count, speed2_dt,
+                   speed2_max, accel2) -> Keyframes:
+        """Keyframes of the given arrays, their disturbance tracked in order."""
+        dt = np.diff(t, prepend=t[:1])
+        disturbance = np.array([self.track_disturbance(
+            float(dt[k]), [None if c == 0 else x for x, c in zip(z[k].tolist(), count[k], strict=True)],
+            z_var[k].tolist(), count[k].tolist(), gyro[k].tolist()) for k in range(t.size)]).reshape(z.shape)
+        return Keyframes(t, q, dt, gyro, coast_s, z, z_var, count, a_joint2, bending2, disturbance,
+                         speed2_dt, speed2_max, accel2)
 
     def track_disturbance(self, dt: float, z, z_var, count, gyro) -> list[float]:
         """The accelerometer's disturbance power per link [rad^2]: how much the keyframe's

@@ -34,12 +34,12 @@ def test_fixed_lag_far_end_equals_batch_solution(paper_exp, segment):
     for frame in frames:
         online.update(frame)
     batch = FactorGraphSmoother(paper_exp.robot, params)
-    keyframes, _ = batch.keyframes(frames)
+    keyframes = batch.keyframes(frames)
     graph, values = batch.graph_builder.batch_graph(keyframes)
     solution = gtsam.LevenbergMarquardtOptimizer(graph, values).optimize()
     window = online.window()
     oldest = min(window)
-    assert window[oldest] == keyframes[oldest].t and keyframes[-1].t - keyframes[oldest].t > 1.9
+    assert window[oldest] == keyframes.t[oldest] and keyframes.t[-1] - keyframes.t[oldest] > 1.9
     assert max(window) == len(keyframes) - 1
     estimate = online.window_estimate(oldest)
     for i in range(3):

@@ -11,7 +11,7 @@ def test_every_factor_jacobian_matches_the_numerical_gradient(paper_exp):
     random walks, Huber accelerometer, chain): the gradient of its error from gtsam's
     linearisation equals central differences of the error itself."""
     est = FactorGraphSmoother(paper_exp.robot)
-    keyframes, _ = est.keyframes(paper_exp.frame_batch().slice(0, 4000))  # 2 s of rest
+    keyframes = est.keyframes(paper_exp.frame_batch().slice(0, 4000))  # 2 s of rest
     graph, values = est.graph_builder.batch_graph(keyframes)
     rng = np.random.default_rng(0)
     for k_ in values.keys():  # away from the initial guess, Huber kernels active

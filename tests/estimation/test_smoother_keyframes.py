@@ -3,6 +3,7 @@ import math
 import numpy as np
 import pytest
 
+from estimation.interface import FrameBatch
 from estimation.smoother import SmootherParams
 from estimation.smoother_keyframes import Keyframer
 from estimation.specs import G0_M_S2
@@ -65,3 +66,64 @@ def test_a_jump_of_the_accelerometer_is_tracked_as_disturbance_and_a_restart_for
     assert keyframer.invalid == [0, 101]  # link 2 flagged invalid: its accelerometer not used
     keyframer.restart()
     assert keyframer.interval is None and keyframer.disturbance == [0.0, 0.0]
+
+
+def _damaged(frames, seed):
+    """``frames`` with IMU samples flagged invalid, NaN gyros, a zero specific force and stamps
+    jittered by up to 20 us."""
+    rng = np.random.default_rng(seed)
+    fields = (frames.t, frames.q, frames.qd, frames.qdd, frames.gyro, frames.acc, frames.valid)
+    fb = FrameBatch(*(np.array(x) for x in fields))
+    fb.valid[rng.random(fb.valid.shape) < 0.01] = False
+    fb.gyro[rng.integers(0, len(fb.t), 40), 1, 2] = np.nan
+    fb.acc[rng.integers(0, len(fb.t), 5), 2] = 0.0
+    fb.t[1:] += rng.uniform(-2e-5, 2e-5, fb.t.size - 1)
+    return fb
+
+
+def test_batch_keyframing_equals_feeding_the_frames_one_by_one(paper_exp):
+    """``Keyframer.batch`` over 2.5 s of rest and move on damaged frames: every keyframe field to
+    rounding, the invalid counts exactly, and the same open interval and disturbance tracker
+    after, so that the next keyframe fed after the batch is the streaming one too."""
+    from estimation.kinematics import LinkSignals
+
+    robot = paper_exp.robot
+    fb = _damaged(paper_exp.frame_batch().slice(7000, 12021), seed=3)
+    signals = LinkSignals(robot, True).batch(fb)
+    columns = [fb.valid, *signals, fb.q, fb.qd, fb.qdd]
+    params = SmootherParams()
+    batch, stream = (Keyframer(3, params, robot.gravity_m_s2, 1.0 / RATE_HZ) for _ in range(2))
+    split = 5000
+    keyframes = batch.batch(fb.t[:split], *(x[:split] for x in columns))
+    fed = [kf for j in range(split)
+           if (kf := stream.feed(float(fb.t[j]), *(x[j].tolist() for x in columns))) is not None]
+    assert len(keyframes) == len(fed) == 100
+    for k, expected in enumerate(fed):
+        got = keyframes.keyframe(k)
+        assert got.t == expected.t and got.count == expected.count and got.q == expected.q
+        assert [z is None for z in got.z] == [z is None for z in expected.z]
+        for name in ("dt", "gyro", "coast_s", "z_var", "a_joint2", "bending2", "disturbance", "speed2_dt",
+                     "speed2_max", "accel2"):
+            np.testing.assert_allclose(getattr(got, name), getattr(expected, name), rtol=1e-9, atol=1e-15,
+                                       err_msg=f"keyframe {k}, {name}")
+        np.testing.assert_allclose([z or 0.0 for z in got.z], [z or 0.0 for z in expected.z],
+                                   rtol=0, atol=1e-12)
+    assert batch.invalid == stream.invalid and sum(batch.invalid) > 100
+    assert batch.t_prev == stream.t_prev and batch.interval.samples == stream.interval.samples > 0
+    np.testing.assert_allclose(batch.disturbance, stream.disturbance, rtol=1e-9)
+    after = [[keyframer.feed(float(fb.t[j]), *(x[j].tolist() for x in columns))
+              for j in range(split, len(fb))] for keyframer in (batch, stream)]
+    last = [next(kf for kf in reversed(run) if kf is not None) for run in after]
+    assert last[0].t == last[1].t
+    np.testing.assert_allclose(last[0].z, last[1].z, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(last[0].gyro, last[1].gyro, rtol=1e-9)
+
+
+def test_batch_keyframing_starts_a_new_graph():
+    keyframer = Keyframer(2, SmootherParams(), G0_M_S2, 1.0 / RATE_HZ)
+    _feed_turning_link(keyframer, 0.01, 0.0, 0.3)
+    columns = [np.ones((3, 2), bool), *[np.zeros((3, 2))] * 7]
+    with pytest.raises(ValueError, match="restart"):
+        keyframer.batch(np.arange(3) / RATE_HZ + 1.0, *columns)
+    keyframer.restart()
+    assert len(keyframer.batch(np.zeros(0), *[c[:0] for c in columns])) == 0
