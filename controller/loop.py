@@ -25,6 +25,7 @@ from controller.compensation import CompensationController, CompensationParams, 
 from controller.damping import DampingController
 from controller.trajectory import MoveSequence
 from estimation import create
+from estimation.child_process import core_of_its_own, set_process_affinity
 from estimation.guard import FrameGuard, GuardParams
 from estimation.interface import Estimate, Estimator, Frame
 from estimation.robot import RobotModel
@@ -261,7 +262,7 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
              stop: Callable[[], bool] = lambda: False,
              background: bool | None = None,
              damping: DampingController | None = None,
-             guard: GuardParams | None = DEFAULT_GUARD) -> LoopReport:
+             guard: GuardParams | None = DEFAULT_GUARD, own_core: bool = False) -> LoopReport:
     """Run the closed loop for ``duration_s`` (see module docstring); returns the report.
 
     ``compensate=False`` runs the same loop without correction (the baseline); ``compensation``
@@ -274,7 +275,10 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
     adds its offset and rate (``controller.damping``) to the references, over the compensation.
     ``guard`` checks every frame before the estimator and the damping see it
     (``estimation.guard.FrameGuard``: stuck, saturated and non-finite IMUs, clock outliers,
-    encoder glitches); None passes the source's frames on unchecked.
+    encoder glitches); None passes the source's frames on unchecked. ``own_core`` keeps the
+    first usable core for this process during the run and moves its children (recorder, tool
+    step, background estimator) to the others (``estimation.child_process.core_of_its_own``;
+    off by default: loops run side by side in processes of their own would share that core).
     """
     if not (control_rate_hz > 0 and math.isfinite(control_rate_hz)):
         raise ValueError(f"control_rate_hz: expected a positive rate, got {control_rate_hz!r}")
@@ -299,6 +303,7 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
     if background:  # the last step before the run, whose end closes it
         estimator = BackgroundEstimator(estimator)
     gc.freeze()  # what exists now is never collected again: no long gen-2 pauses mid-run
+    affinity = core_of_its_own() if own_core else None
     source.start()
     t0 = time.monotonic()
     try:
@@ -346,6 +351,8 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
             if progress is not None and k % int(round(control_rate_hz)) == 0:
                 progress(t_k, report)
     finally:
+        if affinity is not None:  # before the source restores its own (HilSource)
+            set_process_affinity(affinity)
         source.close()
         controller.close()
         if recorder is not None:

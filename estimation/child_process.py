@@ -15,12 +15,66 @@ import pickle
 import subprocess
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 BACKGROUND_NICENESS = 10
 """A child that works beside the control loop (its recorder, its tool step) lowers its own
 scheduling priority by this much (``os.nice``), so that on a machine with fewer cores than busy
 processes the scheduler preempts it, not the loop."""
+
+
+def usable_cores() -> list[int] | None:
+    """The cores this process may run on, sorted; None where the system cannot pin processes."""
+    return sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_setaffinity") else None
+
+
+def set_process_affinity(cores: set[int]) -> None:
+    """Affinity of every thread of this process (``sched_setaffinity(0)`` moves only the
+    calling one; e.g. a BLAS thread pool or a feeder thread started earlier would stay)."""
+    for tid in _threads():
+        try:
+            os.sched_setaffinity(tid, cores)
+        except OSError:
+            pass  # the thread ended meanwhile
+
+
+def core_of_its_own() -> set[int] | None:
+    """Give this process (every thread: the control loop) the first usable core alone and move
+    its child processes that may run on all of its cores (the recorder's, the tool step's, a
+    background estimator's: started before) onto the others; returns this process's previous
+    affinity to restore, None when nothing changed (fewer than 2 usable cores, or no pinning
+    here). Niceness alone (``BACKGROUND_NICENESS``) still lets a child share the loop's core
+    until the scheduler preempts it; apart, the loop's compute per period is steadier
+    (``benchmarks/speed_loop.py --twin``)."""
+    cores = usable_cores()
+    if cores is None or len(cores) < 2:
+        return None
+    for pid in _children():
+        try:
+            if os.sched_getaffinity(pid) == set(cores):  # one pinned elsewhere (a HIL plant) stays
+                os.sched_setaffinity(pid, set(cores[1:]))
+        except OSError:
+            pass  # the child ended meanwhile
+    set_process_affinity({cores[0]})
+    return set(cores)
+
+
+def _threads() -> list[int]:
+    tasks = Path("/proc/self/task")
+    return [int(t.name) for t in tasks.iterdir()] if tasks.is_dir() else [0]
+
+
+def _children() -> list[int]:
+    """The process ids of this process's children (Linux ``/proc/self/task/*/children``; none
+    where it is missing)."""
+    pids = []
+    for tid in _threads():
+        try:
+            pids += [int(x) for x in Path(f"/proc/self/task/{tid}/children").read_text().split()]
+        except OSError:
+            pass  # the thread ended meanwhile, or no such file here
+    return pids
 
 
 class ChildProcess:

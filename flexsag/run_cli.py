@@ -47,6 +47,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--record", type=Path, required=True, help="recording folder to write")
     p.add_argument("--fast", action="store_true", help="as fast as possible (sim only), not real time")
     p.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz] (default 1000)")
+    p.add_argument("--shared-cores", action="store_true",
+                   help="let the loop share its core with its helper processes (default: the loop keeps "
+                        "the first core, the recorder, tool step and background estimator the others)")
     p.add_argument("--block", type=float, default=0.1,
                    help="recorder block [s]: the most a crash can lose (default 0.1)")
     p.add_argument("--seed", type=int, default=1)
@@ -163,7 +166,8 @@ def run(args: argparse.Namespace) -> int:
     report = run_loop(source, estimator, moves, duration, compensate=compensate,
                       controller=controller,
                       control_rate_hz=args.rate, realtime=not args.fast, recorder=recorder,
-                      progress=progress, stop=stopping.is_set, damping=damping)
+                      progress=progress, stop=stopping.is_set, damping=damping,
+                      own_core=not args.shared_cores)
     print(f"{args.record}: {report.summary()}")
     print(f"estimator diagnostics: {report.estimator_diagnostics}")
     faults = {k: np.asarray(v).tolist() for k, v in report.guard_diagnostics.items() if np.any(v)}

@@ -10,10 +10,10 @@ import os
 import subprocess
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 
+from estimation.child_process import set_process_affinity, usable_cores
 from sensors.plant.hil import PlantLink, start_process
 from sensors.plant.plant import PlantConfig, true_rig
 from sensors.plant.realism import recorded_truth
@@ -99,7 +99,7 @@ class HilSource:
             self.process.wait()
         self.process.stdout.close()
         if self._affinity is not None:
-            _set_process_affinity(self._affinity)
+            set_process_affinity(self._affinity)
 
     @property
     def imu_stats(self) -> dict:
@@ -112,23 +112,9 @@ def _separate_cores(plant_pid: int) -> set[int] | None:
     >= 2 usable cores); returns this process's previous affinity to restore. The plant stands
     in for hardware that never waits for the controller: sharing a core, the two Python
     processes slowed each other and the emulated STIM300s fell behind real time."""
-    if not hasattr(os, "sched_setaffinity"):
+    cores = usable_cores()
+    if cores is None or len(cores) < 2:
         return None
-    cores = sorted(os.sched_getaffinity(0))
-    if len(cores) < 2:
-        return None
-    previous = set(cores)
     os.sched_setaffinity(plant_pid, {cores[-1]})
-    _set_process_affinity(set(cores[:-1]))
-    return previous
-
-
-def _set_process_affinity(cores: set[int]) -> None:
-    """Affinity of every thread of this process (``sched_setaffinity(0)`` moves only the
-    calling one; e.g. a BLAS thread pool started earlier would stay on the plant's core)."""
-    tasks = Path("/proc/self/task")
-    for tid in ([int(t.name) for t in tasks.iterdir()] if tasks.is_dir() else [0]):
-        try:
-            os.sched_setaffinity(tid, cores)
-        except OSError:
-            pass  # the thread ended meanwhile
+    set_process_affinity(set(cores[:-1]))
+    return set(cores)

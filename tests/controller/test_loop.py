@@ -185,3 +185,17 @@ def test_real_time_counts_every_period_that_overran_its_deadline():
     assert report.deadline_misses >= 2 * stalls
     assert report.worst_lateness_s >= 2e-3
     assert report.budget_max_s >= 3e-3 and report.periods == 1000
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs 2 usable cores")
+def test_a_loop_on_a_core_of_its_own_gives_it_back(paper_exp):
+    """``own_core``: during the run the loop's process has the first core alone; after it, its
+    affinity is what it was."""
+    from sensors.source import ReplaySource
+
+    before = os.sched_getaffinity(0)
+    source = ReplaySource(paper_exp)
+    seen = []
+    run_loop(source, loop_estimator("complementary", paper_exp.robot), source.desired, 0.05, own_core=True,
+             progress=lambda t, report: seen.append(os.sched_getaffinity(0)))
+    assert seen == [{min(before)}] and os.sched_getaffinity(0) == before
