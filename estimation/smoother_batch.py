@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import get_lapack_funcs, solve_triangular
 
-from estimation.smoother_graph import DEFLECTION, BatchSystem
+from estimation.smoother_graph import DEFLECTION, ROWS, BatchSystem
 
 _GEQRF = get_lapack_funcs("geqrf", dtype=np.float64)
 
@@ -51,7 +51,7 @@ class BatchSolution:
 def solve(system: BatchSystem, tolerance_rad: float = 1e-12, max_solves: int = 100) -> BatchSolution:
     """The least-squares solution of ``system``, its robust rows Huber-weighted (``huber_k``);
     ValueError if the reweighting has not settled within ``max_solves``."""
-    n = system.first.shape[0] // 6
+    n = system.first.shape[0] // ROWS
     weights = np.ones(system.steps.shape[:2])
     x, solves = None, 0
     while True:
@@ -73,7 +73,7 @@ def solve(system: BatchSystem, tolerance_rad: float = 1e-12, max_solves: int = 1
 def _eliminate(system: BatchSystem, sqrt_weights: np.ndarray):
     """Eliminate x_0, x_1, ... in turn: the conditional [R_k | S_k | T_k | d_k] of each but the
     last, and the root's triangular rows on [x_{K-1} | beta | rhs]."""
-    m = 4 * (system.first.shape[0] // 6)
+    m = 4 * (system.first.shape[0] // ROWS)
     steps = system.steps * sqrt_weights[..., None]
     carry = system.first  # rows on [x_k | beta | rhs]
     conditionals = np.empty((len(steps), m, steps.shape[2]))
