@@ -303,8 +303,8 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
     if background:  # the last step before the run, whose end closes it
         estimator = BackgroundEstimator(estimator)
     gc.freeze()  # what exists now is never collected again: no long gen-2 pauses mid-run
-    affinity = core_of_its_own() if own_core else None
     source.start()
+    affinity = core_of_its_own() if own_core else None  # given back in the finally below
     t0 = time.monotonic()
     try:
         for k in range(periods):

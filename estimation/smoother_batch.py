@@ -51,6 +51,9 @@ class BatchSolution:
 def solve(system: BatchSystem, tolerance_rad: float = 1e-12, max_solves: int = 100) -> BatchSolution:
     """The least-squares solution of ``system``, its robust rows Huber-weighted (``huber_k``);
     ValueError if the reweighting has not settled within ``max_solves``."""
+    if not (tolerance_rad > 0 and max_solves >= 1):
+        raise ValueError(f"smoother batch: expected tolerance_rad > 0 and max_solves >= 1, got "
+                         f"{tolerance_rad!r} and {max_solves!r}")
     n = system.first.shape[0] // ROWS
     weights = np.ones(system.steps.shape[:2])
     x, solves = None, 0

@@ -66,6 +66,8 @@ def test_a_reweighting_that_does_not_settle_is_an_error(paper_exp, knocked):
     system = est.graph_builder.batch_system(est.keyframes(knocked))
     with pytest.raises(ValueError, match="after 2 solves"):
         smoother_batch.solve(system, max_solves=2)
+    with pytest.raises(ValueError, match="max_solves >= 1"):
+        smoother_batch.solve(system, max_solves=0)
 
 
 def test_run_answers_every_frame_from_the_batch_solution(paper_exp, knocked):
