@@ -4,7 +4,9 @@ Two stages per link i (IMU i on link i), run for every frame:
 
 1. Inclination EKF, state [theta_i, b_i]: absolute inclination at the IMU [rad] and gyro bias
    [rad/s]. Predict with the gyro as the process input, theta <- theta + (omega - b) dt, b a
-   random walk (STIM300 bias instability). Update with the accelerometer's in-plane specific
+   random walk (STIM300 bias instability); without a usable gyro sample the encoders carry
+   theta, plus the link's last dynamic rate fading out, and theta's variance grows by the
+   dynamic deflection they miss (``kalman_frames.coast``). Update with the accelerometer's in-plane specific
    force after joint-induced acceleration compensation (eqs 7-11), a 2-vector measured where the
    noise enters: h(theta) = g [sin theta, cos theta]. Its noise is the white noise of the
    datasheet plus what the model leaves out: a fraction of the compensated joint-induced
@@ -103,9 +105,15 @@ class KalmanParams:
     white-noise filter must weight such samples 2 tau / T_s times less than their variance
     alone says (measured on the simulated rig: after a 1 s move the compensated accelerometer
     inclination is off by degrees for seconds while the gyro stays within 0.02 deg)."""
-    coast_rad_sqrt_s: float = 0.01
-    """theta's process noise density while the IMU sample is invalid and the encoders carry it
-    [rad/sqrt(s)]."""
+    coast_rad_sqrt_s: float = 1e-3
+    """theta's process noise density while the gyro sample is invalid and the encoders carry it,
+    beyond the dynamic deflection they miss (``kalman_frames.coast``) [rad/sqrt(s)]."""
+    coast_hold_s: float = 0.02
+    """While the gyro sample is invalid, the link's last dynamic rate (gyro minus encoders) is
+    held, fading with this time constant [s]: over a few samples a ringing link keeps turning
+    (a 2 Hz mode turns its rate's phase by 15 deg in 20 ms), over a long gap the encoders alone
+    carry theta. Measured on paper-sim-1s while ringing, end deflection against the gap-free
+    run: 1 ms gaps 0.84 -> 0.10 mdeg RMS, 10 ms gaps on every IMU 4.1 -> 1.4 mdeg."""
     gate_probability: float = 0.9999
     """Chi-square gate on each accelerometer innovation (2 dof)."""
     static_model_error: float = 0.1
@@ -142,7 +150,7 @@ class KalmanParams:
             if isinstance(value, float) and not (value >= 0 and math.isfinite(value)):
                 raise ValueError(f"{name}: expected a finite number >= 0, got {value!r}")
         for name in ("gyro_arw_rad_sqrt_s", "gyro_bias_initial_rad_s", "acc_vrw_m_s_sqrt_s",
-                     "static_initial_rad", "ringing_mean_s", "ringing_power_s",
+                     "static_initial_rad", "ringing_mean_s", "ringing_power_s", "coast_hold_s",
                      "static_block_s", "static_average_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: expected a positive number, got {getattr(self, name)!r}")
@@ -155,7 +163,8 @@ class KalmanState:
     """Snapshot: last time stamp; per link (arrays over links) the started flag, the time since
     it started, theta, gyro bias, the 2x2 covariance as [P_tt, P_tb, P_bb] (n, 3), the static
     residual's slow mean and ringing power, the accelerometer disturbance power; the static
-    coefficients (n, 2n), their covariance (n, 2n, 2n), the last S and var S; the open block's
+    coefficients (n, 2n), their covariance (n, 2n, 2n), the last S and var S; per link the
+    dynamic rate at the last gyro sample, its mean square and the time coasted; the open block's
     start time, its speed^2 dt integral, the open window's start time, the encoder angles at its
     start and per link its sums [sum w, sum w e, sum w phi] (n, 2 + 2n)."""
 
@@ -172,6 +181,9 @@ class KalmanState:
     coef_cov: np.ndarray
     static: np.ndarray
     static_var: np.ndarray
+    dynamic_rate: np.ndarray
+    dynamic_rate_power: np.ndarray
+    coast_s: np.ndarray
     block_t0: float
     block_speed2_dt: float
     window_t0: float
@@ -181,7 +193,8 @@ class KalmanState:
 
 _LINK_FIELDS = {"started": F.STARTED, "running_s": F.RUNNING_S, "theta": F.THETA, "bias": F.BIAS,
                 "ringing_mean": F.RING_MEAN, "ringing_power": F.RING_POWER,
-                "disturbance2": F.DIST2, "static": F.STATIC, "static_var": F.STATIC_VAR}
+                "disturbance2": F.DIST2, "static": F.STATIC, "static_var": F.STATIC_VAR,
+                "dynamic_rate": F.RATE_DYN, "dynamic_rate_power": F.RATE_POWER, "coast_s": F.COAST_S}
 """KalmanState fields that are one column of the per-link state rows (``kalman_frames``)."""
 _P_COLUMNS = [F.P_TT, F.P_TB, F.P_BB]
 _CLOCK_FIELDS = {"t_prev": F.T_PREV, "block_t0": F.BLOCK_T0, "block_speed2_dt": F.BLOCK_SPEED2_DT,
@@ -342,7 +355,8 @@ def frame_constants(params: KalmanParams, g_m_s2: float, sample_period_s: float)
         "ringing_colored": 2.0 * p.ringing_correlation_s / sample_period_s,
         "gate": float(chi2.ppf(p.gate_probability, 2)), "floor_var": (p.acc_bias_m_s2 / g_m_s2) ** 2,
         "arw2": p.gyro_arw_rad_sqrt_s**2, "bias_rw2": p.gyro_bias_rw_rad_s_sqrt_s**2,
-        "coast2": p.coast_rad_sqrt_s**2, "compensation_error": p.compensation_error,
+        "coast2": p.coast_rad_sqrt_s**2, "coast_hold_s": p.coast_hold_s,
+        "compensation_error": p.compensation_error,
         "disturbance_time_s": p.disturbance_time_s, "ringing_mean_s": p.ringing_mean_s,
         "ringing_power_s": p.ringing_power_s, "dynamic_rest2": p.dynamic_rest_rad**2,
         "static_rw2": p.static_rw_rad_sqrt_s**2, "static_pose2": p.static_pose_rad_sqrt_s**2,

@@ -16,7 +16,9 @@ State layout (float64 arrays owned by ``KalmanEstimator``):
 - ``links`` (n, LINK_COLUMNS): per link the columns named below (theta [rad], gyro bias [rad/s],
   the 2x2 covariance P_tt, P_tb, P_bb, the static residual's slow mean and ringing power
   [rad, rad^2], the accelerometer disturbance power [(m/s^2)^2], the last S and var S
-  [rad, rad^2], the time since the link's filter started [s], started (0/1));
+  [rad, rad^2], the time since the link's filter started [s], started (0/1), the dynamic rate
+  at the last gyro sample and its mean square [rad/s, (rad/s)^2], the time the link has coasted
+  without its gyro [s]);
 - ``coef`` (n, 2n), ``coef_cov`` (n, 2n, 2n): the static coefficients and their covariance;
 - ``sums`` (n, 2 + 2n): the open averaging window's [sum w, sum w e, sum w phi];
 - ``clock`` (CLOCK_SIZE,): last stamp, block start, speed^2 dt over the block, window start [s];
@@ -34,18 +36,18 @@ import numpy as np
 from numba import njit
 
 THETA, BIAS, P_TT, P_TB, P_BB, RING_MEAN, RING_POWER, DIST2, STATIC, STATIC_VAR, RUNNING_S, \
-    STARTED = range(12)
-LINK_COLUMNS = 12
+    STARTED, RATE_DYN, RATE_POWER, COAST_S = range(15)
+LINK_COLUMNS = 15
 T_PREV, BLOCK_T0, BLOCK_SPEED2_DT, WINDOW_T0 = range(4)
 CLOCK_SIZE = 4
 INVALID, GATED, DOWNWEIGHTED_COUNT = range(3)
 
 CONSTANT_NAMES = ("g", "acc_var", "colored", "ringing_colored", "gate", "floor_var", "arw2",
-                  "bias_rw2", "coast2", "compensation_error", "disturbance_time_s",
+                  "bias_rw2", "coast2", "coast_hold_s", "compensation_error", "disturbance_time_s",
                   "ringing_mean_s", "ringing_power_s", "dynamic_rest2", "static_rw2",
                   "static_pose2", "static_rest_speed_rad_s", "static_block_s",
                   "static_average_s", "downweighted")
-(G, ACC_VAR, COLORED, RINGING_COLORED, GATE, FLOOR_VAR, ARW2, BIAS_RW2, COAST2, COMP_ERROR,
+(G, ACC_VAR, COLORED, RINGING_COLORED, GATE, FLOOR_VAR, ARW2, BIAS_RW2, COAST2, COAST_HOLD, COMP_ERROR,
  DISTURBANCE_TIME, RING_MEAN_S, RING_POWER_S, DYNAMIC_REST2, STATIC_RW2, STATIC_POSE2,
  REST_SPEED, BLOCK_S, AVERAGE_S, DOWNWEIGHTED) = range(len(CONSTANT_NAMES))
 
@@ -65,17 +67,36 @@ def specific_force_jacobian(theta_rad: float, g_m_s2: float) -> tuple[float, flo
 
 @njit(cache=True)
 def predict(link, c, dt: float, omega: float, gyro_ok: bool, rate_encoders: float) -> None:
-    """theta <- theta + (omega - b) dt (F = [[1, -dt], [0, 1]]); without a usable gyro the
-    encoders' rate carries theta (F = I) with the coasting noise. ``link`` is one row of
-    ``links``, ``c`` the constants."""
+    """theta <- theta + (omega - b) dt (F = [[1, -dt], [0, 1]]), and the dynamic rate
+    omega - b - (encoders' rate) tracked for ``coast``; without a usable gyro, ``coast``.
+    ``link`` is one row of ``links``, ``c`` the constants."""
     if gyro_ok:
         link[THETA] += (omega - link[BIAS]) * dt
         link[P_TT] += dt * (dt * link[P_BB] - 2.0 * link[P_TB]) + c[ARW2] * dt
         link[P_TB] -= dt * link[P_BB]
+        rate = omega - link[BIAS] - rate_encoders
+        link[RATE_DYN] = rate
+        link[RATE_POWER] += min(1.0, dt / c[RING_POWER_S]) * (rate * rate - link[RATE_POWER])
+        link[COAST_S] = 0.0
     else:
-        link[THETA] += rate_encoders * dt
-        link[P_TT] += c[COAST2] * dt
+        coast(link, c, dt, rate_encoders)
     link[P_BB] += c[BIAS_RW2] * dt
+
+
+@njit(cache=True)
+def coast(link, c, dt: float, rate_encoders: float) -> None:
+    """theta without its gyro (F = I): the encoders' rate plus the last dynamic rate (what the
+    link turned beyond its joints: ringing), held and fading with ``coast_hold_s``. The coasting
+    error is the dynamic deflection the encoders miss: for a coast of t seconds its variance
+    grows as (rate RMS t)^2 up to twice the ringing's power (two phases of a bounded
+    oscillation), plus the coasting random walk."""
+    t0 = link[COAST_S]
+    t1 = t0 + dt
+    link[COAST_S] = t1
+    link[THETA] += (rate_encoders + link[RATE_DYN] * math.exp(-t1 / c[COAST_HOLD])) * dt
+    bound = 2.0 * link[RING_POWER]
+    grown = min(link[RATE_POWER] * t1 * t1, bound) - min(link[RATE_POWER] * t0 * t0, bound)
+    link[P_TT] += grown + c[COAST2] * dt
 
 
 @njit(cache=True)
