@@ -126,6 +126,11 @@ class SmootherParams:
     """Inclination noise density while the gyro is invalid and the encoders carry it
     [rad/sqrt(s)]; for a gap inside a keyframe the link's bending rate over it bounds the error
     more tightly (``smoother_graph.coast_variance``)."""
+    coast_hold_s: float = 0.02
+    """While the gyro is invalid, the link's bending rate at its last sample is held, fading
+    with this time constant [s] (``smoother_keyframes``): a ringing link keeps turning over a
+    few samples (a 2 Hz mode turns its rate's phase by 15 deg in 20 ms); over a long gap the
+    encoders alone carry it."""
     static_model_error: float = 0.1
     """Relative 1-sigma of the mechanics' sag [-] (prior of d)."""
     static_initial_rad: float = 0.01
@@ -169,7 +174,8 @@ class SmootherParams:
             if isinstance(value, float) and not (value >= 0 and math.isfinite(value)):
                 raise ValueError(f"{name}: expected a finite number >= 0, got {value!r}")
         for name in ("keyframe_hz", "lag_s", "gyro_arw_rad_sqrt_s", "gyro_bias_initial_rad_s",
-                     "acc_vrw_m_s_sqrt_s", "acc_bias_m_s2", "static_initial_rad", "dynamic_rest_rad"):
+                     "acc_vrw_m_s_sqrt_s", "acc_bias_m_s2", "static_initial_rad", "dynamic_rest_rad",
+                     "coast_hold_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: expected a positive number, got {getattr(self, name)!r}")
 
@@ -180,8 +186,9 @@ class SmootherState:
     ``GaussianFactorGraph`` (every factor, the marginal ones included, linearised at the
     linearisation point, as Jacobian factors) with that point {key: value} and the keyframe
     times {index: t}; the next keyframe index, the newest estimate and its 1-sigma, the open
-    keyframe interval, the last frame's time and joint angles, and the accelerometer
-    disturbance tracker. Empty (``graph`` None) before the first frame."""
+    keyframe interval, the last frame's time and joint angles, the accelerometer
+    disturbance tracker, and per link the held bending rate and the time coasted. Empty
+    (``graph`` None) before the first frame."""
 
     t_prev: float
     q_prev: tuple
@@ -195,6 +202,8 @@ class SmootherState:
     interval: Any
     z_prev: tuple
     disturbance: tuple
+    held_rate: tuple
+    coasted_s: tuple
     online: Any = None
     """The online calibration (``OnlineCalibration.snapshot``) and the solution in use."""
 
@@ -289,7 +298,8 @@ class FactorGraphSmoother(Estimator):
                              self._k,
                              None if self._estimate is None else tuple(map(tuple, self._estimate)),
                              tuple(self._std), self._std_t, copy.deepcopy(kfr.interval),
-                             tuple(kfr.z_prev), tuple(kfr.disturbance),
+                             tuple(kfr.z_prev), tuple(kfr.disturbance), tuple(kfr.held_rate),
+                             tuple(kfr.coasted_s),
                              None if self._online is None else (self._online.snapshot(), self._adopted_solve,
                                                                  self._adopted_moves, self.robot))
 
@@ -329,6 +339,8 @@ class FactorGraphSmoother(Estimator):
         kfr.interval = copy.deepcopy(value.interval)
         kfr.z_prev = list(value.z_prev)
         kfr.disturbance = list(value.disturbance)
+        kfr.held_rate = list(value.held_rate)
+        kfr.coasted_s = list(value.coasted_s)
         if value.online is not None:
             online, self._adopted_solve, self._adopted_moves, robot = value.online
             self._replace_online(copy.deepcopy(online))

@@ -1,7 +1,8 @@
 """The smoother's keyframing: frames in, one ``Keyframe`` per 1 / ``keyframe_hz`` seconds out.
 
-Per link and interval: the gyro integral (the encoders' rate standing in while the gyro is
-invalid, and the time so coasted), the vector mean of the compensated specific force carried to
+Per link and interval: the gyro integral (while the gyro is invalid, the encoders' rate plus the
+link's last bending rate, held and fading over ``coast_hold_s``, stand in for it; and the time so
+coasted), the vector mean of the compensated specific force carried to
 the interval start by the gyro's turn (so vibration does not rectify into the angle as a mean of
 atan2 would) and the samples' spread about it, the mean joint-induced acceleration^2 and the
 bending rate's mean square beyond the gyro noise; for the arm the joint speed^2 integral and the
@@ -115,8 +116,9 @@ class Interval:
 class Keyframer:
     """Frames (the per-link signals of ``estimation.kinematics.LinkSignals``) to keyframes.
     State: the last frame's time ``t_prev``, the open ``interval``, the disturbance tracker
-    (``z_prev``, ``disturbance``); ``invalid`` counts per link the samples whose accelerometer
-    was not used (status, NaN, zero force), over the keyframer's life."""
+    (``z_prev``, ``disturbance``), per link the bending rate at the last gyro sample and the time
+    coasted since (``held_rate``, ``coasted_s``); ``invalid`` counts per link the samples whose
+    accelerometer was not used (status, NaN, zero force), over the keyframer's life."""
 
     def __init__(self, n: int, params: SmootherParams, g_m_s2: float, sample_period_s: float) -> None:
         self.n = n
@@ -133,6 +135,8 @@ class Keyframer:
         self.interval: Interval | None = None
         self.z_prev: list[float | None] = [None] * self.n
         self.disturbance = [0.0] * self.n
+        self.held_rate = [0.0] * self.n
+        self.coasted_s = [0.0] * self.n
 
     def feed(self, t: float, ok, omega, fx, fy, a_joint, q, qd, qdd) -> Keyframe | None:
         """Feed one frame; a finished keyframe or None. The first frame after a restart is a
@@ -165,8 +169,10 @@ class Keyframer:
                 iv.gyro[i] += omega[i] * dt
                 iv.bending2[i] += (omega[i] - qd_cum) ** 2
                 iv.gyro_count[i] += 1
+                self.held_rate[i], self.coasted_s[i] = omega[i] - qd_cum, 0.0
             else:
-                iv.gyro[i] += qd_cum * dt
+                self.coasted_s[i] += dt
+                iv.gyro[i] += (qd_cum + self.held_rate[i] * self._fade(self.coasted_s[i])) * dt
                 iv.coast_s[i] += dt
             acc_ok = ok[i] and math.isfinite(fx[i]) and math.isfinite(fy[i]) and (fx[i] or fy[i])
             self.invalid[i] += not acc_ok
@@ -178,6 +184,11 @@ class Keyframer:
                 iv.force_sum2[i] += f.real * f.real + f.imag * f.imag
                 iv.count[i] += 1
                 iv.a_joint2[i] += a_joint[i] ** 2
+
+    def _fade(self, coasted_s):
+        """The weight of the held bending rate after ``coasted_s`` seconds without the gyro: over a
+        few samples a ringing link keeps turning, over a long gap the encoders alone carry it."""
+        return np.exp(-coasted_s / self.params.coast_hold_s)
 
     def _close(self, t: float, q: list[float]) -> Keyframe:
         """The keyframe of the open interval ending at ``t``; opens the next."""
@@ -225,7 +236,8 @@ class Keyframer:
         with np.errstate(invalid="ignore"):
             qd_cum = np.cumsum(qd[:last], axis=1)
             gyro_ok = ok[:last] & np.isfinite(omega[:last])
-            turn = np.where(gyro_ok, omega[:last], qd_cum) * dt[:, None]
+            held, coasted = self._held(t[:last], gyro_ok, omega[:last] - qd_cum)
+            turn = np.where(gyro_ok, omega[:last], qd_cum + held * self._fade(coasted)) * dt[:, None]
             bending2 = np.where(gyro_ok, (omega[:last] - qd_cum) ** 2, 0.0)
             acc_ok = (ok[:last] & np.isfinite(fx[:last]) & np.isfinite(fy[:last])
                       & ((fx[:last] != 0) | (fy[:last] != 0)))
@@ -253,6 +265,19 @@ class Keyframer:
             row = [x[j].tolist() for x in (ok, omega, fx, fy, a_joint, q, qd, qdd)]
             self.feed(float(t[j]), *row)
         return keyframes
+
+    def _held(self, t: np.ndarray, gyro_ok: np.ndarray, bending_rate: np.ndarray):
+        """Per frame and link (T, n): the bending rate of the last frame with a gyro sample
+        (zero before the first) and the time since it [s]; sets ``held_rate`` and ``coasted_s``
+        to the last frame's."""
+        frames = np.arange(t.size)[:, None]
+        last = np.maximum.accumulate(np.where(gyro_ok, frames, -1), axis=0)
+        seen = last >= 0
+        at = np.maximum(last, 0)
+        held = np.where(seen, np.take_along_axis(bending_rate, at, axis=0), 0.0)
+        coasted = np.where(seen, t[:, None] - t[at], t[:, None] - t[0])
+        self.held_rate, self.coasted_s = held[-1].tolist(), coasted[-1].tolist()
+        return held, coasted
 
     def _closes(self, t: list[float]) -> list[int]:
         """The frames that close a keyframe (``feed``'s rule), the first frame included."""

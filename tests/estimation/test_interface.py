@@ -95,3 +95,25 @@ def test_a_gap_of_a_few_samples_costs_only_what_the_arm_did_in_it(name, paper_si
     assert holed.valid[fb.t > 5.1].all()
     difference = np.abs(holed.deflection[-1] - clean.deflection[-1])
     assert np.degrees(difference).max() < 1e-3, np.degrees(difference) * 1e3
+
+
+@pytest.mark.parametrize("name", ESTIMATORS)
+def test_samples_dropped_while_the_arm_moves_and_rings_cost_little(name, paper_sim):
+    """0.2 % of the IMU samples dropped at random, one at a time (a serial link's CRC errors),
+    from the start of paper-sim-1s's move on, six draws: at the end the static deflection is
+    within 1 mdeg RMS (over draws and links) of the run without drops. Measured: complementary
+    0.33, Kalman 0.50, smoother 0.49; with each lost sample coasted on the encoders alone, which
+    lose the link's bending rate, the Kalman gave 5.3 and the smoother 6.0 (up to 13 mdeg on one
+    link): ``kalman_frames.coast``, ``Keyframer`` (the held bending rate)."""
+    fb = paper_sim.frame_batch()
+    clean = create(name, paper_sim.robot).run(fb)
+    differences = []
+    for seed in range(1, 7):
+        dropped = (np.random.default_rng(seed).random(fb.valid.shape) < 0.002) & (fb.t >= 2.0)[:, None]
+        gyro, acc = fb.gyro.copy(), fb.acc.copy()
+        gyro[dropped] = acc[dropped] = np.nan
+        holed = create(name, paper_sim.robot).run(dataclasses.replace(fb, gyro=gyro, acc=acc))
+        assert dropped.sum() > 100 and holed.valid[-1].all()
+        differences.append(holed.deflection[-1] - clean.deflection[-1])
+    rms = np.sqrt(np.mean(np.square(differences)))
+    assert np.degrees(rms) < 1e-3, np.degrees(differences) * 1e3

@@ -185,24 +185,3 @@ def test_deflection_std_is_consistent_over_seeds(fresh_paper_sims):
     nees = np.sqrt(np.mean(z**2, axis=0))
     assert np.all((nees > 0.5) & (nees < 2.0)), nees
 
-
-
-def test_samples_dropped_while_the_arm_rings_cost_little():
-    """0.2 % of the IMU samples dropped at random (a serial link's CRC errors), one at a time,
-    over the rest after paper-sim-1s's move while the links ring, six draws: at the end the
-    static deflection is within 1 mdeg RMS (over draws and links) of the run without drops
-    (measured 0.42; coasting each lost sample on the encoders alone, with a random-walk noise,
-    gave 2.27 and up to 5.6 on one link: ``kalman_frames.coast``)."""
-    recording = load(DATASETS / "paper-sim-1s")
-    fb = recording.frame_batch()
-    clean = KalmanEstimator(recording.robot).run(fb)
-    differences = []
-    for seed in range(1, 7):
-        dropped = (np.random.default_rng(seed).random(fb.valid.shape) < 0.002) & (fb.t >= 5.0)[:, None]
-        gyro, acc = fb.gyro.copy(), fb.acc.copy()
-        gyro[dropped] = acc[dropped] = np.nan
-        holed = KalmanEstimator(recording.robot).run(dataclasses.replace(fb, gyro=gyro, acc=acc))
-        assert dropped.sum() > 100 and holed.valid[-1].all()
-        differences.append(holed.deflection[-1] - clean.deflection[-1])
-    rms = np.sqrt(np.mean(np.square(differences)))
-    assert np.degrees(rms) < 1e-3, np.degrees(differences) * 1e3

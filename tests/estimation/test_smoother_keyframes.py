@@ -11,17 +11,20 @@ from estimation.specs import G0_M_S2
 RATE_HZ = 2000.0
 
 
-def _feed_turning_link(keyframer, seconds, omega_rad_s, theta0_rad, gyro_out=()):
-    """Link 1 turns at ``omega_rad_s`` (its gyro and its noise-free accelerometer agree), link 2
-    rests at theta0 with the joints; the gyro of link 2 is invalid at the frames ``gyro_out``.
-    Returns the keyframes and the true inclination of link 1 at each."""
+def _feed_turning_link(keyframer, seconds, omega_rad_s, theta0_rad, gyro_out=(), out_link=1):
+    """Link 1 turns at ``omega_rad_s`` (its gyro and its noise-free accelerometer agree) while the
+    joints rest, link 2 rests at theta0 with them; the gyro of link ``out_link`` (0-based, default
+    link 2) is invalid at the frames ``gyro_out``. Returns the keyframes and the true
+    inclination of link 1 at each."""
     keyframes, truth = [], []
     for j in range(int(seconds * RATE_HZ)):
         t = j / RATE_HZ
         theta = [theta0_rad + omega_rad_s * t, theta0_rad]
         fx = [G0_M_S2 * math.sin(x) for x in theta]  # eq (5): theta = atan2(f_x, f_y)
         fy = [G0_M_S2 * math.cos(x) for x in theta]
-        omega = [omega_rad_s, math.nan if j in gyro_out else 0.0]
+        omega = [omega_rad_s, 0.0]
+        if j in gyro_out:
+            omega[out_link] = math.nan
         kf = keyframer.feed(t, [True, True], omega, fx, fy, [0.0, 0.0], [theta0_rad, 0.0],
                             [0.0, 0.0], [0.0, 0.0])
         if kf is not None:
@@ -51,6 +54,24 @@ def test_keyframes_follow_the_gyro_and_the_accelerometer_of_each_interval():
     coasted = [kf for kf in keyframes if kf.coast_s[1] > 0]
     assert len(coasted) == 1 and coasted[0].coast_s[1] == pytest.approx(2.0 / RATE_HZ)
     assert coasted[0].gyro[1] == 0.0 and keyframer.invalid == [0, 0]
+
+
+def test_a_gyro_gap_keeps_the_link_turning_at_its_last_bending_rate():
+    """Link 1 turns 0.2 rad/s beyond its resting joints (bending); its gyro is out for 4 samples:
+    the keyframe's gyro integral holds the last rate, fading over ``coast_hold_s`` (20 ms), and
+    is within 1 % of the true turn (the encoders alone lose the 4 samples' turn, 8 % of a
+    keyframe's); the held rate and the time coasted are the keyframer's state."""
+    params = SmootherParams(keyframe_hz=40.0)
+    keyframer = Keyframer(2, params, G0_M_S2, 1.0 / RATE_HZ)
+    omega = 0.2
+    keyframes, truth = _feed_turning_link(keyframer, 1.0, omega, 0.3, gyro_out={1010, 1011, 1012, 1013},
+                                          out_link=0)
+    coasted = [kf for kf in keyframes if kf.coast_s[0] > 0]
+    assert len(coasted) == 1 and coasted[0].coast_s[0] == pytest.approx(4.0 / RATE_HZ)
+    turn = omega / 40.0
+    assert abs(coasted[0].gyro[0] - turn) < 0.01 * turn
+    assert abs(coasted[0].gyro[0] - turn) > 0.001 * turn  # the hold fades: not the gyro itself
+    assert keyframer.held_rate[0] == pytest.approx(omega) and keyframer.coasted_s[0] == 0.0
 
 
 def test_a_jump_of_the_accelerometer_is_tracked_as_disturbance_and_a_restart_forgets_it():
@@ -111,6 +132,8 @@ def test_batch_keyframing_equals_feeding_the_frames_one_by_one(paper_exp):
     assert batch.invalid == stream.invalid and sum(batch.invalid) > 100
     assert batch.t_prev == stream.t_prev and batch.interval.samples == stream.interval.samples > 0
     np.testing.assert_allclose(batch.disturbance, stream.disturbance, rtol=1e-9)
+    np.testing.assert_allclose(batch.held_rate, stream.held_rate, rtol=1e-12)
+    np.testing.assert_allclose(batch.coasted_s, stream.coasted_s, rtol=1e-9, atol=1e-15)
     after = [[keyframer.feed(float(fb.t[j]), *(x[j].tolist() for x in columns))
               for j in range(split, len(fb))] for keyframer in (batch, stream)]
     last = [next(kf for kf in reversed(run) if kf is not None) for run in after]
