@@ -6,9 +6,9 @@ Two stages per link i (IMU i on link i), run for every frame:
    [rad/s]. Predict with the gyro as the process input, theta <- theta + (omega - b) dt, b a
    random walk (STIM300 bias instability); without a usable gyro sample the encoders carry
    theta, plus the link's last dynamic rate fading out, and theta's variance grows by the
-   dynamic deflection they miss (``kalman_frames.coast``). Update with the accelerometer's in-plane specific
-   force after joint-induced acceleration compensation (eqs 7-11), a 2-vector measured where the
-   noise enters: h(theta) = g [sin theta, cos theta]. Its noise is the white noise of the
+   bending they miss (``kalman_frames.coast``). Update with the accelerometer's in-plane
+   specific force after joint-induced acceleration compensation (eqs 7-11), a 2-vector measured
+   where the noise enters: h(theta) = g [sin theta, cos theta]. Its noise is the white noise of the
    datasheet plus what the model leaves out: a fraction of the compensated joint-induced
    acceleration (coloured, ``colored_time_s``) and the innovations' measured excess power
    (vibration; ``ringing_correlation_s``). Innovations outside a chi-square gate (2 dof) are not
@@ -21,13 +21,16 @@ Two stages per link i (IMU i on link i), run for every frame:
    gives the prior mean of a_i from the robot's mechanics (zero without them); a linear Kalman
    filter refines a_i (a slow random walk) from theta_i (stage 1) - Q_i while the joints rest,
    averaged over ``static_average_s``, with the ringing as coloured noise of the power the
-   residual shows around its slow mean; a block over which the encoders moved (a compensation
+   residual shows around its slow mean. theta_i - Q_i is not taken in while theta's coasting
+   error (from a gap in the gyro) that the accelerometer has not yet corrected exceeds a
+   window's noise: that error is common to every window after the gap, no average removes it
+   (taken in, a 0.5 s outage while paper-sim-1s rings left 15-42 mdeg at its end against the
+   run without, 1.8-9.4 mdeg without). A block over which the encoders moved (a compensation
    controller slewing the joints while the reference rests) is not used. In motion the dynamic
-   deflection dominates theta_i - Q_i
-   and the pose model alone carries S: it does not lag behind a move, and what is learned at one
-   pose carries to the next. An accelerometer bias shifts theta_i by
-   a function of cos/sin of the link's own angle, so it is absorbed in a_i and stays
-   indistinguishable from deflection: the output variance carries its turn-on floor.
+   deflection dominates theta_i - Q_i and the pose model alone carries S: it does not lag
+   behind a move, and what is learned at one pose carries to the next. An accelerometer bias
+   shifts theta_i by a function of cos/sin of the link's own angle, so it is absorbed in a_i and
+   stays indistinguishable from deflection: the output variance carries its turn-on floor.
 
 Output dq_i = S_i - S_{i-1} (eq 4 at the static equilibrium) with deflection_std from var S of
 both links plus the accelerometer turn-on floor of both.
@@ -105,15 +108,17 @@ class KalmanParams:
     white-noise filter must weight such samples 2 tau / T_s times less than their variance
     alone says (measured on the simulated rig: after a 1 s move the compensated accelerometer
     inclination is off by degrees for seconds while the gyro stays within 0.02 deg)."""
-    coast_rad_sqrt_s: float = 1e-3
-    """theta's process noise density while the gyro sample is invalid and the encoders carry it,
-    beyond the dynamic deflection they miss (``kalman_frames.coast``) [rad/sqrt(s)]."""
+    coast_rad_sqrt_s: float = 0.0
+    """A random walk of theta while the gyro sample is invalid and the encoders carry it, beyond
+    the bending they miss (``kalman_frames.coast_variance``) [rad/sqrt(s)]; 0: that alone. (A
+    walk of 0.01 rad/sqrt(s) opened theta by 13 mdeg per lost sample, as if the gyro were lost
+    for good.)"""
     coast_hold_s: float = 0.02
     """While the gyro sample is invalid, the link's last dynamic rate (gyro minus encoders) is
     held, fading with this time constant [s]: over a few samples a ringing link keeps turning
     (a 2 Hz mode turns its rate's phase by 15 deg in 20 ms), over a long gap the encoders alone
     carry theta. Measured on paper-sim-1s while ringing, end deflection against the gap-free
-    run: 1 ms gaps 0.84 -> 0.10 mdeg RMS, 10 ms gaps on every IMU 4.1 -> 1.4 mdeg."""
+    run: 1 ms gaps 0.84 -> 0.10 mdeg RMS, 10 ms gaps on every IMU 4.1 -> 1.5 mdeg."""
     gate_probability: float = 0.9999
     """Chi-square gate on each accelerometer innovation (2 dof)."""
     static_model_error: float = 0.1
@@ -164,7 +169,8 @@ class KalmanState:
     it started, theta, gyro bias, the 2x2 covariance as [P_tt, P_tb, P_bb] (n, 3), the static
     residual's slow mean and ringing power, the accelerometer disturbance power; the static
     coefficients (n, 2n), their covariance (n, 2n, 2n), the last S and var S; per link the
-    dynamic rate at the last gyro sample, its mean square and the time coasted; the open block's
+    dynamic rate at the last gyro sample, its mean square, the time coasted and theta's coasting
+    variance not yet corrected; the open block's
     start time, its speed^2 dt integral, the open window's start time, the encoder angles at its
     start and per link its sums [sum w, sum w e, sum w phi] (n, 2 + 2n)."""
 
@@ -184,6 +190,7 @@ class KalmanState:
     dynamic_rate: np.ndarray
     dynamic_rate_power: np.ndarray
     coast_s: np.ndarray
+    coast_var: np.ndarray
     block_t0: float
     block_speed2_dt: float
     window_t0: float
@@ -194,7 +201,8 @@ class KalmanState:
 _LINK_FIELDS = {"started": F.STARTED, "running_s": F.RUNNING_S, "theta": F.THETA, "bias": F.BIAS,
                 "ringing_mean": F.RING_MEAN, "ringing_power": F.RING_POWER,
                 "disturbance2": F.DIST2, "static": F.STATIC, "static_var": F.STATIC_VAR,
-                "dynamic_rate": F.RATE_DYN, "dynamic_rate_power": F.RATE_POWER, "coast_s": F.COAST_S}
+                "dynamic_rate": F.RATE_DYN, "dynamic_rate_power": F.RATE_POWER, "coast_s": F.COAST_S,
+                "coast_var": F.COAST_VAR}
 """KalmanState fields that are one column of the per-link state rows (``kalman_frames``)."""
 _P_COLUMNS = [F.P_TT, F.P_TB, F.P_BB]
 _CLOCK_FIELDS = {"t_prev": F.T_PREV, "block_t0": F.BLOCK_T0, "block_speed2_dt": F.BLOCK_SPEED2_DT,

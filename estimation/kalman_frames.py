@@ -18,7 +18,8 @@ State layout (float64 arrays owned by ``KalmanEstimator``):
   [rad, rad^2], the accelerometer disturbance power [(m/s^2)^2], the last S and var S
   [rad, rad^2], the time since the link's filter started [s], started (0/1), the dynamic rate
   at the last gyro sample and its mean square [rad/s, (rad/s)^2], the time the link has coasted
-  without its gyro [s]);
+  without its gyro [s] and the part of P_tt that coasting added and the accelerometer has not
+  yet removed [rad^2]);
 - ``coef`` (n, 2n), ``coef_cov`` (n, 2n, 2n): the static coefficients and their covariance;
 - ``sums`` (n, 2 + 2n): the open averaging window's [sum w, sum w e, sum w phi];
 - ``clock`` (CLOCK_SIZE,): last stamp, block start, speed^2 dt over the block, window start [s];
@@ -36,8 +37,8 @@ import numpy as np
 from numba import njit
 
 THETA, BIAS, P_TT, P_TB, P_BB, RING_MEAN, RING_POWER, DIST2, STATIC, STATIC_VAR, RUNNING_S, \
-    STARTED, RATE_DYN, RATE_POWER, COAST_S = range(15)
-LINK_COLUMNS = 15
+    STARTED, RATE_DYN, RATE_POWER, COAST_S, COAST_VAR = range(16)
+LINK_COLUMNS = 16
 T_PREV, BLOCK_T0, BLOCK_SPEED2_DT, WINDOW_T0 = range(4)
 CLOCK_SIZE = 4
 INVALID, GATED, DOWNWEIGHTED_COUNT = range(3)
@@ -84,19 +85,32 @@ def predict(link, c, dt: float, omega: float, gyro_ok: bool, rate_encoders: floa
 
 
 @njit(cache=True)
+def coast_variance(link, c, t: float) -> float:
+    """Variance of what a coast of ``t`` seconds misses of the link's bending [rad^2]: a bending
+    at omega (omega^2 = rate power / deflection power, a narrowband ringing) turns the held rate
+    by its acceleration, (rate omega t^2 / 2)^2, and past the hold the encoders miss the whole
+    rate, (rate (t - coast_hold_s))^2; at most twice the ringing's power (two phases of a
+    bounded oscillation), nothing where nothing rings."""
+    ring2, rate2 = link[RING_POWER], link[RATE_POWER]
+    if ring2 <= 0.0:
+        return 0.0
+    beyond = max(0.0, t - c[COAST_HOLD])
+    return min(rate2 * (rate2 / ring2 * t**4 / 4.0 + beyond * beyond), 2.0 * ring2)
+
+
+@njit(cache=True)
 def coast(link, c, dt: float, rate_encoders: float) -> None:
     """theta without its gyro (F = I): the encoders' rate plus the last dynamic rate (what the
-    link turned beyond its joints: ringing), held and fading with ``coast_hold_s``. The coasting
-    error is the dynamic deflection the encoders miss: for a coast of t seconds its variance
-    grows as (rate RMS t)^2 up to twice the ringing's power (two phases of a bounded
-    oscillation), plus the coasting random walk."""
+    link turned beyond its joints: ringing), held and fading with ``coast_hold_s``; P_tt grows
+    by ``coast_variance`` plus the coasting random walk, and ``COAST_VAR`` keeps that part of
+    P_tt until accelerometer updates remove it (each shrinks it as it shrinks P_tt)."""
     t0 = link[COAST_S]
     t1 = t0 + dt
     link[COAST_S] = t1
     link[THETA] += (rate_encoders + link[RATE_DYN] * math.exp(-t1 / c[COAST_HOLD])) * dt
-    bound = 2.0 * link[RING_POWER]
-    grown = min(link[RATE_POWER] * t1 * t1, bound) - min(link[RATE_POWER] * t0 * t0, bound)
-    link[P_TT] += grown + c[COAST2] * dt
+    grown = coast_variance(link, c, t1) - coast_variance(link, c, t0) + c[COAST2] * dt
+    link[P_TT] += grown
+    link[COAST_VAR] += grown
 
 
 @njit(cache=True)
@@ -117,6 +131,7 @@ def accelerometer_update(link, c, ex: float, ey: float, jx: float, jy: float, r:
     link[BIAS] += p_tb * k * along
     gk = g * k
     link[P_TT] = p_tt - p_tt * p_tt * gk
+    link[COAST_VAR] *= 1.0 - p_tt * gk
     link[P_TB] = p_tb - p_tt * p_tb * gk
     link[P_BB] = p_bb - p_tb * p_tb * gk
     return True
@@ -206,7 +221,10 @@ def link_step(links, coefs, all_sums, counts, i: int, c, dt: float, ok: bool, om
     # window after its start (the window before is its own start-up transient)
     if at_rest and link[RUNNING_S] >= c[AVERAGE_S]:
         r_static = link[P_TT] + c[RINGING_COLORED] * (c[DYNAMIC_REST2] + ringing2)
-        accumulate_static(sums, residual, r_static, phi)
+        # theta's coasting error not yet corrected is common to every window after a gap, so
+        # no average removes it: theta - Q measures S again once it is below a window's noise
+        if link[COAST_VAR] * c[AVERAGE_S] <= r_static * dt:
+            accumulate_static(sums, residual, r_static, phi)
     return used
 
 
