@@ -67,21 +67,16 @@ def specific_force_jacobian(theta_rad: float, g_m_s2: float) -> tuple[float, flo
 
 
 @njit(cache=True)
-def predict(link, c, dt: float, omega: float, gyro_ok: bool, rate_encoders: float) -> None:
+def predict(link, c, dt: float, omega: float, rate_encoders: float) -> None:
     """theta <- theta + (omega - b) dt (F = [[1, -dt], [0, 1]]), and the dynamic rate
-    omega - b - (encoders' rate) tracked for ``coast``; without a usable gyro, ``coast``.
-    ``link`` is one row of ``links``, ``c`` the constants."""
-    if gyro_ok:
-        link[THETA] += (omega - link[BIAS]) * dt
-        link[P_TT] += dt * (dt * link[P_BB] - 2.0 * link[P_TB]) + c[ARW2] * dt
-        link[P_TB] -= dt * link[P_BB]
-        rate = omega - link[BIAS] - rate_encoders
-        link[RATE_DYN] = rate
-        link[RATE_POWER] += min(1.0, dt / c[RING_POWER_S]) * (rate * rate - link[RATE_POWER])
-        link[COAST_S] = 0.0
-    else:
-        coast(link, c, dt, rate_encoders)
+    omega - b - (encoders' rate) kept for ``coast``. ``link`` is one row of ``links``, ``c``
+    the constants."""
+    link[THETA] += (omega - link[BIAS]) * dt
+    link[P_TT] += dt * (dt * link[P_BB] - 2.0 * link[P_TB]) + c[ARW2] * dt
+    link[P_TB] -= dt * link[P_BB]
     link[P_BB] += c[BIAS_RW2] * dt
+    link[RATE_DYN] = omega - link[BIAS] - rate_encoders
+    link[COAST_S] = 0.0
 
 
 @njit(cache=True)
@@ -95,7 +90,8 @@ def coast_variance(link, c, t: float) -> float:
     if ring2 <= 0.0:
         return 0.0
     beyond = max(0.0, t - c[COAST_HOLD])
-    return min(rate2 * (rate2 / ring2 * t**4 / 4.0 + beyond * beyond), 2.0 * ring2)
+    t2 = t * t
+    return min(rate2 * (rate2 / ring2 * t2 * t2 / 4.0 + beyond * beyond), 2.0 * ring2)
 
 
 @njit(cache=True)
@@ -103,7 +99,8 @@ def coast(link, c, dt: float, rate_encoders: float) -> None:
     """theta without its gyro (F = I): the encoders' rate plus the last dynamic rate (what the
     link turned beyond its joints: ringing), held and fading with ``coast_hold_s``; P_tt grows
     by ``coast_variance`` plus the coasting random walk, and ``COAST_VAR`` keeps that part of
-    P_tt until accelerometer updates remove it (each shrinks it as it shrinks P_tt)."""
+    P_tt until accelerometer updates remove it (each shrinks it as it shrinks P_tt); the bias
+    walks as in ``predict``."""
     t0 = link[COAST_S]
     t1 = t0 + dt
     link[COAST_S] = t1
@@ -111,6 +108,7 @@ def coast(link, c, dt: float, rate_encoders: float) -> None:
     grown = coast_variance(link, c, t1) - coast_variance(link, c, t0) + c[COAST2] * dt
     link[P_TT] += grown
     link[COAST_VAR] += grown
+    link[P_BB] += c[BIAS_RW2] * dt
 
 
 @njit(cache=True)
@@ -148,10 +146,12 @@ def track_disturbance(link, c, dt: float, ex: float, ey: float) -> None:
 @njit(cache=True)
 def track_ringing(link, c, dt: float, residual: float) -> float:
     """Slow mean of the static residual and the mean square of the deviation from it: the
-    ringing's power [rad^2]."""
+    ringing's power [rad^2]; over the same time the dynamic rate's mean square [(rad/s)^2]."""
     link[RING_MEAN] += min(1.0, dt / c[RING_MEAN_S]) * (residual - link[RING_MEAN])
     deviation = residual - link[RING_MEAN]
-    link[RING_POWER] += min(1.0, dt / c[RING_POWER_S]) * (deviation * deviation - link[RING_POWER])
+    w = min(1.0, dt / c[RING_POWER_S])
+    link[RING_POWER] += w * (deviation * deviation - link[RING_POWER])
+    link[RATE_POWER] += w * (link[RATE_DYN] * link[RATE_DYN] - link[RATE_POWER])
     return link[RING_POWER]
 
 
@@ -204,7 +204,10 @@ def link_step(links, coefs, all_sums, counts, i: int, c, dt: float, ok: bool, om
         link[THETA] = math.atan2(fx, fy)
         return True
     link[RUNNING_S] += dt
-    predict(link, c, dt, omega, gyro_ok, qd_cum)
+    if gyro_ok:
+        predict(link, c, dt, omega, qd_cum)
+    else:
+        coast(link, c, dt, qd_cum)
     if not acc_ok:
         return False
     r = (c[ACC_VAR] + c[RINGING_COLORED] * link[DIST2]

@@ -24,7 +24,7 @@ def test_one_step_equals_filterpy_ekf(paper_exp):
     link = np.zeros(F.LINK_COLUMNS)
     link[[F.THETA, F.BIAS, F.P_TT, F.P_TB, F.P_BB]] = theta, bias, P[0, 0], P[0, 1], P[1, 1]
     fx, fy = g * math.sin(0.41) + 0.02, g * math.cos(0.41) - 0.01
-    F.predict(link, c, dt, omega, True, 0.0)
+    F.predict(link, c, dt, omega, 0.0)
     hx, hy = F.specific_force_model(link[F.THETA], g)
     assert F.accelerometer_update(link, c, fx - hx, fy - hy, *F.specific_force_jacobian(link[F.THETA], g), r)
 
@@ -51,6 +51,33 @@ def test_specific_force_jacobian_matches_numerical(theta):
     plus, minus = F.specific_force_model(theta + h, g), F.specific_force_model(theta - h, g)
     numerical = [(a - b) / (2 * h) for a, b in zip(plus, minus, strict=True)]
     np.testing.assert_allclose(F.specific_force_jacobian(theta, g), numerical, rtol=0, atol=1e-8)
+
+
+def test_coasting_holds_the_bending_rate_and_charges_what_it_misses(paper_exp):
+    """``coast``: theta follows the encoders plus the held bending rate, fading over
+    ``coast_hold_s``; ``coast_variance`` is (rate omega t^2 / 2)^2 within the hold (omega^2 the
+    rate power over the ringing power), plus (rate (t - hold))^2 past it, capped at twice the
+    ringing power, and zero where nothing rings; P_tt and the coasting variance grow by it."""
+    est = KalmanEstimator(paper_exp.robot)
+    c = frame_constants(est.params, paper_exp.robot.gravity_m_s2, 5e-4)
+    hold = est.params.coast_hold_s
+    link = np.zeros(F.LINK_COLUMNS)
+    ring2, rate2 = 4e-6, 4e-6 * (2 * math.pi * 2.0) ** 2  # 2 mrad ringing at 2 Hz
+    link[[F.RING_POWER, F.RATE_POWER, F.RATE_DYN, F.P_TT]] = ring2, rate2, 0.02, 1e-8
+    for t, expected in [(0.01, rate2 * rate2 / ring2 * 0.01**4 / 4),
+                        (0.03, rate2 * (rate2 / ring2 * 0.03**4 / 4 + (0.03 - hold) ** 2)),
+                        (10.0, 2 * ring2)]:
+        assert F.coast_variance(link, c, t) == pytest.approx(expected, rel=1e-12)
+    quiet = link.copy()
+    quiet[F.RING_POWER] = 0.0
+    assert F.coast_variance(quiet, c, 0.1) == 0.0
+    dt = 5e-4
+    F.coast(link, c, dt, 0.1)
+    F.coast(link, c, dt, 0.1)
+    turned = 0.1 * 2 * dt + 0.02 * dt * (math.exp(-dt / hold) + math.exp(-2 * dt / hold))
+    assert link[F.THETA] == pytest.approx(turned, rel=1e-12) and link[F.COAST_S] == 2 * dt
+    assert link[F.P_TT] - 1e-8 == pytest.approx(F.coast_variance(link, c, 2 * dt), rel=1e-9)
+    assert link[F.COAST_VAR] == pytest.approx(link[F.P_TT] - 1e-8, rel=1e-9)
 
 
 def test_compiled_loop_equals_its_python_source(paper_exp, monkeypatch):
