@@ -298,9 +298,10 @@ class Sigmas(NamedTuple):
 
 def coast_variance(params: SmootherParams, dt, coast_s, bending2):
     """What the encoders standing in for a link's gyro add to a keyframe's gyro integral
-    [rad^2] (arrays broadcast). The encoders miss the link's bending: a gap of tau loses its
-    bending rate times tau. Inside a keyframe with gyro samples on both sides, that rate is the
-    keyframe's own RMS bending rate (``bending2``), so a gap of a few samples costs
+    [rad^2] (arrays broadcast). The encoders miss the link's bending: a gap of tau loses up to its
+    bending rate times tau (the held rate of ``smoother_keyframes`` recovers most of it; this
+    bound does not count on that). Inside a keyframe with gyro samples on both sides, that rate
+    is the keyframe's own RMS bending rate (``bending2``), so a gap of a few samples costs at most
     (rate tau)^2, not the coasting density's random walk (which for 2 ms would add 4000 times
     the keyframe's gyro noise and loosen the chain as if the gyro were lost); a whole keyframe
     coasted has no such measure and takes the random walk, which also caps the bending bound."""
