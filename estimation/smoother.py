@@ -187,7 +187,8 @@ class SmootherState:
     linearisation point, as Jacobian factors) with that point {key: value} and the keyframe
     times {index: t}; the next keyframe index, the newest estimate and its 1-sigma, the open
     keyframe interval, the last frame's time and joint angles, the accelerometer
-    disturbance tracker, and per link the held bending rate and the time coasted. Empty
+    disturbance tracker, per link the held bending rate and the time coasted, and the bending
+    tracker. Empty
     (``graph`` None) before the first frame."""
 
     t_prev: float
@@ -204,6 +205,7 @@ class SmootherState:
     disturbance: tuple
     held_rate: tuple
     coasted_s: tuple
+    bending_prev: tuple | None
     online: Any = None
     """The online calibration (``OnlineCalibration.snapshot``) and the solution in use."""
 
@@ -299,7 +301,7 @@ class FactorGraphSmoother(Estimator):
                              None if self._estimate is None else tuple(map(tuple, self._estimate)),
                              tuple(self._std), self._std_t, copy.deepcopy(kfr.interval),
                              tuple(kfr.z_prev), tuple(kfr.disturbance), tuple(kfr.held_rate),
-                             tuple(kfr.coasted_s),
+                             tuple(kfr.coasted_s), copy.deepcopy(kfr.bending_prev),
                              None if self._online is None else (self._online.snapshot(), self._adopted_solve,
                                                                  self._adopted_moves, self.robot))
 
@@ -341,6 +343,7 @@ class FactorGraphSmoother(Estimator):
         kfr.disturbance = list(value.disturbance)
         kfr.held_rate = list(value.held_rate)
         kfr.coasted_s = list(value.coasted_s)
+        kfr.bending_prev = copy.deepcopy(value.bending_prev)
         if value.online is not None:
             online, self._adopted_solve, self._adopted_moves, robot = value.online
             self._replace_online(copy.deepcopy(online))

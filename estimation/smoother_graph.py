@@ -138,8 +138,8 @@ class GraphBuilder:
         p = self.params
         dt, speed2_dt = np.asarray(kf.dt)[..., None], np.asarray(kf.speed2_dt)[..., None]
         coast_s, bending2 = np.asarray(kf.coast_s, dtype=float), np.asarray(kf.bending2, dtype=float)
-        gyro = np.sqrt(np.maximum(p.gyro_arw_rad_sqrt_s**2 * dt + coast_variance(p, dt, coast_s, bending2),
-                                  1e-18))
+        coast = coast_variance(p, dt, coast_s, bending2, np.asarray(kf.bending_accel2, dtype=float))
+        gyro = np.sqrt(np.maximum(p.gyro_arw_rad_sqrt_s**2 * dt + coast, 1e-18))
         static = np.sqrt(p.static_rw_rad_sqrt_s**2 * dt + p.static_pose_rad_sqrt_s**2 * speed2_dt)
         static = np.broadcast_to(static, gyro.shape)
         chain = np.sqrt(p.dynamic_rest_rad**2 + p.inertial_deflection_s2**2 * np.asarray(kf.accel2)[..., None]
@@ -296,17 +296,22 @@ class Sigmas(NamedTuple):
     chain: np.ndarray
 
 
-def coast_variance(params: SmootherParams, dt, coast_s, bending2):
-    """What the encoders standing in for a link's gyro add to a keyframe's gyro integral
-    [rad^2] (arrays broadcast). The encoders miss the link's bending: a gap of tau loses up to its
-    bending rate times tau (the held rate of ``smoother_keyframes`` recovers most of it; this
-    bound does not count on that). Inside a keyframe with gyro samples on both sides, that rate
-    is the keyframe's own RMS bending rate (``bending2``), so a gap of a few samples costs at most
-    (rate tau)^2, not the coasting density's random walk (which for 2 ms would add 4000 times
-    the keyframe's gyro noise and loosen the chain as if the gyro were lost); a whole keyframe
-    coasted has no such measure and takes the random walk, which also caps the bending bound."""
+def coast_variance(params: SmootherParams, dt, coast_s, bending2, bending_accel2):
+    """What the encoders and the held bending rate (``smoother_keyframes``) standing in for a
+    link's gyro add to a keyframe's gyro integral [rad^2] (arrays broadcast). Inside a keyframe
+    with gyro samples on both sides, a gap of tau (the keyframe's coasted time) misses what the
+    bending rate changed by while it was held, (accel tau^2 / 2)^2 with the keyframe's bending
+    acceleration (``bending_accel2``), and past ``coast_hold_s`` the rate itself, its RMS
+    (``bending2``) times the time beyond; without an acceleration yet (the first keyframes), the
+    whole rate, (rate tau)^2. Not the coasting density's random walk (which for 2 ms would add
+    4000 times the keyframe's gyro noise and loosen the chain as if the gyro were lost); a whole
+    keyframe coasted has no such measure and takes the random walk, which also caps the rest."""
     walk = params.coast_rad_sqrt_s**2 * coast_s
-    return np.where(coast_s >= dt, walk, np.minimum(walk, bending2 * coast_s * coast_s))
+    beyond = np.maximum(0.0, coast_s - params.coast_hold_s)
+    with np.errstate(invalid="ignore"):
+        held = np.where(np.isfinite(bending_accel2), bending_accel2 * coast_s**4 / 4.0 + bending2 * beyond**2,
+                        bending2 * coast_s * coast_s)
+    return np.where(coast_s >= dt, walk, np.minimum(walk, held))
 
 
 def _put(rows: np.ndarray, columns: list[int], coefficients: list[np.ndarray], sigma: np.ndarray) -> None:

@@ -14,6 +14,7 @@ nothing else of the frames.
 from __future__ import annotations
 
 import cmath
+import itertools
 import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -30,7 +31,8 @@ class Keyframe:
     [s], the gyro integral [rad] and the coasted time [s], the aligned accelerometer inclination
     ``z`` [rad] (None without a valid sample), the samples' variance about it [rad^2] and their
     count, the mean joint-induced acceleration^2 [m^2/s^4], the bending rate's mean square
-    beyond the gyro noise [rad^2/s^2], the accelerometer's disturbance power [rad^2]; for the arm
+    beyond the gyro noise [rad^2/s^2], the accelerometer's disturbance power [rad^2], the bending
+    acceleration's square since the last keyframe [rad^2/s^4] (NaN before two intervals); for the arm
     the encoder angles q at the keyframe, the joint speed^2 integral [rad^2/s] and the largest
     joint speed norm^2 [rad^2/s^2] and acceleration norm^2 [rad^2/s^4] of the interval."""
 
@@ -45,6 +47,7 @@ class Keyframe:
     a_joint2: list[float]
     bending2: list[float]
     disturbance: list[float]
+    bending_accel2: list[float]
     speed2_dt: float
     speed2_max: float
     accel2: float
@@ -67,6 +70,7 @@ class Keyframes:
     a_joint2: np.ndarray
     bending2: np.ndarray
     disturbance: np.ndarray
+    bending_accel2: np.ndarray
     speed2_dt: np.ndarray
     speed2_max: np.ndarray
     accel2: np.ndarray
@@ -81,7 +85,8 @@ class Keyframes:
     def keyframe(self, k: int) -> Keyframe:
         """Keyframe ``k`` as the streaming keyframer gives it."""
         lists = {name: getattr(self, name)[k].tolist() for name in
-                 ("q", "gyro", "coast_s", "z_var", "count", "a_joint2", "bending2", "disturbance")}
+                 ("q", "gyro", "coast_s", "z_var", "count", "a_joint2", "bending2", "disturbance",
+                  "bending_accel2")}
         z = [float(x) if c else None for x, c in zip(self.z[k], self.count[k], strict=True)]
         return Keyframe(float(self.t[k]), dt=float(self.dt[k]), z=z, speed2_dt=float(self.speed2_dt[k]),
                         speed2_max=float(self.speed2_max[k]), accel2=float(self.accel2[k]), **lists)
@@ -101,6 +106,7 @@ class Interval:
     a_joint2: list[float] = field(init=False)
     bending2: list[float] = field(init=False)
     gyro_count: list[int] = field(init=False)
+    longest_coast_s: list[float] = field(init=False)
     samples: int = 0
     speed2_dt: float = 0.0
     speed2_max: float = 0.0
@@ -111,14 +117,17 @@ class Interval:
         self.gyro, self.coast_s, self.force_sum = [0.0] * n, [0.0] * n, [0j] * n
         self.force_sum2, self.count = [0.0] * n, [0] * n
         self.a_joint2, self.bending2, self.gyro_count = [0.0] * n, [0.0] * n, [0] * n
+        self.longest_coast_s = [0.0] * n
 
 
 class Keyframer:
     """Frames (the per-link signals of ``estimation.kinematics.LinkSignals``) to keyframes.
     State: the last frame's time ``t_prev``, the open ``interval``, the disturbance tracker
     (``z_prev``, ``disturbance``), per link the bending rate at the last gyro sample and the time
-    coasted since (``held_rate``, ``coasted_s``); ``invalid`` counts per link the samples whose
-    accelerometer was not used (status, NaN, zero force), over the keyframer's life."""
+    coasted since (``held_rate``, ``coasted_s``), the last keyframe's bending (``bending_prev``:
+    its cumulative encoder angles, mean bending rates and interval, for ``track_bending``);
+    ``invalid`` counts per link the samples whose accelerometer was not used (status, NaN, zero
+    force), over the keyframer's life."""
 
     def __init__(self, n: int, params: SmootherParams, g_m_s2: float, sample_period_s: float) -> None:
         self.n = n
@@ -137,6 +146,7 @@ class Keyframer:
         self.disturbance = [0.0] * self.n
         self.held_rate = [0.0] * self.n
         self.coasted_s = [0.0] * self.n
+        self.bending_prev: tuple | None = None
 
     def feed(self, t: float, ok, omega, fx, fy, a_joint, q, qd, qdd) -> Keyframe | None:
         """Feed one frame; a finished keyframe or None. The first frame after a restart is a
@@ -174,6 +184,7 @@ class Keyframer:
                 self.coasted_s[i] += dt
                 iv.gyro[i] += (qd_cum + self.held_rate[i] * self._fade(self.coasted_s[i])) * dt
                 iv.coast_s[i] += dt
+                iv.longest_coast_s[i] = max(iv.longest_coast_s[i], self.coasted_s[i])
             acc_ok = ok[i] and math.isfinite(fx[i]) and math.isfinite(fy[i]) and (fx[i] or fy[i])
             self.invalid[i] += not acc_ok
             if acc_ok:
@@ -200,7 +211,9 @@ class Keyframer:
         dt = t - iv.t0
         disturbance = self.track_disturbance(dt, z, z_var, iv.count, iv.gyro)
         kf = Keyframe(t, list(q), dt, list(iv.gyro), list(iv.coast_s), z, z_var, list(iv.count),
-                      a_joint2, bending2, disturbance, iv.speed2_dt, iv.speed2_max, iv.accel2)
+                      a_joint2, bending2, disturbance,
+                      self.track_bending(dt, q, iv.gyro, iv.longest_coast_s),
+                      iv.speed2_dt, iv.speed2_max, iv.accel2)
         self.interval = Interval(n, t)
         return kf
 
@@ -228,7 +241,7 @@ class Keyframer:
             raise ValueError("Keyframer.batch starts a new graph: restart() first")
         if not t.size:
             links, arm = np.zeros((0, self.n)), np.zeros(0)
-            return self._keyframes(arm, *[links] * 7, links.astype(int), arm, arm, arm)
+            return self._keyframes(arm, *[links] * 8, links.astype(int), arm, arm, arm)
         closes = self._closes(t.tolist())
         last = closes[-1] + 1
         starts = np.array([0] + [c + 1 for c in closes[:-1]])
@@ -255,7 +268,7 @@ class Keyframer:
         gyro, coast_s, force_sum, force_sum2, count, a_joint2, bending2, gyro_count, speed2_dt = sums
         self.invalid = [a + int(b) for a, b in zip(self.invalid, (~acc_ok).sum(axis=0), strict=True)]
         keyframes = self._keyframes(
-            t[closes], q[closes], gyro, coast_s,
+            t[closes], q[closes], gyro, coast_s, np.maximum.reduceat(np.where(gyro_ok, 0.0, coasted), starts),
             *self._statistics(force_sum, force_sum2, count, gyro, bending2, gyro_count, a_joint2),
             count, speed2_dt, np.maximum.reduceat(speed2, starts),
             np.maximum.reduceat(np.sum(qdd[:last] ** 2, axis=1), starts))
@@ -288,15 +301,38 @@ class Keyframer:
                 t0 = t[j]
         return closes
 
-    def _keyframes(self, t, q, gyro, coast_s, z, z_var, bending2, a_joint2, count, speed2_dt,
-                   speed2_max, accel2) -> Keyframes:
-        """Keyframes of the given arrays, their disturbance tracked in order."""
+    def _keyframes(self, t, q, gyro, coast_s, longest_coast_s, z, z_var, bending2, a_joint2, count,
+                   speed2_dt, speed2_max, accel2) -> Keyframes:
+        """Keyframes of the given arrays, their disturbance and bending tracked in order."""
         dt = np.diff(t, prepend=t[:1])
         disturbance = np.array([self.track_disturbance(
             float(dt[k]), [None if c == 0 else x for x, c in zip(z[k].tolist(), count[k], strict=True)],
             z_var[k].tolist(), count[k].tolist(), gyro[k].tolist()) for k in range(t.size)]).reshape(z.shape)
+        bending_accel2 = np.array([self.track_bending(float(dt[k]), q[k].tolist(), gyro[k].tolist(),
+                                                      longest_coast_s[k].tolist())
+                                   for k in range(t.size)]).reshape(z.shape)
         return Keyframes(t, q, dt, gyro, coast_s, z, z_var, count, a_joint2, bending2, disturbance,
-                         speed2_dt, speed2_max, accel2)
+                         bending_accel2, speed2_dt, speed2_max, accel2)
+
+    def track_bending(self, dt: float, q, gyro, longest_coast_s) -> list[float]:
+        """The bending acceleration's square per link [rad^2/s^4]: the change of the link's mean
+        bending rate (its gyro turn beyond the encoders' over the interval, per second) from the
+        last keyframe's to this one's, over the time between the intervals' midpoints; NaN until
+        two intervals have a rate, and where either interval coasted longer than the hold (its
+        turn is the encoders', not the link's). What a held bending rate misses over a gap."""
+        q_cum = list(itertools.accumulate(q))
+        out = [math.nan] * self.n
+        if dt > 0 and self.bending_prev is not None:
+            q_prev, rates_prev, dt_prev = self.bending_prev
+            rates = [(g - (a - b)) / dt if longest <= self.params.coast_hold_s else math.nan
+                     for g, a, b, longest in zip(gyro, q_cum, q_prev, longest_coast_s, strict=True)]
+            if rates_prev is not None:
+                between = 0.5 * (dt + dt_prev)
+                out = [((r - rp) / between) ** 2 for r, rp in zip(rates, rates_prev, strict=True)]
+            self.bending_prev = (q_cum, rates, dt)
+        else:
+            self.bending_prev = (q_cum, None, dt)
+        return out
 
     def track_disturbance(self, dt: float, z, z_var, count, gyro) -> list[float]:
         """The accelerometer's disturbance power per link [rad^2]: how much the keyframe's

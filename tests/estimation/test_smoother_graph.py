@@ -40,3 +40,21 @@ def test_keys_are_gtsam_symbols_that_name_the_variable():
         ["b1", "d1", "g1"]
     assert gtsam.DefaultKeyFormatter(acc_bias_key(2, 1)) == "a5"
     assert keyframe_of(key(7, 2, DEFLECTION, 3), 3) == 7 and keyframe_of(acc_bias_key(1, 0), 3) is None
+
+
+def test_a_gap_costs_what_the_held_bending_rate_misses():
+    """``coast_variance``: inside a keyframe, (accel tau^2 / 2)^2 while the rate is held, plus
+    (rate (tau - hold))^2 past ``coast_hold_s``; (rate tau)^2 without an acceleration yet; at
+    most the coasting random walk, which a whole keyframe coasted takes."""
+    from estimation.smoother import SmootherParams
+    from estimation.smoother_graph import coast_variance
+
+    p = SmootherParams()
+    hold, walk2 = p.coast_hold_s, p.coast_rad_sqrt_s**2
+    dt, bending2, accel2 = 0.05, 0.04**2, 0.5**2
+    for tau, expected in [(0.001, accel2 * 0.001**4 / 4),
+                          (0.03, accel2 * 0.03**4 / 4 + bending2 * (0.03 - hold) ** 2)]:
+        assert coast_variance(p, dt, tau, bending2, accel2) == pytest.approx(expected, rel=1e-12)
+    assert coast_variance(p, dt, 0.001, bending2, np.nan) == pytest.approx(bending2 * 0.001**2, rel=1e-12)
+    assert coast_variance(p, dt, 0.04, 100.0, accel2) == pytest.approx(walk2 * 0.04, rel=1e-12)
+    assert coast_variance(p, dt, dt, bending2, accel2) == pytest.approx(walk2 * dt, rel=1e-12)

@@ -74,6 +74,36 @@ def test_a_gyro_gap_keeps_the_link_turning_at_its_last_bending_rate():
     assert keyframer.held_rate[0] == pytest.approx(omega) and keyframer.coasted_s[0] == 0.0
 
 
+def test_the_bending_acceleration_is_the_change_of_the_mean_bending_rate():
+    """Link 1 bends at a rate growing by 0.5 rad/s^2 while the joints rest: from the third
+    keyframe on (two intervals with a rate), ``bending_accel2`` is 0.25 (rad/s^2)^2; link 2
+    rests, 0. NaN before, and for link 2 across a 30 ms gap in its gyro (longer than the hold:
+    its interval's turn is the encoders'); a restart forgets it."""
+    keyframer = Keyframer(2, SmootherParams(keyframe_hz=40.0), G0_M_S2, 1.0 / RATE_HZ)
+    accel = 0.5
+    keyframes = []
+    for j in range(560):
+        t = j / RATE_HZ
+        theta = [0.3 + 0.5 * accel * t * t, 0.3]
+        fx = [G0_M_S2 * math.sin(x) for x in theta]
+        fy = [G0_M_S2 * math.cos(x) for x in theta]
+        omega = [accel * t, math.nan if 300 <= j < 360 else 0.0]
+        kf = keyframer.feed(t, [True, True], omega, fx, fy, [0.0, 0.0], [0.3, 0.0], [0.0, 0.0], [0.0, 0.0])
+        if kf is not None:
+            keyframes.append(kf)
+    assert all(math.isnan(x) for kf in keyframes[:2] for x in kf.bending_accel2)
+    # the gyro integral is a sum over samples (the rectangle rule), so to rounding of that
+    np.testing.assert_allclose([kf.bending_accel2[0] for kf in keyframes[2:]], accel**2, rtol=1e-6)
+    gapped = [k for k, kf in enumerate(keyframes) if math.isnan(kf.bending_accel2[1])]
+    # keyframe k > 0 holds frames 50 k - 49 .. 50 k: the gap (frames 300-359) coasts keyframe 7
+    # longer than the hold and keyframe 8 too (its frames to 359 are 30 ms after the last gyro
+    # sample); keyframe 9 follows one without a rate; keyframe 6 ends 0.5 ms into the gap
+    assert gapped == [0, 1, 7, 8, 9]
+    assert all(kf.bending_accel2[1] == 0.0 for k, kf in enumerate(keyframes) if k not in gapped)
+    keyframer.restart()
+    assert keyframer.bending_prev is None
+
+
 def test_a_jump_of_the_accelerometer_is_tracked_as_disturbance_and_a_restart_forgets_it():
     keyframer = Keyframer(2, SmootherParams(keyframe_hz=40.0), G0_M_S2, 1.0 / RATE_HZ)
     _feed_turning_link(keyframer, 0.5, 0.0, 0.3)
@@ -123,8 +153,8 @@ def test_batch_keyframing_equals_feeding_the_frames_one_by_one(paper_exp):
         got = keyframes.keyframe(k)
         assert got.t == expected.t and got.count == expected.count and got.q == expected.q
         assert [z is None for z in got.z] == [z is None for z in expected.z]
-        for name in ("dt", "gyro", "coast_s", "z_var", "a_joint2", "bending2", "disturbance", "speed2_dt",
-                     "speed2_max", "accel2"):
+        for name in ("dt", "gyro", "coast_s", "z_var", "a_joint2", "bending2", "disturbance",
+                     "bending_accel2", "speed2_dt", "speed2_max", "accel2"):
             np.testing.assert_allclose(getattr(got, name), getattr(expected, name), rtol=1e-9, atol=1e-15,
                                        err_msg=f"keyframe {k}, {name}")
         np.testing.assert_allclose([z or 0.0 for z in got.z], [z or 0.0 for z in expected.z],
