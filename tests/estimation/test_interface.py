@@ -102,7 +102,7 @@ def test_samples_dropped_while_the_arm_moves_and_rings_cost_little(name, paper_s
     """0.2 % of the IMU samples dropped at random, one at a time (a serial link's CRC errors),
     from the start of paper-sim-1s's move on, six draws: at the end the static deflection is
     within 1 mdeg RMS (over draws and links) of the run without drops. Measured: complementary
-    0.33, Kalman 0.48, smoother 0.49; with each lost sample coasted on the encoders alone, which
+    0.33, Kalman 0.48, smoother 0.47; with each lost sample coasted on the encoders alone, which
     lose the link's bending rate, the Kalman gave 5.3 and the smoother 6.0 (up to 13 mdeg on one
     link): ``kalman_frames.coast``, ``Keyframer`` (the held bending rate)."""
     fb = paper_sim.frame_batch()
