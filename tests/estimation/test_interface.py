@@ -104,16 +104,11 @@ def test_samples_dropped_while_the_arm_moves_and_rings_cost_little(name, paper_s
     within 1 mdeg RMS (over draws and links) of the run without drops. Measured: complementary
     0.33, Kalman 0.48, smoother 0.47; with each lost sample coasted on the encoders alone, which
     lose the link's bending rate, the Kalman gave 5.3 and the smoother 6.0 (up to 13 mdeg on one
-    link): ``kalman_frames.coast``, ``Keyframer`` (the held bending rate)."""
-    fb = paper_sim.frame_batch()
-    clean = create(name, paper_sim.robot).run(fb)
-    differences = []
-    for seed in range(1, 7):
-        dropped = (np.random.default_rng(seed).random(fb.valid.shape) < 0.002) & (fb.t >= 2.0)[:, None]
-        gyro, acc = fb.gyro.copy(), fb.acc.copy()
-        gyro[dropped] = acc[dropped] = np.nan
-        holed = create(name, paper_sim.robot).run(dataclasses.replace(fb, gyro=gyro, acc=acc))
-        assert dropped.sum() > 100 and holed.valid[-1].all()
-        differences.append(holed.deflection[-1] - clean.deflection[-1])
+    link): ``kalman_frames.coast``, ``Keyframer`` (the held bending rate). The run is
+    ``benchmarks/dropped_samples.py``'s default."""
+    from benchmarks.dropped_samples import end_differences
+
+    differences, dropped, frame = end_differences(paper_sim, name, rate=0.002, start_s=2.0, draws=6)
+    assert (dropped > 100).all() and (frame == len(paper_sim.frame_batch()) - 1).all()
     rms = np.sqrt(np.mean(np.square(differences)))
     assert np.degrees(rms) < 1e-3, np.degrees(differences) * 1e3
