@@ -1,19 +1,23 @@
 """Regenerate the shipped recordings, and the calibrated robot file of their rig, bit for bit.
 
     python datasets/generate.py            # rewrite every dataset beside this file
-    python datasets/generate.py --check    # regenerate into a temporary folder and compare bytes
+    python datasets/generate.py --check    # regenerate into a temporary folder and compare bytes;
+                                           # a stream that differs is told by how much
 """
 
 from __future__ import annotations
 
 import argparse
 import filecmp
+import gzip
 import json
 import sys
 import tempfile
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
+
+import numpy as np
 
 from benchmarks.scenarios import SHIPPED_SIMULATIONS, rigid_paper_sim, simulate, simulate_shipped
 from sensors.recording import Recording, save
@@ -78,7 +82,32 @@ def check(names: list[str]) -> list[str]:
             _, mismatch, errors = filecmp.cmpfiles(new, HERE / name, files, shallow=False)
             if mismatch or errors or files != old_files:
                 bad.append(name)
+            for file in mismatch:
+                print(f"{name}/{file}: {difference(new / file, HERE / name / file)}", flush=True)
     return bad
+
+
+def difference(new: Path, old: Path) -> str:
+    """How a regenerated file differs from the shipped one: for a stream (``.csv.gz``) the count
+    of numbers that differ and by how much relative to their column's largest magnitude (numpy's
+    BLAS kernels and SIMD math are chosen per CPU: on a machine with other vector units the same
+    code differs in the last places, ~1e-15, and only there); else that the bytes differ."""
+    if not new.name.endswith(".csv.gz"):
+        return "the bytes differ"
+    with gzip.open(new, "rt") as f_new, gzip.open(old, "rt") as f_old:
+        header_new, header_old = f_new.readline(), f_old.readline()
+        a = np.loadtxt(f_new, delimiter=",", ndmin=2)
+        b = np.loadtxt(f_old, delimiter=",", ndmin=2)
+    if header_new != header_old:
+        return f"the columns differ: {header_new.strip()!r} against {header_old.strip()!r}"
+    if a.shape != b.shape:
+        return f"the rows differ: {a.shape} against {b.shape} numbers"
+    differ = (a != b) & ~(np.isnan(a) & np.isnan(b))
+    scale = np.nanmax(np.abs(b), axis=0, initial=np.finfo(float).tiny)
+    relative = (np.abs(a - b) / scale)[differ]
+    return (f"{int(differ.sum())} of {a.size} numbers differ, by at most {relative.max():.1e} of "
+            "their column's largest magnitude" if differ.any()
+            else "the numbers are equal, the bytes differ")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,3 +1,5 @@
+import gzip
+import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -22,3 +24,32 @@ def test_every_shipped_simulation_is_a_dataset_folder():
         assert (folders / name / "recording.json").is_file(), name
     with pytest.raises(ValueError, match="unknown shipped recording"):
         simulate_shipped("no-such-recording")
+
+
+def _generate_module():
+    spec = importlib.util.spec_from_file_location("generate", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _stream(path: Path, header: str, rows: list[list[float]]) -> Path:
+    with gzip.open(path, "wt") as f:
+        f.write(header + "\n" + "".join(",".join(repr(x) for x in row) + "\n" for row in rows))
+    return path
+
+
+def test_a_difference_is_told_by_how_much_not_only_that(tmp_path):
+    difference = _generate_module().difference
+    old = _stream(tmp_path / "old.csv.gz", "t_s,q1_rad", [[0.0, 1.5], [0.5, -0.8525096442620844]])
+    last_place = _stream(tmp_path / "new.csv.gz", "t_s,q1_rad", [[0.0, 1.5], [0.5, -0.8525096442620845]])
+    assert difference(last_place, old) == ("1 of 4 numbers differ, by at most 7.4e-17 of their "
+                                           "column's largest magnitude")
+    moved = _stream(tmp_path / "moved.csv.gz", "t_s,q1_rad", [[0.0, 1.5], [0.5, -0.9]])
+    assert "by at most 3.2e-02" in difference(moved, old)
+    renamed = _stream(tmp_path / "renamed.csv.gz", "t_s,q2_rad", [[0.0, 1.5], [0.5, -0.85]])
+    assert difference(renamed, old) == "the columns differ: 't_s,q2_rad' against 't_s,q1_rad'"
+    shorter = _stream(tmp_path / "shorter.csv.gz", "t_s,q1_rad", [[0.0, 1.5]])
+    assert difference(shorter, old) == "the rows differ: (1, 2) against (2, 2) numbers"
+    (tmp_path / "a.json").write_text("{}")
+    assert difference(tmp_path / "a.json", tmp_path / "a.json") == "the bytes differ"
