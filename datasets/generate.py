@@ -101,7 +101,7 @@ def difference(new: Path, old: Path) -> str:
     if header_new != header_old:
         return f"the columns differ: {header_new.strip()!r} against {header_old.strip()!r}"
     if a.shape != b.shape:
-        return f"the rows differ: {a.shape} against {b.shape} numbers"
+        return f"the rows differ: {a.shape[0]} against {b.shape[0]}"
     differ = (a != b) & ~(np.isnan(a) & np.isnan(b))
     scale = np.nanmax(np.abs(b), axis=0, initial=np.finfo(float).tiny)
     relative = (np.abs(a - b) / scale)[differ]

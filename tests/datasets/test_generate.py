@@ -50,6 +50,6 @@ def test_a_difference_is_told_by_how_much_not_only_that(tmp_path):
     renamed = _stream(tmp_path / "renamed.csv.gz", "t_s,q2_rad", [[0.0, 1.5], [0.5, -0.85]])
     assert difference(renamed, old) == "the columns differ: 't_s,q2_rad' against 't_s,q1_rad'"
     shorter = _stream(tmp_path / "shorter.csv.gz", "t_s,q1_rad", [[0.0, 1.5]])
-    assert difference(shorter, old) == "the rows differ: (1, 2) against (2, 2) numbers"
+    assert difference(shorter, old) == "the rows differ: 1 against 2"
     (tmp_path / "a.json").write_text("{}")
     assert difference(tmp_path / "a.json", tmp_path / "a.json") == "the bytes differ"
