@@ -51,5 +51,6 @@ def test_a_difference_is_told_by_how_much_not_only_that(tmp_path):
     assert difference(renamed, old) == "the columns differ: 't_s,q2_rad' against 't_s,q1_rad'"
     shorter = _stream(tmp_path / "shorter.csv.gz", "t_s,q1_rad", [[0.0, 1.5]])
     assert difference(shorter, old) == "the rows differ: 1 against 2"
-    (tmp_path / "a.json").write_text("{}")
-    assert difference(tmp_path / "a.json", tmp_path / "a.json") == "the bytes differ"
+    (tmp_path / "new.json").write_text('{"n": 3}')
+    (tmp_path / "old.json").write_text('{"n": 2}')
+    assert difference(tmp_path / "new.json", tmp_path / "old.json") == "the bytes differ"
