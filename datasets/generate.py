@@ -11,6 +11,8 @@ import argparse
 import filecmp
 import gzip
 import json
+import os
+import platform
 import sys
 import tempfile
 from collections.abc import Callable
@@ -110,6 +112,29 @@ def difference(new: Path, old: Path) -> str:
             else "the numbers are equal, the bytes differ")
 
 
+PINNED_KERNELS = {
+    "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR",
+    "OPENBLAS_CORETYPE": "Haswell",
+    "OPENBLAS_NUM_THREADS": "1",
+}
+"""The numeric kernels the generator runs on, on every x86-64 CPU: numpy dispatches its SIMD
+math (AVX-512 where the CPU has it, AVX2 and FMA3 else) and OpenBLAS its matrix kernels per CPU,
+and they round differently in the last places. On an AMD EPYC without AVX-512 (2026-12-18) the
+rigid recordings written on an AVX-512 machine came out with 100 to 1300 numbers per stream off
+by at most 7e-15 of their column's largest magnitude. With AVX-512 disabled in numpy and
+OpenBLAS held to its Haswell (AVX2) kernels on one thread, both kinds of CPU run the same code."""
+
+
+def _pinned_environment() -> dict[str, str] | None:
+    """The environment to run the generator in, or None when it already runs in it (or is not
+    on x86-64, where the pinned names do not apply)."""
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return None
+    if all(os.environ.get(k) == v for k, v in PINNED_KERNELS.items()):
+        return None
+    return {**os.environ, **PINNED_KERNELS}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("names", nargs="*", default=[*DATASETS, CALIBRATED], help="datasets (default all)")
@@ -127,4 +152,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    # numpy and OpenBLAS read their kernel choice when they load, so the script runs itself again
+    # in the pinned environment rather than setting it after numpy was imported
+    if (env := _pinned_environment()) is not None:
+        os.execve(sys.executable, [sys.executable, __file__, *sys.argv[1:]], env)
     sys.exit(main())

@@ -54,3 +54,20 @@ def test_a_difference_is_told_by_how_much_not_only_that(tmp_path):
     (tmp_path / "new.json").write_text('{"n": 3}')
     (tmp_path / "old.json").write_text('{"n": 2}')
     assert difference(tmp_path / "new.json", tmp_path / "old.json") == "the bytes differ"
+
+
+def test_the_generator_runs_itself_on_the_pinned_kernels(monkeypatch):
+    module = _generate_module()
+    monkeypatch.setattr(module.platform, "machine", lambda: "x86_64")
+    for name in module.PINNED_KERNELS:
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("OPENBLAS_CORETYPE", "SkylakeX")
+    env = module._pinned_environment()
+    assert {k: env[k] for k in module.PINNED_KERNELS} == module.PINNED_KERNELS
+    assert env["PATH"] == module.os.environ["PATH"]  # the rest of the environment is kept
+    for name, value in module.PINNED_KERNELS.items():
+        monkeypatch.setenv(name, value)
+    assert module._pinned_environment() is None  # already pinned: no second run
+    monkeypatch.setattr(module.platform, "machine", lambda: "aarch64")
+    monkeypatch.delenv("OPENBLAS_CORETYPE")
+    assert module._pinned_environment() is None  # the names are x86-64's
