@@ -12,36 +12,40 @@ import time
 import numpy as np
 import pytest
 
-from benchmarks.scenarios import SCENARIOS, plant_config
+from benchmarks.scenarios import PAPER_Q0_DEG, PAPER_QF_DEG, plant_config
 from benchmarks.soak_hil import largest_correction_step
 from controller.compensation import CompensationParams
 from controller.loop import run_loop
+from controller.trajectory import MoveSequence
 from estimation import create
 from sensors.plant.hil_source import HilSource
 from sensors.recorder import Recorder
 from sensors.recording import load
 
 DURATION_S = 10.0
+MOVE = MoveSequence(np.radians([PAPER_Q0_DEG, PAPER_QF_DEG]), [1.0], [3.0])
+"""The paper's move in 3 s from 1 s: over by 4 s, so that a plant that falls behind the wall
+clock on a slow or loaded machine still ends it within the 10 s (on an AMD EPYC CI machine, 2026-12-18:
+6.9 s simulated in the 10 s; the paper's 5 s experiment move, 5 s to 10 s, was then not done)."""
 
 
 @pytest.fixture(scope="module")
 def hil_run(tmp_path_factory):
-    """One 10 s HIL run in real time: (source, report, wall seconds, recording, moves)."""
+    """One 10 s HIL run in real time: (source, report, wall seconds, recording)."""
     folder = tmp_path_factory.mktemp("hil") / "run"
-    moves = SCENARIOS["paper-exp-5s"].moves(1)
-    source = HilSource(plant_config("paper-exp-5s"), moves(np.zeros(1))[0][0], 1, DURATION_S, moves)
+    source = HilSource(plant_config("paper-exp-5s"), MOVE(np.zeros(1))[0][0], 1, DURATION_S, MOVE)
     estimator = create("complementary", source.robot, lowpass_stages=2)
     recorder = Recorder(folder, source.robot,
                         (*source.streams, "reference", "commands", "estimates"), source="simulated")
     wall = time.monotonic()
-    report = run_loop(source, estimator, moves, DURATION_S, realtime=True, recorder=recorder)
+    report = run_loop(source, estimator, MOVE, DURATION_S, realtime=True, recorder=recorder)
     wall = time.monotonic() - wall
     print(report.summary(), source.imu_stats)
-    return source, report, wall, load(folder), moves
+    return source, report, wall, load(folder)
 
 
 def test_hil_closes_the_loop_through_the_devices(hil_run):
-    source, report, _, rec, moves = hil_run
+    source, report, _, rec = hil_run
     assert report.periods == int(DURATION_S * 1000)
     assert "deadline misses" in report.summary()
     assert source.process.returncode is not None  # the plant process ended with the loop
@@ -60,11 +64,11 @@ def test_hil_closes_the_loop_through_the_devices(hil_run):
     # received frames: how many periods did depends on the wall clock, checked as realtime below)
     assert report.frames > 1000 and rec.estimates.t_s.size > 0
     assert np.all(np.diff(rec.estimates.t_s) > 0)
-    # the arm moved as commanded over the socket (the move ends at 10 s)
+    # the arm moved as commanded over the socket (the move ends at 4 s; joint 2 turns 45 deg)
     q_end = rec.encoders.q_rad[-1]
     q_cmd_end = rec.commands.q_rad[np.searchsorted(rec.commands.t_s, rec.encoders.t_s[-1]) - 1]
     assert np.all(np.abs(q_end - q_cmd_end) < np.radians(0.2))
-    assert abs(q_end[1] - moves(np.zeros(1))[0][0][1]) > np.radians(40.0)
+    assert abs(q_end[1] - MOVE(np.zeros(1))[0][0][1]) > np.radians(40.0)
     # no command step above the slew limit (the short form of benchmarks/soak_hil.py)
     limit = CompensationParams().max_rate_rad_s * report.period_s
     assert 0.0 < largest_correction_step(rec) <= limit * (1 + 1e-9)
@@ -72,7 +76,7 @@ def test_hil_closes_the_loop_through_the_devices(hil_run):
 
 @pytest.mark.realtime
 def test_hil_keeps_the_wall_clock(hil_run):
-    source, report, wall, rec, _ = hil_run
+    source, report, wall, rec = hil_run
     assert wall < DURATION_S + 1.0  # real time: the loop does not fall behind for good
     assert report.worst_lateness_s < 1.0
     # 2 kHz datagrams from three emulators through the pseudo-terminals, the plant keeping up
