@@ -4,7 +4,8 @@
 
 Each round starts a child that records as the live loop does (three 2 kHz IMUs, encoders and
 commands at 1 kHz, through ``sensors.recorder.Recorder``, as fast as it can) and reports every
-block it has written; the parent kills it with SIGKILL after a random 0.3-2.0 s and loads the
+block it has written; the parent kills it with SIGKILL a random 0.3-2.0 s after it began
+recording (its interpreter's start, seconds on a loaded machine, does not count) and loads the
 folder. Checked per round: once a block is reported the folder loads (a row cut mid-write is
 dropped with a warning) and every stream reaches the last block reported (at most the block
 being filled is lost); a child killed before its first block leaves a folder that ``load``
@@ -13,7 +14,7 @@ reported, rows cut mid-write, the worst loss beyond the reported block.
 ``--background`` records through ``sensors.background_recorder.BackgroundRecorder`` (what
 ``flexsag run`` uses), paced at real time (its writer keeps up with a live loop, not with one
 run as fast as it can: what it cannot keep up with the loop drops and counts): the delay counts
-from the moment its writer child is up (starting it takes about a second), a block is reported
+from the moment its writer child is up too (starting it takes about a second), a block is reported
 once committed, and the folder is loaded once the writer, which outlives the killed loop, has
 ended.
 ``tests/benchmarks/test_soak_recorder.py`` runs the short form (3 kills of each).
@@ -51,8 +52,8 @@ def child(folder: Path, block_s: float, background: bool) -> None:
     robot = paper_rig()
     recorder = (BackgroundRecorder if background else Recorder)(folder, robot, ("commands",),
                                                                  block_s=block_s, source="simulated")
-    if background:
-        print(f"writer {recorder.pid}", flush=True)  # the kill's delay starts now
+    # the kill's delay starts now (with the background writer's pid, which the parent waits for)
+    print(f"recording {recorder.pid if background else os.getpid()}", flush=True)
     rng = np.random.default_rng(0)
     n, k, start = robot.n_links, 0, time.monotonic()
     while True:
@@ -85,7 +86,11 @@ def one_kill(folder: Path, block_s: float, delay_s: float, background: bool = Fa
     process = subprocess.Popen([sys.executable, "-m", "benchmarks.soak_recorder", "--child", str(folder),
                                 "--block", str(block_s), *(["--background"] if background else [])],
                                stdout=subprocess.PIPE, text=True)
-    writer = int(process.stdout.readline().split()[1]) if background else None  # its child is up
+    ready = process.stdout.readline().split()  # the kill's delay counts from here, not from the
+    if ready[:1] != ["recording"]:               # interpreter's start, however long that took
+        process.kill()
+        raise RuntimeError(f"the recording child did not start (exit code {process.wait()})")
+    writer = int(ready[1]) if background else None
     time.sleep(delay_s)
     process.kill()
     out, _ = process.communicate()
