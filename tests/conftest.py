@@ -1,3 +1,6 @@
+import fcntl
+import os
+import pickle
 from concurrent.futures import ProcessPoolExecutor
 
 import pytest
@@ -35,22 +38,42 @@ def paper_exp_calibrated():
     return load(DATASETS / "paper-exp-5s").with_robot(load_robot(DATASETS / "calibrated-rig-1.json"))
 
 
+def once_per_session(tmp_path_factory, name: str, make):
+    """``make()`` computed once per test session however many xdist workers ask for it: the first
+    to take the lock computes and pickles it into the session's shared temporary folder, the
+    others wait and unpickle it (a simulation here takes tens of seconds; a session fixture is
+    otherwise built again in every worker that runs a test using it)."""
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent  # the base folder the controller made, shared by its workers
+    path = root / f"{name}.pickle"
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not path.exists():
+            path.write_bytes(pickle.dumps(make()))
+    return pickle.loads(path.read_bytes())
+
+
 @pytest.fixture(scope="session")
-def paper_exp_unbiased():
+def paper_exp_unbiased(tmp_path_factory):
     """``paper-exp-5s`` simulated again with the accelerometer biases zeroed after they are drawn
     (``benchmarks.bias_floor.unbiased_twin``): the same run but for the bias, which at one pose
     no estimator can tell from sag, so a comparison of estimators on it measures them."""
     from benchmarks.bias_floor import unbiased_twin
 
-    return unbiased_twin("paper-exp-5s").known_arm()
+    return once_per_session(tmp_path_factory, "paper-exp-unbiased",
+                            lambda: unbiased_twin("paper-exp-5s").known_arm())
 
 
 @pytest.fixture(scope="session")
-def fresh_paper_sims():
+def fresh_paper_sims(tmp_path_factory):
     """Three fresh flexible-plant runs of the paper's 1 s move (seeds not in datasets/), the arm
     known but for the accelerometer biases."""
-    with ProcessPoolExecutor(max_workers=2) as pool:  # one per core
-        return list(pool.map(known_paper_sim, (11, 12, 13)))
+    def make():
+        with ProcessPoolExecutor(max_workers=2) as pool:  # one per core
+            return list(pool.map(known_paper_sim, (11, 12, 13)))
+
+    return once_per_session(tmp_path_factory, "fresh-paper-sims", make)
 
 
 def known_paper_sim(seed: int):

@@ -3,7 +3,7 @@ and commands over 127.0.0.1, the real driver and the live loop — 10 s in real 
 
 What the run must do whatever the machine's load (the loop closes through the devices) is in the
 default suite; how well it keeps the wall clock (frames delivered, lateness) depends on the
-machine and is marked ``realtime``: ``pytest -m realtime``, and measured over repeated runs by
+machine and is marked ``realtime``: ``pytest -m realtime -n 0``, and measured over repeated runs by
 ``benchmarks/speed_hil.py``.
 """
 
