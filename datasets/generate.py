@@ -1,4 +1,6 @@
-"""Regenerate the shipped recordings, and the calibrated robot file of their rig, bit for bit.
+"""Regenerate the shipped recordings, and the calibrated robot file of their rig, bit for bit
+(the rigid recordings, checked by the tests; the flexible ones predate the pinned kernels and the
+compiled plant kinematics and come out within a stored digit: ``datasets/README.md``).
 
     python datasets/generate.py            # rewrite every dataset beside this file
     python datasets/generate.py --check    # regenerate into a temporary folder and compare bytes;

@@ -19,12 +19,12 @@ the beams and gearbox springs, viscous friction on the motors.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from estimation.robot import Mechanics
+from sensors.plant.arm_kernels import kinematics, mass_and_forces
 
 
 @dataclass(frozen=True)
@@ -169,53 +169,12 @@ class FlexibleArm:
     # -- kinematics --------------------------------------------------------------------------
 
     def evaluate(self, y: np.ndarray, ydot: np.ndarray) -> Evaluation:
-        """Kinematics of every row point (see the module docstring).
-
-        The link roots follow from a recursion over the tips only (scalars and one Jacobian row
-        per link); every row point is then evaluated at once from its link's root.
-        """
-        n, ny = self.n, self.ny
-        w, w_dot = self._Psi @ y, self._Psi @ ydot
-        slope, slope_dot = self._dPsi @ y, self._dPsi @ ydot
-        P, ACC0, E = np.empty(n, complex), np.empty(n, complex), np.empty(n, complex)
-        PHI, PHI_DOT = np.empty(n), np.empty(n)
-        DP, DPHI = np.empty((n, ny), complex), np.empty((n, ny))
-        tips = self._tips
-        x_tip, w_tip, w_dot_tip = self._x[tips].tolist(), w[tips].tolist(), w_dot[tips].tolist()
-        slope_tip, slope_dot_tip = slope[tips].tolist(), slope_dot[tips].tolist()
-        q, q_dot = y[:n].tolist(), ydot[:n].tolist()
-        p = acc0 = 0j
-        phi = phi_dot = 0.0
-        dp, dphi = np.zeros(ny, complex), np.zeros(ny)
-        for i in range(n):
-            phi += q[i]
-            phi_dot += q_dot[i]
-            dphi[i] += 1.0
-            e = complex(math.cos(phi), math.sin(phi))
-            P[i], ACC0[i], E[i], PHI[i], PHI_DOT[i] = p, acc0, e, phi, phi_dot
-            DP[i], DPHI[i] = dp, dphi
-            z_tip = complex(x_tip[i], w_tip[i])
-            p += e * z_tip
-            acc0 += e * (-phi_dot * phi_dot * z_tip - 2.0 * phi_dot * w_dot_tip[i])
-            dp = dp + (1j * e * z_tip) * dphi + (1j * e) * self._Psi[tips[i]]
-            phi += slope_tip[i]
-            phi_dot += slope_dot_tip[i]
-            dphi = dphi + self._dPsi[tips[i]]
-        k = self._link
-        e_rows, phi_dot_rows = E[k], PHI_DOT[k]
-        z = self._x + 1j * w
-        along = e_rows * z
-        offset = e_rows * np.exp(1j * slope) * (1j * self._normal)
-        arm_vec = 1j * (along + offset)
-        r = P[k] + along + offset
-        J = DP[k] + arm_vec[:, None] * DPHI[k] + (1j * e_rows)[:, None] * self._Psi \
-            + (1j * offset)[:, None] * self._dPsi
-        acc = ACC0[k] + e_rows * (-phi_dot_rows**2 * z - 2.0 * phi_dot_rows * w_dot) \
-            - (phi_dot_rows + slope_dot) ** 2 * offset
-        s = self._station_index
-        theta = PHI[k[s]] + slope[s]
-        dtheta = DPHI[k[s]] + self._dPsi[s]
-        return Evaluation(r, J, acc, theta, dtheta)
+        """Kinematics of every row point (see the module docstring), compiled
+        (``sensors.plant.arm_kernels.kinematics``): the link roots follow from a recursion over
+        the tips, every row point is then placed from its link's root."""
+        return Evaluation(*kinematics(np.asarray(y, dtype=float), np.asarray(ydot, dtype=float), self.n,
+                                      self._x, self._normal, self._link, self._tips, self._Psi,
+                                      self._dPsi, self._station_index))
 
     @property
     def station_rows(self) -> np.ndarray:
@@ -236,11 +195,7 @@ class FlexibleArm:
     def arm_terms(self, ev: Evaluation) -> tuple[np.ndarray, np.ndarray]:
         """Mass matrix M(y) (ny, ny) and the nonlinear generalized force (ny,): gravity and the
         velocity-product (Coriolis, centrifugal) terms, Q = -sum m Re(conj(acc0 + i g) J)."""
-        m = self.masses
-        Jr, Ji = ev.J.real, ev.J.imag
-        M = Jr.T @ (m[:, None] * Jr) + Ji.T @ (m[:, None] * Ji)
-        Q = -(m * ev.acc0.real) @ Jr - (m * (ev.acc0.imag + self.gravity_m_s2)) @ Ji
-        return M, Q
+        return mass_and_forces(ev.J, ev.acc0, self.masses, self.gravity_m_s2)
 
     def gravity_force(self, y: np.ndarray) -> np.ndarray:
         """Generalized gravity force on y (ny,)."""
