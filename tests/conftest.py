@@ -49,8 +49,10 @@ def once_per_session(tmp_path_factory, name: str, make):
     path = root / f"{name}.pickle"
     with open(root / f"{name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        if not path.exists():
-            path.write_bytes(pickle.dumps(make()))
+        if not path.exists():  # written whole, then renamed: a worker that dies leaves no half
+            partial = path.with_suffix(".partial")
+            partial.write_bytes(pickle.dumps(make()))
+            partial.rename(path)
     return pickle.loads(path.read_bytes())
 
 
