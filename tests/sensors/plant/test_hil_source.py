@@ -23,10 +23,13 @@ from sensors.recorder import Recorder
 from sensors.recording import load
 
 DURATION_S = 10.0
-MOVE = MoveSequence(np.radians([PAPER_Q0_DEG, PAPER_QF_DEG]), [1.0], [3.0])
-"""The paper's move in 3 s from 1 s: over by 4 s, so that a plant that falls behind the wall
-clock on a slow or loaded machine still ends it within the 10 s (on an AMD EPYC CI machine, 2026-12-18:
-6.9 s simulated in the 10 s; the paper's 5 s experiment move, 5 s to 10 s, was then not done)."""
+MOVE = MoveSequence(np.radians([PAPER_Q0_DEG, PAPER_QF_DEG]), [0.5], [1.5])
+"""The paper's move in 1.5 s from 0.5 s: over by 2 s, so that a plant that falls behind the wall
+clock on a slow or loaded machine still ends it within the 10 s. A plant behind follows the newest
+command, which is ahead of the one for its own time, so the comparison below holds only once the
+move is over where the plant is. On a 2-core AMD EPYC, 2026-12-18: 6.9 s simulated in the 10 s
+in CI (the paper's 5 s experiment move, 5 s to 10 s, was then not done); under a second test
+worker and one more busy process, under 4 s (a move ending at 4 s was not done either)."""
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +67,7 @@ def test_hil_closes_the_loop_through_the_devices(hil_run):
     # received frames: how many periods did depends on the wall clock, checked as realtime below)
     assert report.frames > 1000 and rec.estimates.t_s.size > 0
     assert np.all(np.diff(rec.estimates.t_s) > 0)
-    # the arm moved as commanded over the socket (the move ends at 4 s; joint 2 turns 45 deg)
+    # the arm moved as commanded over the socket (the move ends at 2 s; joint 2 turns 45 deg)
     q_end = rec.encoders.q_rad[-1]
     q_cmd_end = rec.commands.q_rad[np.searchsorted(rec.commands.t_s, rec.encoders.t_s[-1]) - 1]
     assert np.all(np.abs(q_end - q_cmd_end) < np.radians(0.2))
