@@ -1,6 +1,7 @@
 """Regenerate the shipped recordings, and the calibrated robot file of their rig, bit for bit
 (the rigid recordings, checked by the tests; the flexible ones predate the pinned kernels and the
-compiled plant kinematics and come out within a stored digit: ``datasets/README.md``).
+compiled plant kinematics, and regenerate bit for bit only on the kind of CPU that wrote them:
+``datasets/README.md`` says by how much they differ elsewhere).
 
     python datasets/generate.py            # rewrite every dataset beside this file
     python datasets/generate.py --check    # regenerate into a temporary folder and compare bytes;
@@ -124,7 +125,8 @@ math (AVX-512 where the CPU has it, AVX2 and FMA3 else) and OpenBLAS its matrix 
 and they round differently in the last places. On an AMD EPYC without AVX-512 (2026-12-18) the
 rigid recordings written on an AVX-512 machine came out with 100 to 1300 numbers per stream off
 by at most 7e-15 of their column's largest magnitude. With AVX-512 disabled in numpy and
-OpenBLAS held to its Haswell (AVX2) kernels on one thread, both kinds of CPU run the same code."""
+OpenBLAS held to its Haswell (AVX2) kernels on one thread, both kinds of CPU run the same kernels
+(measured on the one without AVX-512 only: there these settings choose the output's bits)."""
 
 
 def _pinned_environment() -> dict[str, str] | None:
