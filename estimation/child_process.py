@@ -29,10 +29,11 @@ def usable_cores() -> list[int] | None:
     return sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_setaffinity") else None
 
 
-def set_process_affinity(cores: set[int]) -> None:
-    """Affinity of every thread of this process (``sched_setaffinity(0)`` moves only the
-    calling one; e.g. a BLAS thread pool or a feeder thread started earlier would stay)."""
-    for tid in _threads():
+def set_process_affinity(cores: set[int], pid: int | str = "self") -> None:
+    """Affinity of every thread of process ``pid`` (default this one): ``sched_setaffinity(pid)``
+    moves only the thread of that id, and e.g. a BLAS thread pool or a feeder thread started
+    earlier would stay."""
+    for tid in _threads(pid):
         try:
             os.sched_setaffinity(tid, cores)
         except OSError:
@@ -42,7 +43,8 @@ def set_process_affinity(cores: set[int]) -> None:
 def core_of_its_own() -> set[int] | None:
     """Give this process (every thread: the control loop) the first usable core alone and move
     its child processes that may run on all of its cores (the recorder's, the tool step's, a
-    background estimator's: started before) onto the others; returns this process's previous
+    background estimator's: started before; every thread of each, their BLAS pools too) onto
+    the others; returns this process's previous
     affinity to restore, None when nothing changed (fewer than 2 usable cores, or no pinning
     here). Niceness alone (``BACKGROUND_NICENESS``) still lets a child share the loop's core
     until the scheduler preempts it; apart, the loop's compute per period is steadier
@@ -53,16 +55,19 @@ def core_of_its_own() -> set[int] | None:
     for pid in _children():
         try:
             if os.sched_getaffinity(pid) == set(cores):  # one pinned elsewhere (a HIL plant) stays
-                os.sched_setaffinity(pid, set(cores[1:]))
+                set_process_affinity(set(cores[1:]), pid)
         except OSError:
             pass  # the child ended meanwhile
     set_process_affinity({cores[0]})
     return set(cores)
 
 
-def _threads() -> list[int]:
-    tasks = Path("/proc/self/task")
-    return [int(t.name) for t in tasks.iterdir()] if tasks.is_dir() else [0]
+def _threads(pid: int | str = "self") -> list[int]:
+    """The thread ids of process ``pid`` (Linux ``/proc``; elsewhere the process alone)."""
+    try:
+        return [int(t.name) for t in Path(f"/proc/{pid}/task").iterdir()]
+    except OSError:
+        return [0 if pid == "self" else int(pid)]
 
 
 def _children() -> list[int]:
