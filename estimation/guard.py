@@ -29,6 +29,11 @@ faulty, and counts each fault:
 The estimators then see a stream whose stamps strictly increase and whose faulty samples are
 flagged: their estimates of those links turn invalid, the compensation controller freezes the
 joints, and everything recovers with the first good frames. Counters are in ``diagnostics``.
+
+The check runs on every frame of the control loop, so a frame with nothing wrong takes one
+compiled pass over its readings (``readings_flags``) and one over its encoders
+(``largest_encoder_step``; ``numba.njit(cache=True)``, as ``estimation.kalman_frames`` argues);
+only a faulty frame reaches the array code that counts and masks (``benchmarks/speed_guard.py``).
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from estimation.interface import Frame
 from estimation.robot import RobotModel
@@ -80,6 +86,44 @@ COUNTERS = ("nonfinite", "saturated", "stuck", "encoder_glitches")
 """Per-IMU (the first three) or per-joint counters of ``FrameGuard.diagnostics``."""
 
 
+NONFINITE, SATURATED, SAME = 1, 2, 4
+"""The bits of ``readings_flags``'s per-IMU flags."""
+
+
+@njit(cache=True)
+def readings_flags(gyro, acc, last_gyro, last_acc, inverse_gyro_limit, inverse_acc_limit, flags):
+    """Per IMU i of the (n, 3) ``gyro`` [rad/s] and ``acc`` [m/s^2] readings, ``flags[i]``: or-ed
+    ``NONFINITE`` (a reading not finite), ``SATURATED`` (finite, and an axis at or beyond its
+    limit: |x| * inverse limit >= 1) and ``SAME`` (all six bit-identical to ``last_gyro`` and
+    ``last_acc``); then the readings are copied into ``last_*``. Returns whether any flag is set."""
+    any_flag = False
+    for i in range(gyro.shape[0]):
+        finite, within, same = True, True, True
+        for j in range(3):
+            g, a = gyro[i, j], acc[i, j]
+            finite = finite and math.isfinite(g) and math.isfinite(a)
+            within = within and abs(g) * inverse_gyro_limit < 1.0 and abs(a) * inverse_acc_limit < 1.0
+            same = same and g == last_gyro[i, j] and a == last_acc[i, j]
+            last_gyro[i, j], last_acc[i, j] = g, a
+        flags[i] = (0 if finite else NONFINITE) | (SATURATED if finite and not within else 0) \
+            | (SAME if same else 0)
+        any_flag = any_flag or flags[i] != 0
+    return any_flag
+
+
+@njit(cache=True)
+def largest_encoder_step(q, q_last, qd, dt):
+    """max over joints of |q - (q_last + qd dt)| [rad], the step the rate qd [rad/s] does not
+    explain over ``dt`` [s]; NaN when any term is not a number."""
+    largest = 0.0
+    for j in range(q.shape[0]):
+        step = abs(q[j] - (q_last[j] + qd[j] * dt))
+        if math.isnan(step):
+            return math.nan
+        largest = max(largest, step)
+    return largest
+
+
 class FrameGuard:
     """Checks frames of an ``robot``-shaped stream before the estimator (module docstring)."""
 
@@ -97,11 +141,20 @@ class FrameGuard:
         self._t_q_s = -math.inf
         self._q_steps: list[list[float]] = [[] for _ in range(n)]
         self._stepping = False
-        self._readings_last: np.ndarray | None = None
+        self._last_gyro, self._last_acc = np.full((n, 3), np.nan), np.full((n, 3), np.nan)
+        self._flags = np.zeros(n, dtype=np.int64)
         self._unchanged = np.zeros(n, dtype=np.int64)
-        p = self.params
-        self._inverse_limits = 1.0 / np.array([p.gyro_limit_rad_s] * 3 + [p.acc_limit_m_s2] * 3)
         self._unchanged_any = False
+        self._warm_up(n)
+
+    @staticmethod
+    def _warm_up(n: int) -> None:
+        """Both compiled passes on scratch arrays of a frame's shapes: their machine code is
+        compiled or loaded from numba's cache here, not in the first control period."""
+        readings, joints = np.zeros((n, 3)), np.zeros(n)
+        readings_flags(readings, readings, readings.copy(), readings.copy(), 1.0, 1.0,
+                       np.zeros(n, dtype=np.int64))
+        largest_encoder_step(joints, joints, joints, 0.0)
 
     @property
     def diagnostics(self) -> dict[str, Any]:
@@ -113,8 +166,7 @@ class FrameGuard:
         """The frame as the estimator should see it (module docstring); the same object when
         nothing in it is faulty."""
         t, clock_fault = self._stamp(frame.t)
-        readings = np.concatenate((frame.gyro, frame.acc), axis=1)
-        distrust = self._readings_fault(readings)
+        distrust = self._readings_fault(frame)
         q, broken = self._encoders(frame, t)
         if not clock_fault and distrust is None and broken is None and t == frame.t:
             return frame
@@ -124,8 +176,9 @@ class FrameGuard:
         valid = frame.valid & ~distrust
         if broken is not None:
             valid[broken:] = False
-        readings = np.where(distrust[:, None], np.nan, readings)  # the stuck check keeps the raw
-        return Frame(t, q, frame.qd, frame.qdd, readings[:, :3], readings[:, 3:], valid)
+        masked = distrust[:, None]  # the stuck check keeps the raw readings
+        return Frame(t, q, frame.qd, frame.qdd, np.where(masked, np.nan, frame.gyro),
+                     np.where(masked, np.nan, frame.acc), valid)
 
     def _stamp(self, t_s: float) -> tuple[float, bool]:
         """The stamp to pass on, and whether the frame is a clock outlier."""
@@ -147,26 +200,26 @@ class FrameGuard:
             outliers.clear()
         return self._t_last, True
 
-    def _readings_fault(self, readings: np.ndarray) -> np.ndarray | None:
-        """Per IMU, from its (gyro, acc) row of ``readings`` (n, 6): not to be trusted (and why,
-        counted); None when every IMU is fine (checked first with one reduction each: this runs
-        on every frame of the control loop)."""
-        last, self._readings_last = self._readings_last, readings
-        within = np.maximum.reduce(np.abs(readings) * self._inverse_limits, axis=None) < 1.0  # NaN: False
-        stuck = None
-        if self.params.stuck_frames is not None and last is not None and (
-                self._unchanged_any or np.logical_or.reduce(readings == last, axis=None)):
-            same = (readings == last).all(axis=1)
+    def _readings_fault(self, frame: Frame) -> np.ndarray | None:
+        """Per IMU, from its gyro and accelerometer readings in ``frame``: not to be trusted (and
+        why, counted); None when every IMU is fine (``readings_flags``, then the array code only
+        for a flagged frame or while an IMU repeats)."""
+        p = self.params
+        if not readings_flags(frame.gyro, frame.acc, self._last_gyro, self._last_acc,
+                              1.0 / p.gyro_limit_rad_s, 1.0 / p.acc_limit_m_s2, self._flags) \
+                and not self._unchanged_any:
+            return None
+        stuck = np.zeros(self._flags.size, bool)
+        if p.stuck_frames is not None:
+            same = (self._flags & SAME) != 0
             self._unchanged = np.where(same, self._unchanged + 1, 0)
             self._unchanged_any = bool(same.any())
-            stuck = self._unchanged >= self.params.stuck_frames - 1
-            if not stuck.any():
-                stuck = None
-        if within and stuck is None:
+            stuck = self._unchanged >= p.stuck_frames - 1
+        nonfinite = (self._flags & NONFINITE) != 0
+        saturated = (self._flags & SATURATED) != 0
+        stuck &= ~nonfinite
+        if not (nonfinite.any() or saturated.any() or stuck.any()):
             return None
-        nonfinite = ~np.isfinite(readings).all(axis=1)
-        saturated = ~(np.abs(readings) * self._inverse_limits < 1.0).all(axis=1) & ~nonfinite
-        stuck = np.zeros_like(nonfinite) if stuck is None else stuck & ~nonfinite
         self._counts["nonfinite"] += nonfinite
         self._counts["saturated"] += saturated
         self._counts["stuck"] += stuck
@@ -180,13 +233,14 @@ class FrameGuard:
             self._q_last = frame.q
             return frame.q, None
         p = self.params
-        predicted = self._q_last + frame.qd * (t_s - t_last)
-        if np.maximum.reduce(np.abs(frame.q - predicted)) <= p.encoder_step_rad:  # NaN: False
+        step = largest_encoder_step(frame.q, self._q_last, frame.qd, t_s - t_last)
+        if step <= p.encoder_step_rad:  # NaN: False
             self._q_last = frame.q
             if self._stepping:
                 self._q_steps = [[] for _ in self._q_steps]
                 self._stepping = False
             return frame.q, None
+        predicted = self._q_last + frame.qd * (t_s - t_last)
         step_ok = np.abs(frame.q - predicted) <= p.encoder_step_rad
         q, broken = frame.q.copy(), None
         for j in np.flatnonzero(~step_ok):

@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+from estimation import guard as frame_guard
 from estimation.guard import FrameGuard, GuardParams
 from estimation.specs import STIM300
 from sensors.recording import load
@@ -30,6 +31,37 @@ def test_a_healthy_recording_passes_untouched(name):
     guard = FrameGuard(rec.robot)
     assert all(guard.check(f) is f for f in (fb.frame(k) for k in range(len(fb))))
     assert all(not np.any(v) for v in guard.diagnostics.values()), guard.diagnostics
+
+
+def test_the_compiled_passes_agree_with_their_array_definitions():
+    """``readings_flags`` and ``largest_encoder_step`` on 2000 seeded draws of 3 IMUs with NaN,
+    infinite, at-the-limit, beyond-the-limit and repeated readings, against the same tests
+    written with numpy; the readings end up copied into ``last``."""
+    rng = np.random.default_rng(7)
+    limits = np.array([8.0] * 3 + [100.0] * 3)
+    for _ in range(2000):
+        readings = rng.normal(0.0, 4.0, (3, 6)) * np.where(rng.random((3, 6)) < 0.1, 30.0, 1.0)
+        last = np.where(rng.random((3, 1)) < 0.3, readings, rng.normal(0.0, 4.0, (3, 6)))
+        faults = rng.random((3, 6))
+        readings[faults < 0.03] = np.nan
+        readings[(faults > 0.03) & (faults < 0.05)] = -np.inf
+        readings[faults > 0.97] = np.sign(rng.normal()) * limits[np.nonzero(faults > 0.97)[1]]
+        flags = np.zeros(3, np.int64)
+        last_gyro, last_acc = last[:, :3].copy(), last[:, 3:].copy()
+        gyro, acc = readings[:, :3].copy(), readings[:, 3:].copy()
+        flagged = frame_guard.readings_flags(gyro, acc, last_gyro, last_acc, 1 / 8.0, 1 / 100.0, flags)
+        nonfinite = ~np.isfinite(readings).all(axis=1)
+        saturated = ~(np.abs(readings) / limits < 1.0).all(axis=1) & ~nonfinite
+        same = (readings == last).all(axis=1)
+        expected = (nonfinite * frame_guard.NONFINITE | saturated * frame_guard.SATURATED
+                    | same * frame_guard.SAME)
+        assert flags.tolist() == expected.tolist() and flagged == bool(expected.any())
+        np.testing.assert_array_equal(np.hstack((last_gyro, last_acc)), readings)
+        q, q_last, qd = rng.normal(size=(3, 3))
+        q[rng.random(3) < 0.05] = np.nan
+        step = frame_guard.largest_encoder_step(q, q_last, qd, 0.01)
+        reference = np.max(np.abs(q - (q_last + qd * 0.01)))
+        assert step == reference or (np.isnan(step) and np.isnan(reference))
 
 
 @pytest.mark.parametrize("fault, counter", [("nan", "nonfinite"), ("saturated", "saturated")])
