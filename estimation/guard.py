@@ -149,12 +149,14 @@ class FrameGuard:
 
     @staticmethod
     def _warm_up(n: int) -> None:
-        """Both compiled passes on scratch arrays of a frame's shapes: their machine code is
-        compiled or loaded from numba's cache here, not in the first control period."""
-        readings, joints = np.zeros((n, 3)), np.zeros(n)
-        readings_flags(readings, readings, readings.copy(), readings.copy(), 1.0, 1.0,
-                       np.zeros(n, dtype=np.int64))
-        largest_encoder_step(joints, joints, joints, 0.0)
+        """Both compiled passes on scratch arrays of a frame's shapes, contiguous and strided
+        (a source's rows are often views: the simulated plant's are): their machine code is
+        compiled or loaded from numba's cache here, not in the first control periods."""
+        last, flags = np.zeros((n, 3)), np.zeros(n, dtype=np.int64)
+        strided = (np.zeros((n, 6))[:, :3], np.zeros(2 * n)[::2])
+        for readings, joints in ((np.zeros((n, 3)), np.zeros(n)), strided):
+            readings_flags(readings, readings, last, last, 1.0, 1.0, flags)
+            largest_encoder_step(joints, joints, joints, 0.0)
 
     @property
     def diagnostics(self) -> dict[str, Any]:
