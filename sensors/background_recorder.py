@@ -86,7 +86,7 @@ class BackgroundRecorder(BlockTicks):
         os.close(handle)
         self._shared = SharedRows(path, widths, capacity_rows, create=True)
         self._written = dict.fromkeys(widths, 0)
-        self._index = {name: k for k, name in enumerate(widths)}
+        self._slots = {name: (k, self._shared.rings[name]) for k, name in enumerate(widths)}
         self._child = ChildProcess("sensors.background_recorder")
         try:  # the Recorder's own checks (an existing recording, unknown streams) raise here
             self._child.exchange(("open", path, widths, capacity_rows, self.folder, robot, streams,
@@ -110,25 +110,30 @@ class BackgroundRecorder(BlockTicks):
     def write(self, stream: str, t_s: float, *values: Any) -> None:
         """Queue one row of ``stream``: the time stamp then the values (numbers or arrays,
         flattened in order), copied as numbers into its ring."""
-        k = self._index.get(stream)
-        if k is None:
+        slot = self._slots.get(stream)
+        if slot is None:
             raise KeyError(f"{stream!r}: not a stream of this recording ({sorted(self._written)})")
-        written = self._written[stream]
-        if written - self._shared.done[k] >= self._shared.capacity:  # the child is that far behind
+        k, ring = slot
+        written, capacity = self._written[stream], self._shared.capacity
+        if written - self._shared.done[k] >= capacity:  # the child is that far behind
             self.lost_rows += 1
             return
-        row = self._shared.rings[stream][written % self._shared.capacity]
-        count = 1 + sum(v.size if isinstance(v, np.ndarray) else 1 for v in values)
-        if count != row.size:
-            raise ValueError(f"{stream}: expected {row.size} values with t_s, got {count}")
+        row = ring[written % capacity]
         row[0], j = t_s, 1
-        for v in values:
-            if isinstance(v, np.ndarray):
-                row[j:j + v.size] = v.ravel()
-                j += v.size
-            else:
-                row[j] = v
-                j += 1
+        try:  # the count is checked after the copy (the row counts as written only then)
+            for v in values:
+                if isinstance(v, np.ndarray):
+                    size = v.size
+                    row[j:j + size] = v.ravel()
+                    j += size
+                else:
+                    row[j] = v
+                    j += 1
+        except (ValueError, IndexError):  # more values than the row holds
+            j = -1
+        if j != row.size:
+            count = 1 + sum(np.size(v) for v in values)
+            raise ValueError(f"{stream}: expected {row.size} values with t_s, got {count}")
         self._written[stream] = written + 1
 
     def flush(self) -> None:

@@ -57,7 +57,14 @@ def test_bad_rows_and_streams_are_clear_errors(tmp_path):
     with BackgroundRecorder(tmp_path / "r", paper_rig(), ("commands",), source="simulated") as rec:
         with pytest.raises(KeyError, match="camera"):
             rec.write("camera", 0.0, np.zeros(3))
-        with pytest.raises(ValueError, match="commands: expected 4 values"):
+        with pytest.raises(ValueError, match="commands: expected 4 values with t_s, got 3"):
             rec.write("commands", 0.0, np.zeros(2))
+        with pytest.raises(ValueError, match="commands: expected 4 values with t_s, got 6"):
+            rec.write("commands", 0.0, np.zeros(3), 7, 8)
+        with pytest.raises(ValueError, match="commands: expected 4 values with t_s, got 5"):
+            rec.write("commands", 0.0, np.zeros(4))
+        rec.write("commands", 1.0, np.ones(3))
+    rows = (tmp_path / "r" / "commands.csv").read_text().splitlines()[1:]
+    assert len(rows) == 1 and rows[0].startswith("1")  # the refused rows were not written
     with pytest.raises(FileExistsError, match="already holds a recording"):
         BackgroundRecorder(tmp_path / "r", paper_rig(), ("commands",), source="simulated")
