@@ -2,6 +2,7 @@
 
     python benchmarks/speed_loop.py [--scenario paper-exp-5s] [--duration 15] [--repeats 2]
                                     [--estimators LIST] [--modes tool,paper] [--realtime] [--twin]
+                                    [--busy-twin]
 
 Runs ``python -m flexsag run --plant sim`` (``--fast`` unless ``--realtime``) as a user would,
 each estimator x mode ``--repeats`` times into a scratch folder, and prints the compute per
@@ -10,7 +11,11 @@ worst of the repeats against issue 16's target (p99 <= 300 us, max <= 1 ms). The
 what the loop does between reading the plant's frames and sending the command: the input check,
 the estimator, the controller, handing rows to the recorder. ``--twin`` runs each repeat once
 more with ``--shared-cores`` right after it (the loop without a core of its own), on a separate
-line: the same work, so the difference is what the core costs.
+line: the same work, so the difference is what the core costs. ``--busy-twin`` runs each repeat
+once more beside a process that keeps the other cores busy with arithmetic (no memory traffic,
+no system calls, never on the loop's core): the difference is what work on another core costs
+the loop on this machine (a background estimator's solves, the tool step and the recorder run
+there).
 """
 
 from __future__ import annotations
@@ -23,7 +28,11 @@ import tempfile
 from pathlib import Path
 
 import estimation
+from estimation.child_process import usable_cores
 
+BUSY = ("import os, sys\nos.sched_setaffinity(0, {int(c) for c in sys.argv[1:]})\nx = 1.0\n"
+        "while True:\n    x = x * 1.0000001 % 3.0\n")
+"""The ``--busy-twin``'s process: arithmetic on the cores it is given, forever."""
 P99_TARGET_US, MAX_TARGET_US = 300.0, 1000.0
 SUMMARY = re.compile(r"compute per period mean (\d+) us, p99 (\d+) us, max (\d+) us")
 
@@ -52,7 +61,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--realtime", action="store_true", help="paced at real time (no --fast)")
     parser.add_argument("--twin", action="store_true",
                         help="each repeat also with --shared-cores, right after it")
+    parser.add_argument("--busy-twin", action="store_true",
+                        help="each repeat also beside a busy process on the other cores")
     args = parser.parse_args(argv)
+    cores = usable_cores()
+    if args.busy_twin and (cores is None or len(cores) < 2):
+        parser.error("--busy-twin: needs 2 usable cores and pinning")
     estimators, modes = args.estimators.split(","), args.modes.split(",")
     unknown = sorted(set(estimators) - set(estimation.available()))
     if unknown:
@@ -64,22 +78,30 @@ def main(argv: list[str] | None = None) -> int:
     print(f"flexsag run --plant sim --scenario {args.scenario} --duration {args.duration:g}"
           f"{'' if args.realtime else ' --fast'}: compute per period [us], mean / p99 / max per run")
     failed = 0
-    variants = (False, True) if args.twin else (False,)
+    variants = ["own"] + ["shared"] * args.twin + ["busy"] * args.busy_twin
     with tempfile.TemporaryDirectory() as tmp:
         for estimator in estimators:
             for mode in modes:
-                runs = {shared: [] for shared in variants}
+                runs = {variant: [] for variant in variants}
                 for k in range(args.repeats):
-                    for shared in variants:
-                        folder = Path(tmp) / f"{estimator}-{mode}-{k}-{shared}"
-                        runs[shared].append(one_run(estimator, mode, args.scenario, args.duration,
-                                                    args.realtime, folder, shared))
-                for shared in variants:
-                    worst_p99, worst_max = max(r[1] for r in runs[shared]), max(r[2] for r in runs[shared])
+                    for variant in variants:
+                        folder = Path(tmp) / f"{estimator}-{mode}-{k}-{variant}"
+                        busy = None if variant != "busy" else subprocess.Popen(
+                            [sys.executable, "-c", BUSY, *map(str, cores[1:])])
+                        try:
+                            runs[variant].append(one_run(estimator, mode, args.scenario, args.duration,
+                                                         args.realtime, folder, variant == "shared"))
+                        finally:
+                            if busy is not None:
+                                busy.kill()
+                                busy.wait()
+                for variant in variants:
+                    worst_p99 = max(r[1] for r in runs[variant])
+                    worst_max = max(r[2] for r in runs[variant])
                     ok = worst_p99 <= P99_TARGET_US and worst_max <= MAX_TARGET_US
-                    failed += not ok and not shared
-                    cells = "   ".join(f"{m:4.0f} / {p:4.0f} / {x:5.0f}" for m, p, x in runs[shared])
-                    label = "shared" if shared else mode
+                    failed += not ok and variant == "own"
+                    cells = "   ".join(f"{m:4.0f} / {p:4.0f} / {x:5.0f}" for m, p, x in runs[variant])
+                    label = mode if variant == "own" else variant
                     print(f"  {estimator:14s} {label:6s} {cells}   target {'met' if ok else 'NOT met'}")
     return 0 if not failed else 1
 
