@@ -24,6 +24,7 @@ from collections import deque
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from estimation.child_process import ChildProcess, serve
 from estimation.interface import Estimate, Estimator, Frame, estimator_class
@@ -62,6 +63,24 @@ class FrameRing:
         return {name: self.rows[name][rows] for name in FIELDS}
 
 
+@njit(cache=True)
+def carried_step(axial, gyro, valid, qd, dt, carried):
+    """One frame of the carried angles: per link i the in-plane rate ``axial[i] . gyro[i]``
+    [rad/s] where the IMU sample is usable (``valid`` and finite), else the encoder chain's rate
+    qd_1 + ... + qd_i, times ``dt`` [s] added to ``carried`` [rad] (nothing added when ``dt`` is
+    not positive). Returns the new carried angles and which samples were usable (new arrays: the
+    old stay as they were)."""
+    n = carried.shape[0]
+    out, usable = np.empty(n), np.empty(n, np.bool_)
+    chain = 0.0
+    for i in range(n):
+        chain += qd[i]
+        rate = axial[i, 0] * gyro[i, 0] + axial[i, 1] * gyro[i, 1] + axial[i, 2] * gyro[i, 2]
+        usable[i] = valid[i] and math.isfinite(rate)
+        out[i] = carried[i] + (rate if usable[i] else chain) * dt if dt > 0.0 else carried[i]
+    return out, usable
+
+
 class BackgroundEstimator:
     """``estimator`` (its class, robot and params; a fresh one) in a child process; ``update``
     never waits for it (module docstring). ``close`` ends the child and keeps its diagnostics."""
@@ -77,7 +96,7 @@ class BackgroundEstimator:
         self.provides_std = estimator.provides_std
         self.max_age_s = max_age_s
         n = self.robot.n_links
-        self._axial = self.robot.link_R_imus[:, 2, :]  # each link's in-plane rate axis, IMU frame
+        self._axial = np.ascontiguousarray(self.robot.link_R_imus[:, 2, :])  # in-plane rate axes
         self._child = ChildProcess("controller.background")
         self._child.exchange(("start", self.name, self.robot, self.params))
         self._ring = FrameRing(n, capacity)
@@ -97,6 +116,10 @@ class BackgroundEstimator:
         """The oldest answer an update carried forward [s]."""
         self._feeder = threading.Thread(target=self._feed, name=f"{self.name}-background", daemon=True)
         self._feeder.start()
+        # compiled or loaded from numba's cache here, not in the first control periods; for
+        # contiguous and strided gyro rows (the simulated plant's are views)
+        for gyro in (np.zeros((n, 3)), np.zeros((n, 6))[:, :3]):
+            carried_step(self._axial, gyro, np.ones(n, bool), np.zeros(n), 0.0, self._carried)
 
     def update(self, frame: Frame) -> Estimate:
         """Hand ``frame`` to the child; the newest answer carried forward to ``frame.t``, flagged
@@ -104,7 +127,8 @@ class BackgroundEstimator:
         child flags its own answer to it)."""
         usable = self._carry(frame)
         self._ring.put(frame)
-        self._wake.set()
+        if not self._wake.is_set():  # set: the feeder has yet to look, and will see this frame
+            self._wake.set()
         answer = self._answer
         if self._error is not None:
             self._pending.clear()  # no answer will come to drop them
@@ -146,11 +170,9 @@ class BackgroundEstimator:
     def _carry(self, frame: Frame) -> np.ndarray:
         """Integrate each link's in-plane rate up to ``frame.t`` (the gyro's, else the encoders');
         returns which links' IMU samples were usable."""
-        rate = np.sum(self._axial * frame.gyro, axis=1)
-        usable = frame.valid & np.isfinite(rate)
-        rate = np.where(usable, rate, np.cumsum(frame.qd))
-        if self._t_prev is not None and frame.t > self._t_prev:
-            self._carried = self._carried + rate * (frame.t - self._t_prev)
+        dt = 0.0 if self._t_prev is None else frame.t - self._t_prev
+        self._carried, usable = carried_step(self._axial, frame.gyro, frame.valid, frame.qd, dt,
+                                             self._carried)
         self._t_prev = frame.t
         self._pending.append((frame.t, self._carried))
         return usable

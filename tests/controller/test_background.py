@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from benchmarks.scenarios import SCENARIOS, plant_config
-from controller.background import BackgroundEstimator, FrameRing
+from controller.background import BackgroundEstimator, FrameRing, carried_step
 from controller.loop import loop_estimator, run_loop
 from estimation import create
 from sensors.plant.plant import FlexiblePlant
@@ -55,6 +55,27 @@ def test_a_dead_child_flags_every_estimate_invalid_and_never_raises(paper_exp):
     assert not after.valid.any() and np.all(np.isfinite(after.deflection))
     assert background.diagnostics["background_error"] is not None
     assert all(np.all(np.isfinite(e.deflection)) for e in late)
+
+
+def test_the_carried_step_is_the_gyro_rate_or_the_encoder_chain_rate():
+    """``carried_step`` on 500 seeded frames with invalid and NaN gyro samples, NaN rates and
+    stamps that do not advance, against its definition in arrays: where usable, the in-plane
+    rate axial . gyro; elsewhere cumsum(qd); nothing added over a step that is not positive."""
+    rng = np.random.default_rng(3)
+    axial = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    carried = np.zeros(3)
+    for _ in range(500):
+        gyro, qd, dt = rng.normal(size=(3, 3)), rng.normal(size=3), rng.uniform(-2e-4, 1e-3)
+        qd[rng.random(3) < 0.05] = np.nan  # held, not added, when the stamp does not advance
+        gyro[rng.random((3, 3)) < 0.05] = np.nan
+        valid = rng.random(3) > 0.1
+        rate = np.sum(axial * gyro, axis=1)
+        usable = valid & np.isfinite(rate)
+        expected = carried + np.where(usable, rate, np.cumsum(qd)) * dt if dt > 0 else carried
+        carried_next, usable_out = carried_step(axial, gyro, valid, qd, dt, carried)
+        assert usable_out.tolist() == usable.tolist()
+        np.testing.assert_allclose(carried_next, expected, rtol=1e-15, atol=1e-18)
+        carried = np.where(np.isfinite(carried_next), carried_next, 0.0)  # a NaN rate: start over
 
 
 def test_the_ring_refuses_rows_it_has_overwritten(paper_exp):
