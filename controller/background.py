@@ -170,6 +170,8 @@ class BackgroundEstimator:
     def _carry(self, frame: Frame) -> np.ndarray:
         """Integrate each link's in-plane rate up to ``frame.t`` (the gyro's, else the encoders');
         returns which links' IMU samples were usable."""
+        if frame.q.size != self._carried.size:  # the compiled step indexes by the model's links
+            raise ValueError(f"frame: {frame.q.size} joints for a {self._carried.size}-link estimator")
         dt = 0.0 if self._t_prev is None else frame.t - self._t_prev
         self._carried, usable = carried_step(self._axial, frame.gyro, frame.valid, frame.qd, dt,
                                              self._carried)

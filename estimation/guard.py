@@ -167,6 +167,8 @@ class FrameGuard:
     def check(self, frame: Frame) -> Frame:
         """The frame as the estimator should see it (module docstring); the same object when
         nothing in it is faulty."""
+        if frame.q.size != self._flags.size:  # the compiled passes index by the frame's links
+            raise ValueError(f"frame: {frame.q.size} joints for a {self._flags.size}-link guard")
         t, clock_fault = self._stamp(frame.t)
         distrust = self._readings_fault(frame)
         q, broken = self._encoders(frame, t)

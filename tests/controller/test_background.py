@@ -10,6 +10,7 @@ from benchmarks.scenarios import SCENARIOS, plant_config
 from controller.background import BackgroundEstimator, FrameRing, carried_step
 from controller.loop import loop_estimator, run_loop
 from estimation import create
+from estimation.interface import Frame
 from sensors.plant.plant import FlexiblePlant
 from sensors.plant.sim_source import SimSource
 
@@ -76,6 +77,17 @@ def test_the_carried_step_is_the_gyro_rate_or_the_encoder_chain_rate():
         assert usable_out.tolist() == usable.tolist()
         np.testing.assert_allclose(carried_next, expected, rtol=1e-15, atol=1e-18)
         carried = np.where(np.isfinite(carried_next), carried_next, 0.0)  # a NaN rate: start over
+
+
+def test_a_frame_of_another_arm_is_a_clear_error(paper_exp):
+    f = paper_exp.frame_batch().frame(0)
+    short = Frame(f.t, f.q[:2], f.qd[:2], f.qdd[:2], f.gyro[:2], f.acc[:2], f.valid[:2])
+    background = BackgroundEstimator(create("complementary", paper_exp.robot))
+    try:
+        with pytest.raises(ValueError, match="frame: 2 joints for a 3-link estimator"):
+            background.update(short)
+    finally:
+        background.close()
 
 
 def test_the_ring_refuses_rows_it_has_overwritten(paper_exp):

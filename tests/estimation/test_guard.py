@@ -144,3 +144,15 @@ def test_an_encoder_glitch_is_replaced_and_breaks_the_chain_beyond_it(paper_exp,
 def test_params_are_checked(name, value):
     with pytest.raises(ValueError, match=name):
         GuardParams(**{name: value})
+
+
+@pytest.mark.parametrize("links", [2, 4])
+def test_a_frame_of_another_arm_is_a_clear_error(paper_exp, frames, links):
+    """Two or four links for a three-link guard: refused before the compiled passes index (and
+    write) past the guard's arrays."""
+    f = frames[0]
+    rows = [k % 3 for k in range(links)]
+    other = dataclasses.replace(f, q=f.q[rows], qd=f.qd[rows], qdd=f.qdd[rows], gyro=f.gyro[rows],
+                                acc=f.acc[rows], valid=f.valid[rows])
+    with pytest.raises(ValueError, match=f"frame: {links} joints for a 3-link guard"):
+        FrameGuard(paper_exp.robot).check(other)
