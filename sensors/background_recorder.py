@@ -129,11 +129,10 @@ class BackgroundRecorder(BlockTicks):
                 else:
                     row[j] = v
                     j += 1
-        except (ValueError, IndexError):  # more values than the row holds
-            j = -1
+        except (ValueError, IndexError) as error:  # more values than the row holds, or not numbers
+            _refuse(stream, row.size, values, error)
         if j != row.size:
-            count = 1 + sum(np.size(v) for v in values)
-            raise ValueError(f"{stream}: expected {row.size} values with t_s, got {count}")
+            _refuse(stream, row.size, values, None)
         self._written[stream] = written + 1
 
     def flush(self) -> None:
@@ -168,6 +167,15 @@ class BackgroundRecorder(BlockTicks):
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _refuse(stream: str, width: int, values: tuple, error: Exception | None) -> None:
+    """The error for a row of ``stream`` that does not fit its ``width`` columns: the count when
+    it is wrong, else what copying a value raised."""
+    count = 1 + sum(np.size(v) for v in values)
+    if count == width and error is not None:
+        raise ValueError(f"{stream}: {error}") from error
+    raise ValueError(f"{stream}: expected {width} values with t_s, got {count}")
 
 
 def _write_committed(shared: SharedRows, recorder: Recorder) -> None:

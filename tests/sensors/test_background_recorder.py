@@ -63,6 +63,8 @@ def test_bad_rows_and_streams_are_clear_errors(tmp_path):
             rec.write("commands", 0.0, np.zeros(3), 7, 8)
         with pytest.raises(ValueError, match="commands: expected 4 values with t_s, got 5"):
             rec.write("commands", 0.0, np.zeros(4))
+        with pytest.raises(ValueError, match="commands: could not convert string to float: 'x'"):
+            rec.write("commands", 0.0, np.zeros(2), "x")
         rec.write("commands", 1.0, np.ones(3))
     rows = (tmp_path / "r" / "commands.csv").read_text().splitlines()[1:]
     assert len(rows) == 1 and rows[0].startswith("1")  # the refused rows were not written
