@@ -44,11 +44,10 @@ def core_of_its_own() -> set[int] | None:
     """Give this process (every thread: the control loop) the first usable core alone and move
     its child processes that may run on all of its cores (the recorder's, the tool step's, a
     background estimator's: started before; every thread of each, their BLAS pools too) onto
-    the others; returns this process's previous
-    affinity to restore, None when nothing changed (fewer than 2 usable cores, or no pinning
-    here). Niceness alone (``BACKGROUND_NICENESS``) still lets a child share the loop's core
-    until the scheduler preempts it; apart, the loop's compute per period is steadier
-    (``benchmarks/speed_loop.py --twin``)."""
+    the others; returns this process's previous affinity to restore, None when nothing changed
+    (fewer than 2 usable cores, or no pinning here). Niceness alone (``BACKGROUND_NICENESS``)
+    still lets a child share the loop's core until the scheduler preempts it; apart, the loop's
+    compute per period is steadier (``benchmarks/speed_loop.py --twin``)."""
     cores = usable_cores()
     if cores is None or len(cores) < 2:
         return None
