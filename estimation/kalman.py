@@ -59,7 +59,7 @@ from scipy.stats import chi2
 
 from estimation import kalman_frames as F
 from estimation.interface import Estimate, Estimates, Estimator, Frame, FrameBatch
-from estimation.kinematics import LinkSignals
+from estimation.link_signals import geometry
 from estimation.robot import RobotModel
 from estimation.specs import STIM300
 from estimation.statics import sag_matrix
@@ -229,7 +229,7 @@ class KalmanEstimator(Estimator):
         if not (ts > 0 and math.isfinite(ts)):
             raise ValueError(f"sample_period_s: expected a positive period, got {ts!r}")
         self._constants = frame_constants(params, robot.gravity_m_s2, ts)
-        self._signals = LinkSignals(robot, params.compensate)
+        self._geometry = geometry(robot, params.compensate)
         self._coef_prior, self._coef_prior_cov = static_prior(robot, params)
         self._counts = np.zeros((self.n, 3), np.int64)
         self._rejected = 0
@@ -241,8 +241,8 @@ class KalmanEstimator(Estimator):
         """The compiled loop over zero frames: its machine code is compiled or loaded from
         numba's cache here, not in the first control period (0.2 s from the cache)."""
         n = self.n
-        empty = np.empty((0, n))
-        self._frames(np.empty(0), np.empty((0, n), bool), [empty] * 4, empty, empty,
+        empty, readings = np.empty((0, n)), np.empty((0, n, 3))
+        self._frames(np.empty(0), np.empty((0, n), bool), empty, empty, empty, readings, readings,
                      np.empty((3, 0, n)), np.empty((0, n), bool))
 
     # -- state -------------------------------------------------------------------------------
@@ -299,15 +299,16 @@ class KalmanEstimator(Estimator):
 
     # -- frames ------------------------------------------------------------------------------
 
-    def _frames(self, t, ok, signals, q, qd, values, valid, history=None) -> int:
-        """The compiled recursion over frames (T,) / (T, n) into ``values`` (3, T, n:
-        inclination, deflection, 1-sigma) and ``valid`` (T, n); with a ``history``
-        (``_history``), the static blocks are recorded into it. Returns the number of blocks
-        recorded."""
+    def _frames(self, t, ok, q, qd, qdd, gyro, acc, values, valid, history=None) -> int:
+        """The compiled recursion over C-contiguous frames (T,) / (T, n) / (T, n, 3) into
+        ``values`` (3, T, n: inclination, deflection, 1-sigma) and ``valid`` (T, n); with a
+        ``history`` (``_history``), the static blocks are recorded into it. Returns the number
+        of blocks recorded."""
         record = history is not None
-        return F.frames(t, ok, *signals, q, qd, self._links, self._coef, self._coef_cov, self._sums,
-                        self._clock, self._window_q0, self._counts, self._constants, values, valid,
-                        record, *(history if record else self._no_history))
+        return F.frames(t, ok, q, qd, qdd, gyro, acc, self._geometry, self._links, self._coef,
+                        self._coef_cov, self._sums, self._clock, self._window_q0, self._counts,
+                        self._constants, values, valid, record,
+                        *(history if record else self._no_history))
 
     def _history(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
         """Room for the static blocks' record over frames ``t``: coefficients, covariances and
@@ -324,10 +325,8 @@ class KalmanEstimator(Estimator):
             self._rejected += 1
             F.output(self._links, self._constants, valid[0], values, valid, 0)
         else:
-            q, qd, qdd = frame.q.tolist(), frame.qd.tolist(), frame.qdd.tolist()
-            signals = self._signals.frame(q, qd, qdd, frame.gyro.tolist(), frame.acc.tolist())
-            self._frames(np.array([frame.t]), frame.valid[None], np.array(signals)[:, None],
-                         frame.q[None], frame.qd[None], values, valid)
+            self._frames(np.array([frame.t]), *(np.ascontiguousarray(x)[None] for x in (
+                frame.valid, frame.q, frame.qd, frame.qdd, frame.gyro, frame.acc)), values, valid)
         incl, deflection, std = values[:, 0]
         return Estimate(frame.t, incl, deflection, std, valid[0])
 
@@ -342,9 +341,9 @@ class KalmanEstimator(Estimator):
         T = len(fb.t)
         values, valid = np.empty((3, T, self.n)), np.empty((T, self.n), bool)
         history = self._history(fb.t) if smooth else None
-        # contiguous like update's signals, so that one specialisation of the loop serves both
-        signals = [np.ascontiguousarray(x) for x in self._signals.batch(fb)]
-        blocks = self._frames(fb.t, fb.valid, signals, fb.q, fb.qd, values, valid, history)
+        # contiguous like update's frames, so that one specialisation of the loop serves both
+        arrays = (np.ascontiguousarray(x) for x in (fb.t, fb.valid, fb.q, fb.qd, fb.qdd, fb.gyro, fb.acc))
+        blocks = self._frames(*arrays, values, valid, history)
         incl, deflection, std = values
         if smooth and blocks:
             deflection, std = smooth_static(*(h[:blocks] for h in history[:3]), *history[3:],

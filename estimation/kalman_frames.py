@@ -36,6 +36,8 @@ import math
 import numpy as np
 from numba import njit
 
+from estimation.link_signals import A_JOINT, FX, FY, OMEGA, SIGNALS, frame_signals
+
 THETA, BIAS, P_TT, P_TB, P_BB, RING_MEAN, RING_POWER, DIST2, STATIC, STATIC_VAR, RUNNING_S, \
     STARTED, RATE_DYN, RATE_POWER, COAST_S, COAST_VAR = range(16)
 LINK_COLUMNS = 16
@@ -300,14 +302,17 @@ def pose_features(q, phi) -> None:
 
 
 @njit(cache=True)
-def frames(t, ok, omega, fx, fy, a_joint, q, qd, links, coef, coef_cov, sums, clock, window_q0,
+def frames(t, ok, q, qd, qdd, gyro, acc, geometry, links, coef, coef_cov, sums, clock, window_q0,
            counts, c, values_out, valid_out, record, hist_coef, hist_cov,
            hist_predicted, frame_block, frame_phi) -> int:
-    """Every frame k of the arrays (T,) / (T, n) in order: both stages per link, the static
-    block's close when due, the output row k (``output``). With ``record``, each closed block's coefficients,
-    covariances and predicted covariances go to ``hist_*``, each frame's block index and pose
-    features to ``frame_block`` and ``frame_phi``; returns the number of blocks recorded."""
+    """Every frame k of the arrays (T,) / (T, n) / (T, n, 3) in order: the link signals
+    (``link_signals.frame_signals`` with the robot's ``geometry`` table), both stages per link,
+    the static block's close when due, the output row k (``output``). With ``record``, each
+    closed block's coefficients, covariances and predicted covariances go to ``hist_*``, each
+    frame's block index and pose features to ``frame_block`` and ``frame_phi``; returns the
+    number of blocks recorded."""
     n = links.shape[0]
+    signals = np.empty((SIGNALS, n))
     phi = np.empty(2 * n)
     used = np.zeros(n, np.bool_)
     predicted = np.empty(coef_cov.shape)
@@ -322,6 +327,7 @@ def frames(t, ok, omega, fx, fy, a_joint, q, qd, links, coef, coef_cov, sums, cl
         clock[BLOCK_SPEED2_DT] += dt * speed2
         at_rest = speed2 <= c[REST_SPEED] ** 2
         pose_features(q[k], phi)
+        frame_signals(q[k], qd[k], qdd[k], gyro[k], acc[k], geometry, signals)
         if first:
             clock[BLOCK_T0] = clock[WINDOW_T0] = t[k]
             window_q0[:] = q[k]
@@ -331,9 +337,9 @@ def frames(t, ok, omega, fx, fy, a_joint, q, qd, links, coef, coef_cov, sums, cl
         for i in range(n):
             q_cum += q[k, i]
             qd_cum += qd[k, i]
-            used[i] = link_step(links, coef, sums, counts, i, c, dt, ok[k, i],
-                                omega[k, i], fx[k, i], fy[k, i], a_joint[k, i], q_cum, qd_cum,
-                                phi, at_rest)
+            used[i] = link_step(links, coef, sums, counts, i, c, dt, ok[k, i], signals[OMEGA, i],
+                                signals[FX, i], signals[FY, i], signals[A_JOINT, i], q_cum,
+                                qd_cum, phi, at_rest)
         for i in range(n):
             links[i, STATIC] = dot(coef[i], phi)
         if record:

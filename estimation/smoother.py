@@ -56,7 +56,7 @@ import numpy as np
 from estimation import smoother_batch
 from estimation.calibration import find_rests
 from estimation.interface import Estimate, Estimates, Estimator, Frame, FrameBatch, as_frame_batch
-from estimation.kinematics import LinkSignals
+from estimation.link_signals import LinkSignals
 from estimation.online_calibration import OnlineCalibration
 from estimation.robot import RobotModel
 from estimation.smoother_graph import (
@@ -416,7 +416,7 @@ class FactorGraphSmoother(Estimator):
         if self._online is not None:
             self._calibrate_online(frame)
         q, qd, qdd = frame.q.tolist(), frame.qd.tolist(), frame.qdd.tolist()
-        signals = self._signals.frame(q, qd, qdd, frame.gyro.tolist(), frame.acc.tolist())
+        signals = self._signals.frame(frame.q, frame.qd, frame.qdd, frame.gyro, frame.acc)
         kf = self._keyframer.feed(frame.t, frame.valid.tolist(), *signals, q, qd, qdd)
         if kf is not None:
             self._online_keyframe(kf)
@@ -450,8 +450,7 @@ class FactorGraphSmoother(Estimator):
     def _acc_inclinations(self, frame: Frame) -> list[float]:
         """The accelerometers' inclination per link in ``frame`` as the robot in use reads it
         (eq 5 of the compensated specific force) [rad]."""
-        _, fx, fy, _ = self._signals.frame(frame.q.tolist(), frame.qd.tolist(), frame.qdd.tolist(),
-                                           frame.gyro.tolist(), frame.acc.tolist())
+        _, fx, fy, _ = self._signals.frame(frame.q, frame.qd, frame.qdd, frame.gyro, frame.acc)
         return [math.atan2(x, y) for x, y in zip(fx, fy, strict=True)]
 
     def _current(self, frame: Frame):

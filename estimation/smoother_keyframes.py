@@ -121,7 +121,7 @@ class Interval:
 
 
 class Keyframer:
-    """Frames (the per-link signals of ``estimation.kinematics.LinkSignals``) to keyframes.
+    """Frames (the per-link signals of ``estimation.link_signals.LinkSignals``) to keyframes.
     State: the last frame's time ``t_prev``, the open ``interval``, the disturbance tracker
     (``z_prev``, ``disturbance``), per link the bending rate at the last gyro sample and the time
     coasted since (``held_rate``, ``coasted_s``), the last keyframe's bending (``bending_prev``:
