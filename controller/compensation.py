@@ -28,6 +28,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from controller.tool_worker import ToolWorker
 from estimation import statics
@@ -234,6 +235,37 @@ class ToolCompensation:
         return self.offsets
 
 
+@njit(cache=True)
+def hold_usable(deflection_rad, valid, std_rad, max_std_rad: float, held_rad, frozen) -> bool:
+    """Per joint: where the estimate is usable (valid, finite, and its 1-sigma finite and at most
+    ``max_std_rad``; ``std_rad`` None checks no 1-sigma) ``held_rad`` takes its deflection and
+    ``frozen`` is False, elsewhere held stays and frozen is True. Whether any joint was usable.
+    (Compiled, as ``slew_limited``: on three joints a numpy call costs more than its arithmetic,
+    and a control period makes a dozen.)"""
+    any_usable = False
+    for i in range(deflection_rad.size):
+        usable = valid[i] and math.isfinite(deflection_rad[i])
+        if std_rad is not None:
+            usable = usable and math.isfinite(std_rad[i]) and std_rad[i] <= max_std_rad
+        frozen[i] = not usable
+        if usable:
+            held_rad[i] = deflection_rad[i]
+            any_usable = True
+    return any_usable
+
+
+@njit(cache=True)
+def slew_limited(level: float, wanted_rad, limit_rad: float, correction_rad,
+                 max_step_rad: float):
+    """The next correction per joint [rad]: ``level`` times ``wanted_rad`` clamped to
+    +-``limit_rad``, reached from ``correction_rad`` by at most ``max_step_rad`` (a new array)."""
+    out = np.empty(correction_rad.size)
+    for i in range(out.size):
+        target = level * min(max(wanted_rad[i], -limit_rad), limit_rad)
+        out[i] = correction_rad[i] + min(max(target - correction_rad[i], -max_step_rad), max_step_rad)
+    return out
+
+
 class CompensationController:
     """q_ref = q_desired - slew_limited(level * clamp(correction)), the correction by
     ``compensation`` mode (module docstring); ``update`` once per period."""
@@ -276,6 +308,12 @@ class CompensationController:
         self._t_prev: float | None = None
         self.freeze_count = np.zeros(n_joints, dtype=np.int64)
         """Per joint: control periods spent frozen."""
+        # the compiled steps' machine code is compiled or loaded from numba's cache here, not in
+        # a control period: with and without a 1-sigma to check
+        zeros, flags = np.zeros(n_joints), np.zeros(n_joints, dtype=bool)
+        for std in (zeros, None):
+            hold_usable(zeros, flags, std, math.inf, zeros.copy(), flags.copy())
+        slew_limited(0.0, zeros, 0.0, zeros, 0.0)
 
     def enable(self, t: float) -> None:
         """Ramp the compensation in from time ``t``."""
@@ -335,21 +373,23 @@ class CompensationController:
         self._t_prev = t
         frozen = np.ones(self.n, dtype=bool)
         if estimate is not None:
-            deflection = np.asarray(estimate.deflection, dtype=float)
-            good = np.asarray(estimate.valid, bool) & np.isfinite(deflection)
-            if p.max_std_rad is not None and estimate.deflection_std is not None:
-                std = np.asarray(estimate.deflection_std, dtype=float)
-                good &= np.isfinite(std) & (std <= p.max_std_rad)
-            self._held = np.where(good, deflection, self._held)
-            if good.any() or self._held_q is None:
+            check_std = p.max_std_rad is not None and estimate.deflection_std is not None
+            std = _contiguous(estimate.deflection_std) if check_std else None
+            self._held = self._held.copy()  # a held array handed out before stays as it was
+            if hold_usable(_contiguous(estimate.deflection), _contiguous(estimate.valid, np.bool_),
+                           std, p.max_std_rad if check_std else math.inf, self._held, frozen) \
+                    or self._held_q is None:
                 self._held_q = np.asarray(q_desired if q_measured is None else q_measured, dtype=float)
-            frozen = ~good
         self.freeze_count += frozen
         self._level = self._ramp_level(t)
         wanted = self._tool_correction(t, q_desired) if self.compensation == "tool" else self._held
         # the clamp and the slew limit act on what reaches the drives, ramp included
-        target = self._level * np.clip(wanted, -p.max_correction_rad, p.max_correction_rad)
-        step = np.clip(target - self._correction, -p.max_rate_rad_s * dt, p.max_rate_rad_s * dt)
-        self._correction = self._correction + step
-        q_ref = q_desired - self._correction
-        return Command(t, q_ref, self._correction.copy(), frozen, self._level)
+        self._correction = slew_limited(self._level, _contiguous(wanted), p.max_correction_rad,
+                                        self._correction, p.max_rate_rad_s * dt)
+        return Command(t, q_desired - self._correction, self._correction, frozen, self._level)
+
+
+def _contiguous(x, dtype=np.float64) -> np.ndarray:
+    """``x`` as the one array type and layout the compiled steps are built for (no copy where
+    it already is)."""
+    return np.ascontiguousarray(x, dtype=dtype)

@@ -11,7 +11,9 @@ from controller.compensation import (
     ResonanceError,
     ResonanceWarning,
     check_cutoff,
+    hold_usable,
     lowest_resonance_hz,
+    slew_limited,
     tool_reference,
 )
 from estimation.interface import Estimate
@@ -57,6 +59,31 @@ def test_clamp_and_slew_limit_hold_at_every_step():
     assert np.abs(corrections).max() <= math.radians(1.0) + 1e-15
     assert np.abs(np.diff(corrections, axis=0)).max() <= RATE * DT + 1e-15
     np.testing.assert_allclose(corrections[-1], [math.radians(1.0), -math.radians(1.0), 0.01])
+
+
+def test_the_compiled_steps_agree_with_their_array_definitions():
+    """``hold_usable`` and ``slew_limited`` against the numpy expressions they replace, on 2000
+    seeded draws with NaN and infinite values, invalid joints, a 1-sigma at the limit, above
+    it or unchecked, and corrections at and beyond the clamp and the slew limit."""
+    rng = np.random.default_rng(11)
+    special = np.array([np.nan, np.inf, -np.inf, 0.0, 0.05, -0.05, 2e-3])
+    for _ in range(2000):
+        deflection = np.where(rng.random(3) < 0.3, rng.choice(special, 3), rng.normal(0, 0.05, 3))
+        std = np.where(rng.random(3) < 0.3, rng.choice(special, 3), rng.uniform(0, 4e-3, 3))
+        valid, held = rng.random(3) < 0.8, rng.normal(0, 0.01, 3)
+        max_std = 2e-3
+        for checked in (std, None):
+            good = valid & np.isfinite(deflection)
+            if checked is not None:
+                good &= np.isfinite(checked) & (checked <= max_std)
+            got_held, frozen = held.copy(), np.empty(3, bool)
+            assert hold_usable(deflection, valid, checked, max_std, got_held, frozen) == good.any()
+            np.testing.assert_array_equal(got_held, np.where(good, deflection, held))
+            np.testing.assert_array_equal(frozen, ~good)
+        level, limit, step = rng.choice([0.0, 0.4, 1.0]), 0.03, rng.choice([0.0, 1e-4, 1.0])
+        correction = rng.normal(0, 0.02, 3)
+        want = correction + np.clip(level * np.clip(deflection, -limit, limit) - correction, -step, step)
+        np.testing.assert_array_equal(slew_limited(level, deflection, limit, correction, step), want)
 
 
 def test_disable_ramps_out_smoothly():
