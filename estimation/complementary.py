@@ -13,13 +13,12 @@ from estimation import filters
 from estimation.inclination import inclination, inclination_scalar
 from estimation.interface import Estimate, Estimates, Estimator, Frame, FrameBatch
 from estimation.kinematics import (
-    link_acc_bias,
     link_axial,
     link_in_plane,
     link_specific_force,
-    specific_force_recursion,
     unbiased_acc,
 )
+from estimation.link_signals import LinkSignals
 from estimation.robot import RobotModel
 
 
@@ -77,8 +76,9 @@ than one pass over the 70 k frames of paper-exp-5s here)."""
 class ComplementaryEstimator(Estimator):
     """Joint-induced acceleration compensation -> eq (5) -> eq (6) -> eq (4) -> low-pass.
 
-    ``update`` runs link by link on plain floats (the streaming reference, ~10 us per frame);
-    ``run`` is the same algorithm vectorised over time with ``scipy.signal.lfilter``.
+    ``update`` takes the frame's link signals from ``estimation.link_signals`` (compiled) and runs
+    the filters link by link on plain floats (the streaming reference); ``run`` is the same
+    algorithm vectorised over time with ``scipy.signal.lfilter``.
     """
 
     name = "complementary"
@@ -100,11 +100,7 @@ class ComplementaryEstimator(Estimator):
         if not (isinstance(params.lowpass_stages, int) and params.lowpass_stages >= 1):
             raise ValueError(f"lowpass_stages: expected an integer >= 1, got {params.lowpass_stages!r}")
         self._stages = params.lowpass_stages
-        # plain-number copies of the model for the streaming path
-        self._lengths = robot.link_lengths_m.tolist()
-        self._imu_r = (robot.imu_positions_m[:, 0] + 1j * robot.imu_positions_m[:, 1]).tolist()
-        self._link_R_imu = robot.link_R_imus.tolist()
-        self._acc_bias = link_acc_bias(robot)
+        self._signals = LinkSignals(robot, params.compensate)  # the streaming path's eqs (7)-(11)
         self._invalid = [0] * n
         self._rejected_frames = 0
         self.reset()
@@ -156,18 +152,13 @@ class ComplementaryEstimator(Estimator):
                             np.zeros(n, dtype=bool))
         dt = frame.t - self._t_prev if math.isfinite(self._t_prev) else 0.0
         self._t_prev = frame.t
-        q, acc, gyro, valid = frame.q.tolist(), frame.acc.tolist(), frame.gyro.tolist(), frame.valid
-        joint_induced = (specific_force_recursion(self._lengths, self._imu_r, 0.0, q,
-                                                       frame.qd.tolist(), frame.qdd.tolist())
-                         if self.params.compensate else [0j] * n)
+        q, valid = frame.q.tolist(), frame.valid
+        rates, fx, fy, _ = self._signals.frame(frame.q, frame.qd, frame.qdd, frame.gyro, frame.acc)
         theta_out, static_out, valid_out = [], [], []
         theta_parent = 0.0
         for i in range(n):
-            rx, ry, rz = self._link_R_imu[i]
-            a = acc[i]
-            f = (_dot(rx, a) + 1j * _dot(ry, a)) - self._acc_bias[i] - joint_induced[i]
-            theta_acc = inclination_scalar(f.real, f.imag)
-            omega = _dot(rz, gyro[i])
+            theta_acc = inclination_scalar(fx[i], fy[i])
+            omega = rates[i]
             ok = bool(valid[i]) and math.isfinite(theta_acc) and math.isfinite(omega)
             self._invalid[i] += not ok
             started = ok and not self._initialized[i]
@@ -317,7 +308,3 @@ class ComplementaryEstimator(Estimator):
         if out.size:
             self._lowpass[stage][i] = float(out[-1])
         return out
-
-
-def _dot(u: list[float], v: list[float]) -> float:
-    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
