@@ -12,13 +12,17 @@ estimate, sends it, and queues every stream for the crash-safe recorder. Paced i
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import gc
 import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from controller.background import BackgroundEstimator
 from controller.compensation import CompensationController, CompensationParams, lowest_resonance_hz
@@ -252,6 +256,19 @@ def make_controller(robot: RobotModel, estimator: Estimator, params: Compensatio
                                   background_tool=background_tool)
 
 
+def _one_blas_thread_on_its_own_core(run: Callable[..., LoopReport]) -> Callable[..., LoopReport]:
+    """With ``own_core``, the run (its set-up included) calls BLAS on one thread
+    (``threadpoolctl``): a pool's workers spin for a while after each call they serve, and once
+    the process is confined to one core a spinning worker preempts the loop for a scheduler
+    tick (4 ms periods at the start of real-time runs, after the set-up's trajectory)."""
+    @functools.wraps(run)
+    def wrapped(*args: Any, own_core: bool = False, **kwargs: Any) -> LoopReport:
+        with threadpool_limits(limits=1) if own_core else contextlib.nullcontext():
+            return run(*args, own_core=own_core, **kwargs)
+    return wrapped
+
+
+@_one_blas_thread_on_its_own_core
 def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, duration_s: float, *,
              compensate: bool = True, params: CompensationParams | None = None,
              compensation: str = "tool", force: bool = False,
@@ -278,7 +295,8 @@ def run_loop(source: LoopSource, estimator: Estimator, moves: MoveSequence, dura
     encoder glitches); None passes the source's frames on unchecked. ``own_core`` keeps the
     first usable core for this process during the run and moves its children (recorder, tool
     step, background estimator) to the others (``estimation.child_process.core_of_its_own``;
-    off by default: loops run side by side in processes of their own would share that core).
+    off by default: loops run side by side in processes of their own would share that core),
+    and calls BLAS on one thread (``_one_blas_thread_on_its_own_core``).
     """
     if not (control_rate_hz > 0 and math.isfinite(control_rate_hz)):
         raise ValueError(f"control_rate_hz: expected a positive rate, got {control_rate_hz!r}")

@@ -189,13 +189,20 @@ def test_real_time_counts_every_period_that_overran_its_deadline():
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs 2 usable cores")
 def test_a_loop_on_a_core_of_its_own_gives_it_back(paper_exp):
-    """``own_core``: during the run the loop's process has the first core alone; after it, its
-    affinity is what it was."""
+    """``own_core``: during the run the loop's process has the first core alone and calls BLAS on
+    one thread; after it, its affinity and its BLAS threads are what they were."""
+    from threadpoolctl import threadpool_info
+
     from sensors.source import ReplaySource
 
-    before = os.sched_getaffinity(0)
+    def blas_threads():
+        return [pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"]
+
+    before, threads = os.sched_getaffinity(0), blas_threads()
+    assert threads and max(threads) > 1, "a BLAS pool of more than one thread to limit"
     source = ReplaySource(paper_exp)
     seen = []
     run_loop(source, loop_estimator("complementary", paper_exp.robot), source.desired, 0.05, own_core=True,
-             progress=lambda t, report: seen.append(os.sched_getaffinity(0)))
-    assert seen == [{min(before)}] and os.sched_getaffinity(0) == before
+             progress=lambda t, report: seen.append((os.sched_getaffinity(0), blas_threads())))
+    assert seen == [({min(before)}, [1] * len(threads))]
+    assert os.sched_getaffinity(0) == before and blas_threads() == threads
