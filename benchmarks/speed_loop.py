@@ -2,7 +2,7 @@
 
     python benchmarks/speed_loop.py [--scenario paper-exp-5s] [--duration 15] [--repeats 2]
                                     [--estimators LIST] [--modes tool,paper] [--realtime] [--twin]
-                                    [--busy-twin]
+                                    [--busy-twin] [--solver-twin]
 
 Runs ``python -m flexsag run --plant sim`` (``--fast`` unless ``--realtime``) as a user would,
 each estimator x mode ``--repeats`` times into a scratch folder, and prints the compute per
@@ -15,7 +15,11 @@ line: the same work, so the difference is what the core costs. ``--busy-twin`` r
 once more beside a process that keeps the other cores busy with arithmetic (no memory traffic,
 no system calls, never on the loop's core): the difference is what work on another core costs
 the loop on this machine (a background estimator's solves, the tool step and the recorder run
-there).
+there). ``--solver-twin`` runs each repeat once more beside a process that streams the
+scenario's shipped recording through the smoother, over and over, on the other cores: the work
+the smoother's background child does in the loop (its keyframe solves), while the loop runs
+another estimator, so that what that work costs the loop's core is told from what the loop
+itself does.
 """
 
 from __future__ import annotations
@@ -33,6 +37,13 @@ from estimation.child_process import usable_cores
 BUSY = ("import os, sys\nos.sched_setaffinity(0, {int(c) for c in sys.argv[1:]})\nx = 1.0\n"
         "while True:\n    x = x * 1.0000001 % 3.0\n")
 """The ``--busy-twin``'s process: arithmetic on the cores it is given, forever."""
+SOLVER = ("import os, sys\nos.sched_setaffinity(0, {int(c) for c in sys.argv[2:]})\n"
+          "import estimation\nfrom sensors.recording import load\n"
+          "rec = load(sys.argv[1])\nframes = list(rec.frames())\n"
+          "smoother = estimation.create('smoother', rec.robot)\nprint('ready', flush=True)\n"
+          "while True:\n    smoother.reset()\n    for frame in frames:\n        smoother.update(frame)\n")
+"""The ``--solver-twin``'s process: the smoother's streaming update over a recording, forever."""
+DATASETS = Path(__file__).resolve().parents[1] / "datasets"
 P99_TARGET_US, MAX_TARGET_US = 300.0, 1000.0
 SUMMARY = re.compile(r"compute per period mean (\d+) us, p99 (\d+) us, max (\d+) us")
 
@@ -51,6 +62,21 @@ def one_run(estimator: str, mode: str, scenario: str, duration_s: float, realtim
     return tuple(float(x) for x in match.groups())
 
 
+def beside(variant: str, scenario: str, cores) -> subprocess.Popen | None:
+    """The twin's process on the cores after the loop's (None for the variants without one),
+    started and, for the solver, ready to solve."""
+    if variant == "busy":
+        return subprocess.Popen([sys.executable, "-c", BUSY, *map(str, cores[1:])])
+    if variant != "solver":
+        return None
+    solver = subprocess.Popen([sys.executable, "-c", SOLVER, str(DATASETS / scenario),
+                               *map(str, cores[1:])], stdout=subprocess.PIPE, text=True)
+    if solver.stdout.readline().strip() != "ready":
+        solver.kill()
+        raise RuntimeError(f"--solver-twin: the smoother's process ended ({solver.wait()})")
+    return solver
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="paper-exp-5s")
@@ -63,10 +89,15 @@ def main(argv: list[str] | None = None) -> int:
                         help="each repeat also with --shared-cores, right after it")
     parser.add_argument("--busy-twin", action="store_true",
                         help="each repeat also beside a busy process on the other cores")
+    parser.add_argument("--solver-twin", action="store_true",
+                        help="each repeat also beside the smoother's solves on the other cores")
     args = parser.parse_args(argv)
     cores = usable_cores()
-    if args.busy_twin and (cores is None or len(cores) < 2):
-        parser.error("--busy-twin: needs 2 usable cores and pinning")
+    twins = [name for name in ("busy", "solver") if getattr(args, f"{name}_twin")]
+    if twins and (cores is None or len(cores) < 2):
+        parser.error(f"--{twins[0]}-twin: needs 2 usable cores and pinning")
+    if args.solver_twin and not (DATASETS / args.scenario / "recording.json").is_file():
+        parser.error(f"--solver-twin: no shipped recording {args.scenario!r} in {DATASETS}")
     estimators, modes = args.estimators.split(","), args.modes.split(",")
     unknown = sorted(set(estimators) - set(estimation.available()))
     if unknown:
@@ -78,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"flexsag run --plant sim --scenario {args.scenario} --duration {args.duration:g}"
           f"{'' if args.realtime else ' --fast'}: compute per period [us], mean / p99 / max per run")
     failed = 0
-    variants = ["own"] + ["shared"] * args.twin + ["busy"] * args.busy_twin
+    variants = ["own"] + ["shared"] * args.twin + twins
     with tempfile.TemporaryDirectory() as tmp:
         for estimator in estimators:
             for mode in modes:
@@ -86,8 +117,7 @@ def main(argv: list[str] | None = None) -> int:
                 for k in range(args.repeats):
                     for variant in variants:
                         folder = Path(tmp) / f"{estimator}-{mode}-{k}-{variant}"
-                        busy = None if variant != "busy" else subprocess.Popen(
-                            [sys.executable, "-c", BUSY, *map(str, cores[1:])])
+                        busy = beside(variant, args.scenario, cores)
                         try:
                             runs[variant].append(one_run(estimator, mode, args.scenario, args.duration,
                                                          args.realtime, folder, variant == "shared"))
