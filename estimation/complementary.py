@@ -150,10 +150,10 @@ class ComplementaryEstimator(Estimator):
             self._rejected_frames += 1
             return Estimate(frame.t, np.array(self._theta), np.array(self._lowpass[-1]), None,
                             np.zeros(n, dtype=bool))
+        rates, fx, fy, _ = self._signals.frame(frame.q, frame.qd, frame.qdd, frame.gyro, frame.acc)
         dt = frame.t - self._t_prev if math.isfinite(self._t_prev) else 0.0
         self._t_prev = frame.t
         q, valid = frame.q.tolist(), frame.valid
-        rates, fx, fy, _ = self._signals.frame(frame.q, frame.qd, frame.qdd, frame.gyro, frame.acc)
         theta_out, static_out, valid_out = [], [], []
         theta_parent = 0.0
         for i in range(n):

@@ -209,10 +209,13 @@ class Estimator(ABC):
         fresh estimator starts at the first frame, one that has seen frames (``update``, an
         earlier ``run``, a restored ``state``) continues after them, as repeated ``update``
         would; ``reset()`` first to start over. The frames' stamps must increase and the first
-        must be after ``last_time_s``: anything else is a ``ValueError`` naming the frame. An
-        estimator whose batch is acausal (the smoother) runs from a fresh state only, and says
-        so. ``options`` go to the estimator's own ``_run``."""
+        must be after ``last_time_s``, and they must be of this estimator's arm (its number of
+        links): anything else is a ``ValueError`` naming the frame. An estimator whose batch is
+        acausal (the smoother) runs from a fresh state only, and says so. ``options`` go to the
+        estimator's own ``_run``."""
         fb = as_frame_batch(source)
+        if fb.q.shape[-1] != self.robot.n_links:
+            raise ValueError(f"frame: {fb.q.shape[-1]} joints for a {self.robot.n_links}-link estimator")
         check_time_order(fb.t, self.last_time_s)
         return self._run(fb, **options)
 

@@ -320,6 +320,8 @@ class KalmanEstimator(Estimator):
 
     def update(self, frame: Frame) -> Estimate:
         """Process one frame (streaming, causal)."""
+        if frame.q.size != self.n:  # the compiled loop indexes by the robot's links, unchecked
+            raise ValueError(f"frame: {frame.q.size} joints for a {self.n}-link estimator")
         values, valid = np.empty((3, 1, self.n)), np.zeros((1, self.n), bool)
         if not frame.t > self._clock[F.T_PREV]:
             self._rejected += 1

@@ -96,17 +96,23 @@ class LinkSignals:
     def frame(self, q, qd, qdd, gyro, acc) -> list[list[float]]:
         """Lists [omega, fx, fy, a_joint] over links from one frame's arrays (n,) and (n, 3)."""
         out = np.empty((SIGNALS, self.geometry.shape[0]))
-        frame_signals(*_contiguous(q, qd, qdd, gyro, acc), self.geometry, out)
+        frame_signals(*self._checked(q, qd, qdd, gyro, acc), self.geometry, out)
         return out.tolist()
 
     def batch(self, fb) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Arrays (T, n): omega, fx, fy, a_joint for a ``FrameBatch``."""
         out = np.empty((len(fb.t), SIGNALS, self.geometry.shape[0]))
-        batch_signals(*_contiguous(fb.q, fb.qd, fb.qdd, fb.gyro, fb.acc), self.geometry, out)
+        batch_signals(*self._checked(fb.q, fb.qd, fb.qdd, fb.gyro, fb.acc), self.geometry, out)
         return tuple(np.ascontiguousarray(out[:, k]) for k in range(SIGNALS))
 
-
-def _contiguous(*arrays) -> list[np.ndarray]:
-    """C-contiguous float64 arrays (no copy where they already are): the one layout the
-    compiled functions are warmed up for."""
-    return [np.ascontiguousarray(x, dtype=np.float64) for x in arrays]
+    def _checked(self, q, qd, qdd, gyro, acc) -> list[np.ndarray]:
+        """C-contiguous float64 arrays (no copy where they already are: the one layout the
+        compiled functions are warmed up for) of this robot's links; a clear error for any
+        other shape (the compiled loops index by the robot's links and do not check)."""
+        arrays = [np.ascontiguousarray(x, dtype=np.float64) for x in (q, qd, qdd, gyro, acc)]
+        n, lead = self.geometry.shape[0], arrays[0].shape[:-1]
+        joints, readings = lead + (n,), lead + (n, 3)
+        if any(x.shape != joints for x in arrays[:3]) or any(x.shape != readings for x in arrays[3:]):
+            raise ValueError(f"frame: expected q, qd, qdd {joints} and gyro, acc {readings} "
+                             f"for a {n}-link robot, got {[x.shape for x in arrays]}")
+        return arrays

@@ -112,3 +112,22 @@ def test_samples_dropped_while_the_arm_moves_and_rings_cost_little(name, paper_s
     assert (dropped > 100).all() and (frame == len(paper_sim.frame_batch()) - 1).all()
     rms = np.sqrt(np.mean(np.square(differences)))
     assert np.degrees(rms) < 1e-3, np.degrees(differences) * 1e3
+
+
+@pytest.mark.parametrize("links", [2, 4])
+@pytest.mark.parametrize("name", ESTIMATORS)
+def test_a_frame_of_another_arm_is_a_clear_error(name, links, paper_exp, frames):
+    """The compiled loops index by the robot's links: a frame or a batch with another number of
+    them is refused before it reaches them, and the estimator goes on with its own arm's."""
+    def other(x):  # drop link 3, or repeat it as a fourth
+        return x[:, :2] if links == 2 else np.concatenate([x, x[:, -1:]], axis=1)
+
+    fields = {f: other(getattr(frames, f)) for f in ("q", "qd", "qdd", "gyro", "acc", "valid")}
+    foreign = dataclasses.replace(frames, **fields).slice(1, 20)
+    est = create(name, paper_exp.robot)
+    est.update(frames.frame(0))
+    with pytest.raises(ValueError, match=f"frame: .*{links}"):
+        est.update(foreign.frame(0))
+    assert est.update(frames.frame(1)).valid.all() and est.last_time_s == frames.t[1]
+    with pytest.raises(ValueError, match=f"frame: .*{links}"):
+        create(name, paper_exp.robot).run(foreign)
