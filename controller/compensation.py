@@ -369,27 +369,33 @@ class CompensationController:
         the estimate came from (tool mode; default: the desired angles)."""
         p = self.params
         q_desired = np.asarray(q_desired, dtype=float)
+        if estimate is not None:  # checked before anything moves
+            check_std = p.max_std_rad is not None and estimate.deflection_std is not None
+            std = self._per_joint(estimate.deflection_std, "deflection_std") if check_std else None
+            deflection = self._per_joint(estimate.deflection, "deflection")
+            valid = self._per_joint(estimate.valid, "valid", np.bool_)
         dt = 0.0 if self._t_prev is None else max(0.0, t - self._t_prev)
         self._t_prev = t
         frozen = np.ones(self.n, dtype=bool)
         if estimate is not None:
-            check_std = p.max_std_rad is not None and estimate.deflection_std is not None
-            std = _contiguous(estimate.deflection_std) if check_std else None
             self._held = self._held.copy()  # a held array handed out before stays as it was
-            if hold_usable(_contiguous(estimate.deflection), _contiguous(estimate.valid, np.bool_),
-                           std, p.max_std_rad if check_std else math.inf, self._held, frozen) \
-                    or self._held_q is None:
+            if hold_usable(deflection, valid, std, p.max_std_rad if check_std else math.inf,
+                           self._held, frozen) or self._held_q is None:
                 self._held_q = np.asarray(q_desired if q_measured is None else q_measured, dtype=float)
         self.freeze_count += frozen
         self._level = self._ramp_level(t)
         wanted = self._tool_correction(t, q_desired) if self.compensation == "tool" else self._held
         # the clamp and the slew limit act on what reaches the drives, ramp included
-        self._correction = slew_limited(self._level, _contiguous(wanted), p.max_correction_rad,
-                                        self._correction, p.max_rate_rad_s * dt)
-        return Command(t, q_desired - self._correction, self._correction, frozen, self._level)
+        self._correction = slew_limited(self._level, np.ascontiguousarray(wanted, np.float64),
+                                        p.max_correction_rad, self._correction, p.max_rate_rad_s * dt)
+        return Command(t, q_desired - self._correction, self._correction.copy(), frozen, self._level)
 
-
-def _contiguous(x, dtype=np.float64) -> np.ndarray:
-    """``x`` as the one array type and layout the compiled steps are built for (no copy where
-    it already is)."""
-    return np.ascontiguousarray(x, dtype=dtype)
+    def _per_joint(self, x, name: str, dtype=np.float64) -> np.ndarray:
+        """An estimate's field as the one array type and layout the compiled steps are built for
+        (no copy where it already is), one value per joint: the steps index by the joints and
+        do not check, so another count is a clear error."""
+        x = np.ascontiguousarray(x, dtype=dtype)
+        if x.shape != (self.n,):
+            raise ValueError(f"estimate.{name}: expected ({self.n},) for a {self.n}-joint controller, "
+                             f"got {x.shape}")
+        return x

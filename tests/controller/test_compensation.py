@@ -86,6 +86,27 @@ def test_the_compiled_steps_agree_with_their_array_definitions():
         np.testing.assert_array_equal(slew_limited(level, deflection, limit, correction, step), want)
 
 
+@pytest.mark.parametrize("field", ["deflection", "deflection_std", "valid"])
+def test_an_estimate_of_another_arm_is_a_clear_error_and_changes_nothing(field):
+    """The compiled steps index by the joints: a field with another count is refused before
+    they see it, and the next period is as if the refused one had not been."""
+    controller, twin = (CompensationController(3, CompensationParams(max_std_rad=1.0), compensation="paper")
+                        for _ in range(2))
+    for c in (controller, twin):
+        c.enable(0.0)
+        c.update(0.0, np.zeros(3), estimate(0.0, [1e-3] * 3, std=[1e-4] * 3))
+    wrong = estimate(DT, [1e-3] * 3, std=[1e-4] * 3)
+    wrong = Estimate(wrong.t, wrong.inclination, *(np.r_[getattr(wrong, f), getattr(wrong, f)[:1]]
+                                                   if f == field else getattr(wrong, f)
+                                                   for f in ("deflection", "deflection_std", "valid")))
+    with pytest.raises(ValueError, match=f"estimate.{field}: expected \\(3,\\) .* got \\(4,\\)"):
+        controller.update(DT, np.zeros(3), wrong)
+    a, b = (c.update(2 * DT, np.zeros(3), estimate(2 * DT, [2e-3] * 3, std=[1e-4] * 3))
+            for c in (controller, twin))
+    np.testing.assert_array_equal(a.q_ref, b.q_ref)
+    np.testing.assert_array_equal(controller.freeze_count, twin.freeze_count)
+
+
 def test_disable_ramps_out_smoothly():
     c = CompensationController(3, CompensationParams(ramp_s=1.0, max_rate_rad_s=1.0), compensation="paper")
     c.enable(0.0)
