@@ -117,14 +117,14 @@ def main(argv: list[str] | None = None) -> int:
                 for k in range(args.repeats):
                     for variant in variants:
                         folder = Path(tmp) / f"{estimator}-{mode}-{k}-{variant}"
-                        busy = beside(variant, args.scenario, cores)
+                        twin = beside(variant, args.scenario, cores)
                         try:
                             runs[variant].append(one_run(estimator, mode, args.scenario, args.duration,
                                                          args.realtime, folder, variant == "shared"))
                         finally:
-                            if busy is not None:
-                                busy.kill()
-                                busy.wait()
+                            if twin is not None:
+                                twin.kill()
+                                twin.wait()
                 for variant in variants:
                     worst_p99 = max(r[1] for r in runs[variant])
                     worst_max = max(r[2] for r in runs[variant])
