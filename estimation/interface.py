@@ -214,8 +214,7 @@ class Estimator(ABC):
         acausal (the smoother) runs from a fresh state only, and says so. ``options`` go to the
         estimator's own ``_run``."""
         fb = as_frame_batch(source)
-        if fb.q.shape[-1] != self.robot.n_links:
-            raise ValueError(f"frame: {fb.q.shape[-1]} joints for a {self.robot.n_links}-link estimator")
+        check_links(fb.q.shape[-1], self.robot.n_links)
         check_time_order(fb.t, self.last_time_s)
         return self._run(fb, **options)
 
@@ -272,6 +271,14 @@ def make_params(params_cls: type, values: dict[str, Any]) -> Any:
         raise ValueError(
             f"{params_cls.__name__}: unknown parameter(s) {unknown}; expected some of {sorted(known)}")
     return params_cls(**values)
+
+
+def check_links(joints: int, n_links: int) -> None:
+    """A ``ValueError`` for a frame or batch of another arm (``joints`` joints) than the
+    estimator's ``n_links``: refused before any state or compiled loop sees it (those index by
+    the robot's links and do not check)."""
+    if joints != n_links:
+        raise ValueError(f"frame: {joints} joints for a {n_links}-link estimator")
 
 
 def create(name: str, robot: RobotModel, **params: Any) -> Estimator:

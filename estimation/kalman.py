@@ -58,7 +58,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from estimation import kalman_frames as F
-from estimation.interface import Estimate, Estimates, Estimator, Frame, FrameBatch
+from estimation.interface import Estimate, Estimates, Estimator, Frame, FrameBatch, check_links
 from estimation.link_signals import geometry
 from estimation.robot import RobotModel
 from estimation.specs import STIM300
@@ -320,8 +320,7 @@ class KalmanEstimator(Estimator):
 
     def update(self, frame: Frame) -> Estimate:
         """Process one frame (streaming, causal)."""
-        if frame.q.size != self.n:  # the compiled loop indexes by the robot's links, unchecked
-            raise ValueError(f"frame: {frame.q.size} joints for a {self.n}-link estimator")
+        check_links(frame.q.size, self.n)
         values, valid = np.empty((3, 1, self.n)), np.zeros((1, self.n), bool)
         if not frame.t > self._clock[F.T_PREV]:
             self._rejected += 1

@@ -55,7 +55,15 @@ import numpy as np
 
 from estimation import smoother_batch
 from estimation.calibration import find_rests
-from estimation.interface import Estimate, Estimates, Estimator, Frame, FrameBatch, as_frame_batch
+from estimation.interface import (
+    Estimate,
+    Estimates,
+    Estimator,
+    Frame,
+    FrameBatch,
+    as_frame_batch,
+    check_links,
+)
 from estimation.link_signals import LinkSignals
 from estimation.online_calibration import OnlineCalibration
 from estimation.robot import RobotModel
@@ -409,6 +417,7 @@ class FactorGraphSmoother(Estimator):
 
     def update(self, frame: Frame) -> Estimate:
         """Process one frame: the newest keyframe's estimate carried to the frame by the gyro."""
+        check_links(frame.q.size, self.n)  # before the online calibration buffers the frame
         # a frame not after the last is counted and answered with the last estimate, flagged invalid
         if not frame.t > self._keyframer.t_prev:
             self._rejected += 1

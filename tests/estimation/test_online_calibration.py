@@ -206,3 +206,27 @@ def test_a_solve_that_fails_is_counted_and_the_stream_goes_on(robot, tour, monke
     assert report["failed_solves"] == report["moves"] > 0 and report["solves"] == 0
     assert report["in_use_after_moves"] is None  # the nominal robot, still estimating
     assert np.all(np.isfinite([e.deflection for e in estimates]))
+
+
+def test_a_frame_of_another_arm_reaches_no_online_calibration(robot, tour):
+    """A 4-link frame is refused before the online calibration takes it: the rests of the
+    frames after it are collected as before (it had waited in the collector's buffer, and the
+    next chunk of good frames failed to stack)."""
+    foreign = tour.frame(100)
+    foreign = replace(foreign, **{f: np.concatenate([getattr(foreign, f), getattr(foreign, f)[-1:]])
+                                  for f in ("q", "qd", "qdd", "gyro", "acc", "valid")})
+    clean = create("smoother", robot, online_background=False, **SMOOTHER)
+    fed = create("smoother", robot, online_background=False, **SMOOTHER)
+    stop = int(np.searchsorted(tour.t, 20.0))  # three rests
+    for k in range(stop):
+        if k == 100:
+            with pytest.raises(ValueError, match="frame: 4 joints for a 3-link estimator"):
+                fed.update(foreign)
+        a, b = clean.update(tour.frame(k)), fed.update(tour.frame(k))
+        np.testing.assert_allclose(b.deflection, a.deflection, rtol=0, atol=1e-12)  # GTSAM's rounding
+    report, clean_report = fed.diagnostics["calibration"], clean.diagnostics["calibration"]
+    for count in ("rests", "in_use_after_moves"):
+        assert report[count] == clean_report[count], count
+    for key, value in clean_report["values"].items():
+        assert report["values"][key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+    assert clean_report["rests"] >= 2
