@@ -1,11 +1,14 @@
 """The one contract of every estimator: ``run`` continues from the state, time only forwards."""
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
 
+from benchmarks import metrics
 from estimation import available, create
+from estimation.specs import STIM300
 
 ESTIMATORS = sorted(available())
 
@@ -131,3 +134,24 @@ def test_a_frame_of_another_arm_is_a_clear_error(name, links, paper_exp, frames)
     assert est.update(frames.frame(1)).valid.all() and est.last_time_s == frames.t[1]
     with pytest.raises(ValueError, match=f"frame: .*{links}"):
         create(name, paper_exp.robot).run(foreign)
+
+
+@pytest.mark.parametrize("name", [
+    "kalman",
+    pytest.param("smoother", marks=pytest.mark.xfail(strict=True, reason=(
+        "15-17 % too large: its disturbance tracker clips each keyframe's excess at zero before "
+        "averaging; the fix (branch issue-18-nees-disturbance) moves a shipped accuracy guard"))),
+])
+def test_deflection_std_at_rest_is_what_the_turn_on_biases_leave(name, paper_exp):
+    """Over the rest before paper-exp-5s's first move, the accelerometer tells inclination plus
+    the turn-on bias' projection gamma, so d_i is known to gamma_i - gamma_{i-1}: the datasheet's
+    bias repeatability and instability over g (links after the first take two), with the white
+    noise averaged over the rest. The last 1-sigma is that within 5 % (the Kalman: 1.5 %)."""
+    fb = paper_exp.frame_batch()
+    rest = fb.slice(0, int(np.flatnonzero(metrics.windows(fb.t, fb.qd).motion)[0]))
+    g = paper_exp.robot.gravity_m_s2
+    white = STIM300.acc_vrw_m_s_sqrt_s / math.sqrt(rest.t[-1] - rest.t[0]) / g
+    gamma_var = (STIM300.acc_bias_run_to_run_m_s2**2 + STIM300.acc_bias_instability_m_s2**2) / g**2 + white**2
+    expected = np.sqrt(gamma_var * np.array([1.0, 2.0, 2.0]))
+    out = create(name, paper_exp.robot).run(rest)
+    np.testing.assert_allclose(out.deflection_std[-1], expected, rtol=0.05)
