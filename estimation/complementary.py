@@ -11,7 +11,7 @@ import numpy as np
 
 from estimation import filters
 from estimation.inclination import inclination, inclination_scalar
-from estimation.interface import Estimate, Estimates, Estimator, Frame, FrameBatch
+from estimation.interface import Estimate, Estimates, Estimator, Frame, FrameBatch, check_links
 from estimation.kinematics import (
     link_axial,
     link_in_plane,
@@ -146,6 +146,7 @@ class ComplementaryEstimator(Estimator):
     def update(self, frame: Frame) -> Estimate:
         """Process one frame (streaming, causal)."""
         n = self.robot.n_links
+        check_links(frame.q.size, n)
         if not frame.t > self._t_prev:
             self._rejected_frames += 1
             return Estimate(frame.t, np.array(self._theta), np.array(self._lowpass[-1]), None,

@@ -132,6 +132,9 @@ def test_a_frame_of_another_arm_is_a_clear_error(name, links, paper_exp, frames)
     with pytest.raises(ValueError, match=f"frame: .*{links}"):
         est.update(foreign.frame(0))
     assert est.update(frames.frame(1)).valid.all() and est.last_time_s == frames.t[1]
+    with pytest.raises(ValueError, match=f"frame: .*{links}"):  # not after the last: refused too
+        est.update(foreign.frame(0))
+    assert est.diagnostics["rejected_frames"] == 0
     with pytest.raises(ValueError, match=f"frame: .*{links}"):
         create(name, paper_exp.robot).run(foreign)
 
