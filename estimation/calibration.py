@@ -238,6 +238,26 @@ def mechanics_vector(mechanics: Mechanics) -> np.ndarray:
     return np.r_[np.ones(2 * n), mechanics.payload_kg]
 
 
+def mechanics_names(n: int) -> list[str]:
+    """The names of a ``mechanics_vector``'s entries for n links."""
+    return ([f"link{i}.compliance" for i in range(1, n + 1)]
+            + [f"joint{i}.compliance" for i in range(1, n + 1)] + ["payload_kg"])
+
+
+def physical_mechanics(c: np.ndarray, n: int) -> np.ndarray:
+    """An identified mechanics vector as a robot file can hold it: a payload below zero (the
+    Gaussian prior allows it where the data cannot tell a light payload from none) becomes zero;
+    a compliance scale that is not positive is an error, since no stiffness of the nominal
+    mechanics' form fits such data."""
+    bad = [name for name, value in zip(mechanics_names(n)[:-1], c[:-1], strict=True) if not value > 0]
+    if bad:
+        values = ", ".join(f"{v:.3g}" for v in c[:-1] if not v > 0)
+        raise CalibrationError(f"the data put {', '.join(bad)} at or below zero ({values}): the robot "
+                               "part's mechanics cannot describe this arm; check its EI, stiffness and "
+                               "masses")
+    return np.r_[c[:-1], max(float(c[-1]), 0.0)]
+
+
 def scaled_mechanics(nominal: Mechanics, c: np.ndarray) -> Mechanics:
     """The mechanics a vector of ``mechanics_vector`` layout describes: EI / c_link, k / c_joint."""
     n = len(nominal.links)
@@ -363,6 +383,9 @@ class Calibration:
                 f"{w:+.2f} {name}" for name, w in combo.items()))
         for kind, r in self.residuals["by_type"].items():
             lines.append(f"residuals {kind}: RMS {r['rms_whitened']:.2f} sigma over {r['count']}")
+        if (payload := self.robot.calibration.get("payload_kg_estimate")) is not None:
+            lines.append(f"payload_kg: the estimate {payload:.3g} kg is below zero (1-sigma "
+                         f"{self.sigma['payload_kg']:.3g}); the robot file carries 0")
         return "\n".join(lines)
 
 
@@ -382,8 +405,7 @@ def _value_names(robot: RobotModel, tracker: bool, registration: bool) -> list[s
     for i in range(1, n + 1):
         names += [f"imu{i}.acc_bias_x_m_s2", f"imu{i}.acc_bias_y_m_s2", f"imu{i}.mount_rad",
                   f"imu{i}.gyro_bias_rad_s"]
-    names += [f"link{i}.compliance" for i in range(1, n + 1)]
-    names += [f"joint{i}.compliance" for i in range(1, n + 1)] + ["payload_kg"]
+    names += mechanics_names(n)
     if tracker:
         names += ["target.x_m", "target.y_m", "target.z_m"]
         if registration:
@@ -693,12 +715,15 @@ class _Problem:
             b = result.atVector(B(i))
             bias_imu = imu.acc_bias_m_s2 + imu.link_R_imu.T @ np.array([b[0], b[1], 0.0])
             imus.append(replace(imu, link_R_imu=Rz @ imu.link_R_imu, acc_bias_m_s2=bias_imu))
-        mechanics = scaled_mechanics(robot.mechanics, result.atVector(C(0)))
+        c = result.atVector(C(0))
+        mechanics = scaled_mechanics(robot.mechanics, physical_mechanics(c, self.n))
         block = {"nominal": replace(robot.nominal(), calibration=None).to_json(),
                  "sigma": dict(zip(names, np.asarray(sigma).tolist(), strict=True)),
                  "undetermined": undetermined,
                  "gyro_bias_rad_s": [float(result.atVector(G(i))[0]) for i in range(self.n)],
                  "rests": len(self.rests)}
+        if c[-1] < 0.0:
+            block["payload_kg_estimate"] = float(c[-1])
         target, registration = robot.target, None
         if self.use_tracker:
             target = replace(robot.target, position_m=result.atVector(P(0)))
@@ -711,6 +736,5 @@ class _Problem:
 
 __all__ = ["Calibration", "CalibrationError", "CalibrationParams", "Rest", "RestModel", "calibrate",
            "axial_rate", "calibrate_rests", "find_rests", "gyro_covariance", "integrate_gyro",
-           "is_still", "kabsch", "mechanics_vector", "numeric_factor", "rest_length", "rest_of_window",
-           "rest_signals",
-           "scaled_mechanics"]
+           "is_still", "kabsch", "mechanics_names", "mechanics_vector", "numeric_factor",
+           "physical_mechanics", "rest_length", "rest_of_window", "rest_signals", "scaled_mechanics"]

@@ -1,6 +1,7 @@
 import json
 import math
 import shutil
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -15,9 +16,11 @@ from estimation.calibration import (
     gyro_covariance,
     kabsch,
     mechanics_vector,
+    physical_mechanics,
     scaled_mechanics,
 )
 from estimation.interface import FrameBatch
+from estimation.robot import RobotModel
 from estimation.specs import STIM300
 from sensors.recording import RecordingError, load
 from tests.estimation.synthetic import (
@@ -135,3 +138,26 @@ def test_scaled_mechanics_round_trip():
     m = nominal_robot().mechanics
     c = mechanics_vector(m)
     assert scaled_mechanics(m, c) == m
+
+
+def test_a_payload_the_data_put_below_zero_is_written_as_zero():
+    """An arm without payload whose links are lighter than the robot file says: the data ask for
+    less load than none, the Gaussian prior lets the payload's estimate go below zero; the robot
+    file carries zero (a negative payload is refused on load) and the report says so."""
+    robot = nominal_robot(payload_kg=0.0)
+    m = robot.mechanics
+    lighter = replace(robot, mechanics=replace(m, links=tuple(
+        replace(link, mass_per_length_kg_m=0.8 * link.mass_per_length_kg_m) for link in m.links)))
+    frames = synthetic_tour(lighter, CALIBRATION_TOUR_DEG[:4], c=np.r_[np.ones(6), 0.0])
+    cal = calibrate([frames], [robot], ["light"])
+    assert cal.values["payload_kg"] < -cal.sigma["payload_kg"]
+    assert cal.robot.mechanics.payload_kg == 0.0
+    assert cal.robot.calibration["payload_kg_estimate"] == cal.values["payload_kg"]
+    assert "below zero" in cal.report()
+    assert RobotModel.from_json(cal.robot.to_json()).mechanics.payload_kg == 0.0
+
+
+def test_a_compliance_the_data_put_at_or_below_zero_is_a_clear_error():
+    with pytest.raises(CalibrationError, match="link2.compliance at or below zero"):
+        physical_mechanics(np.r_[1.0, -0.2, 1.0, 1.0, 1.0, 1.0, 5.0], 3)
+    np.testing.assert_array_equal(physical_mechanics(np.r_[np.ones(6), -0.1], 3), np.r_[np.ones(6), 0.0])
