@@ -10,6 +10,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from controller.trajectory import MoveSequence, quintic
+from estimation import tour
 from estimation.robot import RobotModel, paper_rig
 from sensors.plant.mechanics import paper_mechanics
 from sensors.plant.plant import PlantConfig
@@ -90,21 +91,34 @@ CALIBRATION_TOUR_DEG = (
     (135.0, -150.0, 45.0), (75.0, -15.0, -150.0), (105.0, -165.0, 150.0), (50.0, -140.0, 60.0),
     (130.0, -40.0, -150.0), (80.0, -45.0, -90.0), (100.0, -100.0, -80.0), (65.0, -5.0, -60.0),
     (115.0, -175.0, 100.0), (90.0, -60.0, -30.0))
-"""The calibration tour's 14 rest poses [deg]: the links' inclinations q1, q1 + q2, q1 + q2 + q3
-spread over 45-135, -90-90 and -90-90 deg, starting at the paper's q0 (designed with
-``benchmarks/calibration_tour.py``)."""
-TOUR_REST_S = 8.0
-TOUR_MOVE_S = 4.0
+"""The paper's arm's calibration tour, 14 rest poses [deg]: the links' inclinations q1, q1 + q2,
+q1 + q2 + q3 spread over 45-135, -90-90 and -90-90 deg, starting at the paper's q0 (what it leaves
+of eq (4), beside a tour ``estimation.tour.design_tour`` makes: ``benchmarks/calibration_tour.py``)."""
 
 
-def calibration_tour(seed: int, n_links: int = 3) -> MoveSequence:
-    """Rests of ``TOUR_REST_S`` at ``CALIBRATION_TOUR_DEG`` joined by ``TOUR_MOVE_S`` quintics."""
-    if n_links != 3:
-        raise ValueError(f"scenario calibration-tour: defined for the paper's 3-link arm, not {n_links} "
-                         "links (a tour for another arm: rests spreading each link's inclination)")
-    k = len(CALIBRATION_TOUR_DEG) - 1
-    starts = TOUR_REST_S + np.arange(k) * (TOUR_REST_S + TOUR_MOVE_S)
-    return MoveSequence(np.radians(CALIBRATION_TOUR_DEG), starts, np.full(k, TOUR_MOVE_S))
+def calibration_tour(seed: int, n_links: int = 3, robot: RobotModel | None = None) -> MoveSequence:
+    """Rests of ``estimation.tour.REST_S`` joined by ``MOVE_S`` quintics: for three links at
+    ``CALIBRATION_TOUR_DEG``; for another arm (``robot``, with mechanics) as many rests designed
+    for it inside ``joint_limits_deg`` from ``start_pose_deg`` (``estimation.tour.design_tour``,
+    the same tour for every seed)."""
+    if n_links == 3:
+        poses = np.radians(CALIBRATION_TOUR_DEG)
+    elif robot is None or robot.n_links != n_links:
+        raise ValueError(f"scenario calibration-tour: a tour for {n_links} links is designed for the "
+                         "arm's robot file (simulate --robot)")
+    else:
+        poses = tour.design_tour(robot, np.radians(joint_limits_deg(n_links)), len(CALIBRATION_TOUR_DEG),
+                                 np.radians(start_pose_deg(n_links)))
+    k = len(poses) - 1
+    starts = tour.REST_S + np.arange(k) * (tour.REST_S + tour.MOVE_S)
+    return MoveSequence(poses, starts, np.full(k, tour.MOVE_S))
+
+
+def scenario_moves(name: str, seed: int, robot: RobotModel) -> MoveSequence:
+    """Scenario ``name``'s moves for ``robot``'s arm (a calibration tour is designed for it)."""
+    if name == "calibration-tour":
+        return calibration_tour(seed, robot.n_links, robot)
+    return SCENARIOS[name].moves(seed, robot.n_links)
 
 
 def rest(seed: int, n_links: int = 3) -> MoveSequence:
@@ -144,12 +158,13 @@ SCENARIOS: dict[str, Scenario] = {
                             "itself on", functools.partial(random_moves, count=8, rest_s=(5.0, 8.0)), 0.0),
     "rest": Scenario("the start pose held for 15 s", rest, 15.0),
     "calibration-tour": Scenario(
-        f"{len(CALIBRATION_TOUR_DEG)} rests of {TOUR_REST_S:g} s spreading each link's inclination, "
-        f"joined by {TOUR_MOVE_S:g} s moves (for flexsag calibrate)", calibration_tour,
-        len(CALIBRATION_TOUR_DEG) * TOUR_REST_S + (len(CALIBRATION_TOUR_DEG) - 1) * TOUR_MOVE_S),
+        f"{len(CALIBRATION_TOUR_DEG)} rests of {tour.REST_S:g} s spreading each link's inclination, "
+        f"joined by {tour.MOVE_S:g} s moves (for flexsag calibrate; any arm: designed for its robot "
+        "file)", calibration_tour, tour.tour_duration_s(len(CALIBRATION_TOUR_DEG))),
 }
-ANY_ARM = ("random-slow", "random-work", "rest")
-"""Scenarios defined for an arm of any number of links."""
+ANY_ARM = ("calibration-tour", "random-slow", "random-work", "rest")
+"""Scenarios defined for an arm of any number of links (a calibration tour designed for its robot
+file, ``scenario_moves``)."""
 
 
 def plant_config(name: str, payload_kg: float | None = None,
@@ -190,7 +205,7 @@ def simulate(name: str, seed: int = 1, payload_kg: float | None = None,
         config = replace(config, rig_seed=seed if rig_seed is None else rig_seed)
     payload = config.mechanics.payload_kg
     scenario = SCENARIOS[name]
-    moves = scenario.moves(seed, config.robot.n_links)
+    moves = scenario_moves(name, seed, config.robot)
     duration = duration_s or scenario.duration_s or moves.end_s + 12.0
     if duration_s is not None and not duration_s > moves.end_s:
         raise ValueError(f"duration_s: scenario {name} moves until {moves.end_s:g} s, got "
@@ -224,5 +239,6 @@ def simulate_shipped(folder: str, config: PlantConfig | None = None, seed: int |
 
 __all__ = ["ANY_ARM", "CALIBRATION_TOUR_DEG", "PAPER_Q0_DEG", "PAPER_QF_DEG", "SCENARIOS",
            "SHIPPED_SIMULATIONS", "Scenario", "calibration_tour", "joint_limits_deg", "paper_move",
+           "scenario_moves",
            "paper_mechanics", "plant_config", "random_moves", "rest", "rigid_paper_sim", "robot_config",
            "simulate", "simulate_shipped", "start_pose_deg"]

@@ -199,7 +199,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--payload", type=float, help="payload at the tip [kg] (default: the scenario's, "
                                                  "or the robot file's)")
     p.add_argument("--robot", type=Path, help="simulate the arm of this robot file (any number of "
-                                              "links; scenarios random-slow and rest) instead of the "
+                                              "links; scenarios calibration-tour, random-slow, "
+                                              "random-work and rest) instead of the "
                                               "paper's rig")
     p.add_argument("--rig-seed", type=int, help="seed of the true rig: IMU mounts, mechanics, tracker frame, "
                                                 "turn-on biases (default: --seed); the same value is the "

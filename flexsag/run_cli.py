@@ -63,7 +63,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--robot", type=Path,
                    help="robot file the estimator and the controller use; the simulated arm is its nominal "
                         "description (a file from flexsag calibrate keeps the one it started from; any "
-                        "number of links: scenarios random-slow and rest)")
+                        "number of links: scenarios calibration-tour, random-slow, random-work and rest)")
     p.set_defaults(func=run)
 
 
@@ -82,7 +82,7 @@ def parse_params(items: list[str]) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from benchmarks.scenarios import SCENARIOS, plant_config, robot_config
+    from benchmarks.scenarios import SCENARIOS, plant_config, robot_config, scenario_moves
     from controller.damping import DampingController, DampingParams
     from controller.loop import loop_estimator, make_controller, run_loop
     from flexsag.cli import load_robot
@@ -101,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     config = plant_config(args.scenario, payload, base)
     config = replace(config, realism=None if args.ideal else config.realism,
                      rig_seed=args.seed if args.rig_seed is None else args.rig_seed)
-    moves = scenario.moves(args.seed, config.robot.n_links)
+    moves = scenario_moves(args.scenario, args.seed, config.robot)
     duration = args.duration or scenario.duration_s or moves.end_s + 12.0
     if args.unbiased_accelerometers:
         config = replace(config, imu_errors=replace(config.imu_errors, accelerometer_bias=False))

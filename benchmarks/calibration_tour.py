@@ -1,0 +1,87 @@
+"""What a calibration tour leaves of eq (4) after an IMU-only ``flexsag calibrate``, and a tour
+designed for any arm (``estimation.tour``).
+
+    python benchmarks/calibration_tour.py [--robot FILE] [--rests 14] [--candidates 24] [--seed 0]
+
+For the paper's arm (default) or a robot file's, the 1-sigma of eq (4) per link that the
+calibration's biases and mounts leave, at the paper's q0 and qf (the paper's arm) or the start
+pose and 16 seeded poses inside the joint ranges (the worst is printed), after tours of
+``REST_S`` rests joined by ``MOVE_S`` moves: the shipped tour (``CALIBRATION_TOUR_DEG``, the
+paper's arm only) and its first half, and a tour ``design_tour`` makes inside the random
+scenario's joint ranges (``benchmarks.scenarios.joint_limits_deg``) and its first half. The
+accelerometer bias instability (STIM300 0.04 mg) sets the floor no tour goes below.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.scenarios import (
+    CALIBRATION_TOUR_DEG,
+    PAPER_Q0_DEG,
+    PAPER_QF_DEG,
+    joint_limits_deg,
+    start_pose_deg,
+)
+from estimation.robot import RobotModel, paper_rig
+from estimation.tour import MOVE_S, REST_S, design_tour, tour_sigma
+from flexsag.cli import load_robot
+from sensors.plant.mechanics import paper_mechanics
+
+MDEG_PER_RAD = math.degrees(1.0) * 1e3
+
+
+def evaluation_poses(robot: RobotModel, paper: bool, seed: int) -> np.ndarray:
+    """The paper's q0 and qf, or the start pose and 16 seeded poses inside the joint ranges."""
+    if paper:
+        return np.radians([PAPER_Q0_DEG, PAPER_QF_DEG])
+    n = robot.n_links
+    limits = np.radians(joint_limits_deg(n))
+    drawn = np.random.default_rng(seed + 1).uniform(limits[:, 0], limits[:, 1], (16, n))
+    return np.vstack([np.radians(start_pose_deg(n)), drawn])
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--robot", type=Path, help="robot file (default: the paper's arm, 5 kg payload)")
+    parser.add_argument("--rests", type=int, default=len(CALIBRATION_TOUR_DEG))
+    parser.add_argument("--candidates", type=int, default=24, help="candidate poses per designed rest")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    if args.rests < 2:
+        parser.error(f"--rests: expected at least 2, got {args.rests}")
+    robot = paper_rig(paper_mechanics(5.0)) if args.robot is None else load_robot(args.robot)
+    n = robot.n_links
+    paper = args.robot is None
+    poses = evaluation_poses(robot, paper, args.seed)
+    tours = {}
+    if n == 3:
+        shipped = np.radians(CALIBRATION_TOUR_DEG)
+        tours[f"shipped tour, {len(shipped)} rests"] = shipped
+        tours[f"shipped tour, first {len(shipped) // 2}"] = shipped[:len(shipped) // 2]
+    start = time.perf_counter()
+    designed = design_tour(robot, np.radians(joint_limits_deg(n)), args.rests, np.radians(start_pose_deg(n)),
+                           candidates=args.candidates, seed=args.seed)
+    elapsed = time.perf_counter() - start
+    tours[f"designed, {args.rests} rests"] = designed
+    tours[f"designed, first {args.rests // 2}"] = designed[:args.rests // 2]
+    where = "at the paper's q0 and qf" if paper else f"worst over {len(poses)} poses in the joint ranges"
+    print(f"eq (4) 1-sigma per link left by an IMU-only calibration [mdeg], {where}; rests {REST_S:g} s, "
+          f"moves {MOVE_S:g} s")
+    for name, q in tours.items():
+        sigma = tour_sigma(robot, q, poses).max(axis=0) * MDEG_PER_RAD
+        print(f"  {name:<28s} " + " / ".join(f"{s:5.2f}" for s in sigma))
+    print(f"designed in {elapsed:.1f} s ({args.candidates} candidates per rest, seed {args.seed}); "
+          "its rests [deg]:")
+    for q in np.degrees(designed):
+        print("  " + ", ".join(f"{a:7.1f}" for a in q))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
