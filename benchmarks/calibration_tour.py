@@ -5,7 +5,7 @@ designed for any arm (``estimation.tour``).
 
 For the paper's arm (default) or a robot file's, the 1-sigma of eq (4) per link that the
 calibration's biases and mounts leave, at the paper's q0 and qf (the paper's arm) or the start
-pose and 16 seeded poses inside the joint ranges (the worst is printed), after tours of
+pose and 16 seeded poses inside the joint ranges (``evaluation_poses``; the worst is printed), after tours of
 ``REST_S`` rests joined by ``MOVE_S`` moves: the shipped tour (``CALIBRATION_TOUR_DEG``, the
 paper's arm only) and its first half, and a tour ``design_tour`` makes inside the random
 scenario's joint ranges (``benchmarks.scenarios.joint_limits_deg``) and its first half. The
@@ -28,22 +28,12 @@ from benchmarks.scenarios import (
     joint_limits_deg,
     start_pose_deg,
 )
-from estimation.robot import RobotModel, paper_rig
-from estimation.tour import MOVE_S, REST_S, design_tour, tour_sigma
+from estimation.robot import paper_rig
+from estimation.tour import MOVE_S, REST_S, design_tour, evaluation_poses, tour_sigma
 from flexsag.cli import load_robot
 from sensors.plant.mechanics import paper_mechanics
 
 MDEG_PER_RAD = math.degrees(1.0) * 1e3
-
-
-def evaluation_poses(robot: RobotModel, paper: bool, seed: int) -> np.ndarray:
-    """The paper's q0 and qf, or the start pose and 16 seeded poses inside the joint ranges."""
-    if paper:
-        return np.radians([PAPER_Q0_DEG, PAPER_QF_DEG])
-    n = robot.n_links
-    limits = np.radians(joint_limits_deg(n))
-    drawn = np.random.default_rng(seed + 1).uniform(limits[:, 0], limits[:, 1], (16, n))
-    return np.vstack([np.radians(start_pose_deg(n)), drawn])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,15 +48,15 @@ def main(argv: list[str] | None = None) -> int:
     robot = paper_rig(paper_mechanics(5.0)) if args.robot is None else load_robot(args.robot)
     n = robot.n_links
     paper = args.robot is None
-    poses = evaluation_poses(robot, paper, args.seed)
+    limits, start = np.radians(joint_limits_deg(n)), np.radians(start_pose_deg(n))
+    poses = np.radians([PAPER_Q0_DEG, PAPER_QF_DEG]) if paper else evaluation_poses(limits, start, args.seed)
     tours = {}
     if n == 3:
         shipped = np.radians(CALIBRATION_TOUR_DEG)
         tours[f"shipped tour, {len(shipped)} rests"] = shipped
         tours[f"shipped tour, first {len(shipped) // 2}"] = shipped[:len(shipped) // 2]
     start = time.perf_counter()
-    designed = design_tour(robot, np.radians(joint_limits_deg(n)), args.rests, np.radians(start_pose_deg(n)),
-                           candidates=args.candidates, seed=args.seed)
+    designed = design_tour(robot, limits, args.rests, start, candidates=args.candidates, seed=args.seed)
     elapsed = time.perf_counter() - start
     tours[f"designed, {args.rests} rests"] = designed
     tours[f"designed, first {args.rests // 2}"] = designed[:args.rests // 2]

@@ -107,7 +107,7 @@ def design_tour(robot: RobotModel, limits_rad: np.ndarray, count: int, start_q_r
     """Rest poses (count, n) [rad] of a tour inside joint ranges ``limits_rad`` (n, 2) starting at
     ``start_q_rad``: each next rest is, of ``candidates`` poses drawn uniformly in the ranges
     (seeded), the one whose tour leaves the least worst eq (4) 1-sigma over ``eval_q_rad`` (E, n;
-    default the start pose and 16 poses drawn in the ranges)."""
+    default ``evaluation_poses``)."""
     limits = np.asarray(limits_rad, dtype=float)
     start = np.asarray(start_q_rad, dtype=float)
     n = robot.n_links
@@ -120,7 +120,7 @@ def design_tour(robot: RobotModel, limits_rad: np.ndarray, count: int, start_q_r
                          f"{candidates!r}")
     rng = np.random.default_rng(seed)
     if eval_q_rad is None:
-        eval_q_rad = np.vstack([start, rng.uniform(limits[:, 0], limits[:, 1], (16, n))])
+        eval_q_rad = evaluation_poses(limits, start, seed)
     tour = [start]
     for _ in range(count - 1):
         drawn = rng.uniform(limits[:, 0], limits[:, 1], (candidates, n))
@@ -130,10 +130,19 @@ def design_tour(robot: RobotModel, limits_rad: np.ndarray, count: int, start_q_r
     return np.array(tour)
 
 
+def evaluation_poses(limits_rad: np.ndarray, start_q_rad: np.ndarray, seed: int = 0,
+                     count: int = 16) -> np.ndarray:
+    """Where a tour is judged (count + 1, n) [rad]: the start pose and ``count`` poses drawn
+    uniformly inside the joint ranges (seeded apart from the design's candidates)."""
+    limits = np.asarray(limits_rad, dtype=float)
+    drawn = np.random.default_rng([seed, 1]).uniform(limits[:, 0], limits[:, 1], (count, len(limits)))
+    return np.vstack([np.asarray(start_q_rad, dtype=float), drawn])
+
+
 def tour_duration_s(count: int, rest_s: float = REST_S, move_s: float = MOVE_S) -> float:
     """Length of a tour of ``count`` rests [s]."""
     return count * rest_s + (count - 1) * move_s
 
 
-__all__ = ["MOVE_S", "REST_S", "deflection_sigma", "design_tour", "planned_rests", "tour_duration_s",
-           "tour_sigma"]
+__all__ = ["MOVE_S", "REST_S", "deflection_sigma", "design_tour", "evaluation_poses", "planned_rests",
+           "tour_duration_s", "tour_sigma"]

@@ -1,4 +1,6 @@
-"""``flexsag robot``: write a documented robot file for any arm, and check one.
+"""``flexsag robot``: write a documented robot file for any arm, check one, plan its calibration.
+
+``flexsag robot tour`` designs a calibration tour for the arm (``estimation.tour``).
 
 A robot file is the robot part of ``recording.json`` on its own (DESIGN.md "Robot files"):
 ``links`` (length, optional ``joint_name``), ``imus`` (one per link: mount position in link frame
@@ -114,8 +116,55 @@ def _init(args: argparse.Namespace) -> int:
     return 0
 
 
+def parse_ranges_deg(text: str, n: int) -> np.ndarray:
+    """'LO:HI,LO:HI,...' [deg], one range per joint -> (n, 2) [rad]; a clear error naming the
+    joint otherwise."""
+    parts = text.split(",")
+    if len(parts) != n:
+        raise ValueError(f"--limits: expected {n} ranges LO:HI (one per joint), got {len(parts)}")
+    ranges = []
+    for j, part in enumerate(parts, start=1):
+        try:
+            lo, hi = (float(x) for x in part.split(":"))
+        except ValueError:
+            raise ValueError(f"--limits: joint {j}: expected LO:HI in degrees, got {part!r}") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise ValueError(f"--limits: joint {j}: expected LO < HI, got {part!r}")
+        ranges.append((lo, hi))
+    return np.radians(ranges)
+
+
+def _tour(args: argparse.Namespace) -> int:
+    from estimation.tour import MOVE_S, REST_S, design_tour, evaluation_poses, tour_sigma
+    from flexsag.cli import load_robot
+
+    robot = load_robot(args.file)
+    if robot.mechanics is None:
+        raise ValueError(f"{args.file}: mechanics: absent; a tour is designed on the arm's static shape")
+    limits = parse_ranges_deg(args.limits, robot.n_links)
+    try:
+        start = limits.mean(axis=1) if args.start is None else np.radians(
+            [float(x) for x in args.start.split(",")])
+    except ValueError:
+        raise ValueError(f"--start: expected angles in degrees, comma-separated, got {args.start!r}") \
+            from None
+    if start.shape != (robot.n_links,) or np.any(start < limits[:, 0]) or np.any(start > limits[:, 1]):
+        raise ValueError(f"--start: expected {robot.n_links} angles inside --limits, got {args.start!r}")
+    tour = design_tour(robot, limits, args.rests, start, candidates=args.candidates, seed=args.seed)
+    sigma = tour_sigma(robot, tour, evaluation_poses(limits, start, args.seed)).max(axis=0)
+    print(f"{args.file}: a calibration tour of {args.rests} rests of {REST_S:g} s joined by {MOVE_S:g} s "
+          f"moves (hold each pose still; then flexsag calibrate on the recording)")
+    print("rest poses [deg]:")
+    for q in np.degrees(tour):
+        print("  " + ", ".join(f"{a:.1f}" for a in q))
+    print("eq (4) 1-sigma the calibration leaves, worst over the start and 16 poses inside the ranges "
+          "[mdeg]: " + " / ".join(f"{s:.2f}" for s in np.degrees(sigma) * 1e3))
+    return 0
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("robot", help="write a documented robot file for any arm, or check one")
+    p = sub.add_parser("robot", help="write a documented robot file for any arm, check one, or design "
+                                     "its calibration tour")
     cmds = p.add_subparsers(dest="robot_command", required=True)
     c = cmds.add_parser("check", help="validate a robot file (errors name the field) and summarise it")
     c.add_argument("file", type=Path)
@@ -126,6 +175,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     i.add_argument("--out", type=Path, required=True)
     i.add_argument("--force", action="store_true", help="overwrite an existing file")
     i.set_defaults(func=_init)
+    t = cmds.add_parser("tour", help="design the rests of a calibration tour for the arm of a robot file "
+                                     "(what flexsag calibrate then determines best)")
+    t.add_argument("file", type=Path)
+    t.add_argument("--limits", required=True, help="joint ranges to stay inside, LO:HI per joint [deg], "
+                                                   "comma-separated")
+    t.add_argument("--start", help="start pose [deg], comma-separated (default: the ranges' middle)")
+    t.add_argument("--rests", type=int, default=14)
+    t.add_argument("--candidates", type=int, default=24, help="candidate poses tried per rest")
+    t.add_argument("--seed", type=int, default=0)
+    t.set_defaults(func=_tour)
 
 
-__all__ = ["add_parser", "check", "starting_point"]
+__all__ = ["add_parser", "check", "parse_ranges_deg", "starting_point"]

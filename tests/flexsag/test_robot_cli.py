@@ -1,4 +1,5 @@
-"""``flexsag robot init`` and ``check``: a documented robot file for any arm."""
+"""``flexsag robot init``, ``check`` and ``tour``: a documented robot file for any arm, and its
+calibration tour."""
 
 import json
 
@@ -40,3 +41,25 @@ def test_check_names_the_field_and_warns_about_an_imu_off_its_link(tmp_path, cap
     assert main(["robot", "check", str(out)]) == 2
     assert "mechanics.joints[0].stiffness_N_m_rad: expected a positive number" in capsys.readouterr().err
     assert main(["robot", "init", "--links", "0", "--out", str(tmp_path / "x.json")]) == 2
+
+
+def test_tour_designs_rests_inside_the_ranges_and_refuses_a_bad_range(tmp_path, capsys):
+    out = tmp_path / "robot.json"
+    main(["robot", "init", "--links", "2", "--out", str(out)])
+    capsys.readouterr()
+    assert main(["robot", "tour", str(out), "--limits", "30:150,-150:-30", "--rests", "4",
+                 "--candidates", "3"]) == 0
+    printed = capsys.readouterr().out
+    rows = printed.split("rest poses [deg]:\n")[1].split("\neq (4)")[0].splitlines()
+    poses = np.array([[float(x) for x in row.split(",")] for row in rows])
+    assert poses.shape == (4, 2)
+    np.testing.assert_allclose(poses[0], [90.0, -90.0])  # the ranges' middle
+    assert np.all((poses >= [30, -150]) & (poses <= [150, -30]))
+    sigma = [float(x) for x in printed.split("[mdeg]: ")[1].split("/")]
+    assert len(sigma) == 2 and all(0 < s < 50 for s in sigma)
+    for limits, start, message in (("30:150", None, "expected 2 ranges"),
+                                   ("30:150,-30:-150", None, "joint 2: expected LO < HI"),
+                                   ("30:150,-150:-30", "0,0", "--start: expected 2 angles inside")):
+        argv = ["robot", "tour", str(out), "--limits", limits] + (["--start", start] if start else [])
+        assert main(argv) == 2
+        assert message in capsys.readouterr().err
