@@ -9,7 +9,8 @@ pose and 16 seeded poses inside the joint ranges (``evaluation_poses``; the wors
 ``REST_S`` rests joined by ``MOVE_S`` moves: the shipped tour (``CALIBRATION_TOUR_DEG``, the
 paper's arm only) and its first half, and a tour ``design_tour`` makes inside the random
 scenario's joint ranges (``benchmarks.scenarios.joint_limits_deg``) and its first half. The
-accelerometer bias instability (STIM300 0.04 mg) sets the floor no tour goes below.
+accelerometer bias instability (STIM300 0.04 mg) sets the floor no tour goes below; ``--stable``
+leaves it out of the calibration's noise model (the Fisher analysis of white noise alone).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +30,9 @@ from benchmarks.scenarios import (
     joint_limits_deg,
     start_pose_deg,
 )
+from estimation.calibration import CalibrationParams
 from estimation.robot import paper_rig
+from estimation.specs import STIM300
 from estimation.tour import MOVE_S, REST_S, design_tour, evaluation_poses, tour_sigma
 from flexsag.cli import load_robot
 from sensors.plant.mechanics import paper_mechanics
@@ -42,10 +46,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rests", type=int, default=len(CALIBRATION_TOUR_DEG))
     parser.add_argument("--candidates", type=int, default=24, help="candidate poses per designed rest")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--stable", action="store_true", help="without the accelerometer bias instability")
     args = parser.parse_args(argv)
     if args.rests < 2:
         parser.error(f"--rests: expected at least 2, got {args.rests}")
     robot = paper_rig(paper_mechanics(5.0)) if args.robot is None else load_robot(args.robot)
+    params = CalibrationParams(imu=replace(STIM300, acc_bias_instability_m_s2=1e-9)) if args.stable \
+        else CalibrationParams()
     n = robot.n_links
     paper = args.robot is None
     limits, start = np.radians(joint_limits_deg(n)), np.radians(start_pose_deg(n))
@@ -55,16 +62,17 @@ def main(argv: list[str] | None = None) -> int:
         shipped = np.radians(CALIBRATION_TOUR_DEG)
         tours[f"shipped tour, {len(shipped)} rests"] = shipped
         tours[f"shipped tour, first {len(shipped) // 2}"] = shipped[:len(shipped) // 2]
-    start = time.perf_counter()
-    designed = design_tour(robot, limits, args.rests, start, candidates=args.candidates, seed=args.seed)
-    elapsed = time.perf_counter() - start
+    began = time.perf_counter()
+    designed = design_tour(robot, limits, args.rests, start, candidates=args.candidates, seed=args.seed,
+                           params=params)
+    elapsed = time.perf_counter() - began
     tours[f"designed, {args.rests} rests"] = designed
     tours[f"designed, first {args.rests // 2}"] = designed[:args.rests // 2]
     where = "at the paper's q0 and qf" if paper else f"worst over {len(poses)} poses in the joint ranges"
     print(f"eq (4) 1-sigma per link left by an IMU-only calibration [mdeg], {where}; rests {REST_S:g} s, "
-          f"moves {MOVE_S:g} s")
+          f"moves {MOVE_S:g} s{'; no bias instability' if args.stable else ''}")
     for name, q in tours.items():
-        sigma = tour_sigma(robot, q, poses).max(axis=0) * MDEG_PER_RAD
+        sigma = tour_sigma(robot, q, poses, params=params).max(axis=0) * MDEG_PER_RAD
         print(f"  {name:<28s} " + " / ".join(f"{s:5.2f}" for s in sigma))
     print(f"designed in {elapsed:.1f} s ({args.candidates} candidates per rest, seed {args.seed}); "
           "its rests [deg]:")

@@ -49,7 +49,7 @@ from estimation.kinematics import (
     unbiased_acc,
 )
 from estimation.robot import Mechanics, RobotModel
-from estimation.specs import STIM300, at960_sigma_m
+from estimation.specs import STIM300, Stim300Spec, at960_sigma_m
 
 
 class CalibrationError(ValueError):
@@ -88,6 +88,9 @@ class CalibrationParams:
     > 1 lets the data alone decide (a noise-free test uses 1e5)."""
     undetermined_ratio: float = 0.5
     """A value whose posterior sigma exceeds this fraction of its prior's is undetermined."""
+    imu: Stim300Spec = STIM300
+    """The IMUs' noise figures (``estimation.specs``): white noise, turn-on spreads and the
+    accelerometer bias instability the rests' Gauss-Markov states follow."""
 
 
 def rest_weights(t_s: np.ndarray, t0_s: float, t1_s: float) -> np.ndarray:
@@ -504,7 +507,7 @@ class _Problem:
         self.kinds.append(kind)
 
     def build(self) -> None:
-        p, n, spec = self.params, self.n, STIM300
+        p, n, spec = self.params, self.n, self.params.imu
         nominal = self.robot.mechanics
         payload_sigma = max(p.payload_sigma * nominal.payload_kg, 1.0)
         self._prior(C(0), self.c0, np.r_[np.full(2 * n, p.compliance_sigma), payload_sigma])

@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from benchmarks.scenarios import CALIBRATION_TOUR_DEG, PAPER_Q0_DEG, PAPER_QF_DEG, joint_limits_deg
-from estimation.calibration import calibrate_rests, find_rests, mechanics_vector
+from estimation.calibration import CalibrationParams, calibrate_rests, find_rests, mechanics_vector
 from estimation.robot import RobotModel
+from estimation.specs import STIM300
 from estimation.tour import deflection_sigma, design_tour, planned_rests, tour_sigma
 from flexsag.robot_cli import starting_point
 from tests.estimation.synthetic import TRUE_GYRO_BIAS, nominal_robot, synthetic_tour
@@ -111,3 +112,15 @@ def test_a_tour_outside_the_ranges_or_of_another_arm_is_refused():
         design_tour(robot, limits[::-1, ::-1], 3, np.radians(PAPER_Q0_DEG))
     with pytest.raises(ValueError, match="q_rad: expected poses of 3 joints"):
         planned_rests(robot, np.zeros((2, 4)))
+
+
+def test_the_calibration_s_noise_model_is_the_imu_s_datasheet_figures():
+    """``CalibrationParams.imu``: a part whose bias wanders four times as far leaves a tour more
+    of eq (4); one without bias instability leaves what white noise alone allows."""
+    robot = nominal_robot()
+    tour = np.radians(CALIBRATION_TOUR_DEG)
+    worst = {}
+    for factor in (1e-6, 1.0, 4.0):
+        imu = replace(STIM300, acc_bias_instability_m_s2=factor * STIM300.acc_bias_instability_m_s2)
+        worst[factor] = tour_sigma(robot, tour, PAPER_POSES, params=CalibrationParams(imu=imu)).max()
+    assert worst[1e-6] < 0.7 * worst[1.0] and worst[4.0] > 1.5 * worst[1.0]
