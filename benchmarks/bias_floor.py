@@ -25,7 +25,10 @@ accelerometer readings by the biases. From the pair:
 
 ``--seed N`` simulates both recordings of each pair from the named recordings' scenarios with
 seed N instead of loading the shipped ones: the same comparison on data no estimator was tuned
-on. Simulating the six pairs' twins takes about 2 minutes of CPU (twice that with ``--seed``).
+on. The shipped recordings are bit for bit what the plant simulates only on the kind of CPU that
+wrote them; elsewhere each is simulated again with its own seed beside its twin, and the output
+says so (``recording_and_twin``). Simulating the six pairs' twins takes about 2 minutes of CPU
+(twice that with ``--seed`` or on another CPU).
 """
 
 from __future__ import annotations
@@ -55,13 +58,36 @@ def unbiased_twin(folder: str, seed: int | None = None) -> Recording:
     return simulate_shipped(folder, PlantConfig(imu_errors=Stim300Errors(accelerometer_bias=False)), seed)
 
 
+def twins(recording: Recording, twin: Recording) -> bool:
+    """Whether two recordings have the same frames but for the accelerometers (stamps and gyros
+    bit for bit)."""
+    fb, fb_twin = recording.frame_batch(), twin.frame_batch()
+    return np.array_equal(fb.t, fb_twin.t) and np.array_equal(fb.gyro, fb_twin.gyro)
+
+
+def recording_and_twin(folder: str, seed: int | None,
+                       datasets: Path | None) -> tuple[Recording, Recording, bool]:
+    """The recording ``folder`` (shipped in ``datasets``, or with ``seed`` its scenario simulated
+    with that seed), its unbiased twin, and whether the recording had to be simulated here
+    instead of loaded. The flexible recordings come out bit for bit only on the kind of CPU that
+    wrote them (``datasets/README.md``); elsewhere the twin differs from the shipped recording in
+    the last digits of its encoders, and through the drives in its IMUs, so the pair is then
+    simulated alike on this machine."""
+    twin = unbiased_twin(folder, seed)
+    if seed is None:
+        shipped = load(datasets_dir(datasets) / folder)
+        if twins(shipped, twin):
+            return shipped, twin, False
+    return simulate_shipped(folder, seed=seed), twin, seed is None
+
+
 def floor_deflection(shipped: Recording, twin: Recording) -> np.ndarray:
     """Static-deflection error (T, n) [rad] that the accelerometer biases cause at the frames of
     ``shipped``: eq (5) on each recording's in-plane specific force, differenced, through eq (4)
     (a bias on IMU i shifts inclination i and so the deflections of links i and i + 1)."""
-    fb, fb_twin = shipped.frame_batch(), twin.frame_batch()
-    if not np.array_equal(fb.t, fb_twin.t) or not np.array_equal(fb.gyro, fb_twin.gyro):
+    if not twins(shipped, twin):
         raise ValueError(f"{shipped.path}: the twin differs in more than the accelerometers")
+    fb, fb_twin = shipped.frame_batch(), twin.frame_batch()
     f, f_twin = link_in_plane(shipped.robot, fb.acc), link_in_plane(twin.robot, fb_twin.acc)
     theta_offset = inclination(f.real, f.imag) - inclination(f_twin.real, f_twin.imag)
     return np.diff(theta_offset, axis=1, prepend=0.0)
@@ -102,11 +128,11 @@ def measure(folder: str, estimators: list[str], seed: int | None = None,
     """Floor and settled RMS of each estimator on the shipped recording (in ``datasets``, or,
     with ``seed``, its scenario simulated with that seed) and its twin: deflection per link
     [rad] under the estimator's name (in motion under ``"<name> motion"``), reflector [m] under
-    ``"<name> <model>"``."""
-    shipped = load(datasets_dir(datasets) / folder) if seed is None else simulate_shipped(folder, seed=seed)
-    twin = unbiased_twin(folder, seed)
+    ``"<name> <model>"``; under ``"resimulated"`` whether the recording was simulated again here
+    (``recording_and_twin``)."""
+    shipped, twin, resimulated = recording_and_twin(folder, seed, datasets)
     floor = floor_deflection(shipped, twin)
-    out = {"floor": settled_rms(shipped, floor),
+    out = {"resimulated": resimulated, "floor": settled_rms(shipped, floor),
            "carried floor": settled_rms(shipped, carried_floor(shipped, floor))}
     for name in estimators:
         for suffix, recording in (("", shipped), (" unbiased", twin)):
@@ -149,6 +175,9 @@ def main(argv: list[str] | None = None) -> int:
         results = dict(zip(args.names, rows, strict=True))
     if args.seed is not None:
         print(f"scenarios of the shipped recordings simulated with seed {args.seed}")
+    elif again := [folder for folder, row in results.items() if row["resimulated"]]:
+        print(f"simulated again here with their own seeds, the shipped ones being bit for bit only on "
+              f"the kind of CPU that wrote them (datasets/README.md): {', '.join(again)}")
     labels = ["floor", "carried floor"] + [f"{e}{s}" for e in estimators for s in ("", " unbiased")]
     print("settled static-deflection RMS per link [mdeg]")
     print(f"{'recording':27s} " + " ".join(f"{label:>24s}" for label in labels))

@@ -3,8 +3,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from benchmarks import metrics
-from benchmarks.bias_floor import carried_floor, floor_deflection, main
+from benchmarks import bias_floor, metrics
+from benchmarks.bias_floor import carried_floor, floor_deflection, main, recording_and_twin
 from estimation.kinematics import link_in_plane
 
 BIAS_IMU_M_S2 = np.array([[3e-3, -2e-3, 1e-3], [-4e-3, 1e-3, 0.0], [1e-3, 4e-3, -2e-3]])  # ~0.4 mg
@@ -55,3 +55,20 @@ def test_carried_floor_is_the_first_rest_held(rigid_exact):
     carried = carried_floor(rigid_exact, floor)
     before = np.flatnonzero(motion)[0] - 1
     np.testing.assert_array_equal(carried, np.broadcast_to(floor[before], floor.shape))
+
+
+def test_a_shipped_recording_this_machine_does_not_reproduce_is_simulated_again(rigid_exact, monkeypatch):
+    """On another kind of CPU the twin differs from the shipped recording in more than the
+    accelerometers; the pair is then simulated alike here, not refused."""
+    biased = _with_acc_bias(rigid_exact, BIAS_IMU_M_S2)
+    elsewhere = replace(biased, imus=tuple(replace(imu, gyro_rad_s=imu.gyro_rad_s + 1e-9)
+                                           for imu in biased.imus))
+    monkeypatch.setattr(bias_floor, "unbiased_twin", lambda folder, seed: rigid_exact)
+    monkeypatch.setattr(bias_floor, "simulate_shipped", lambda folder, seed: biased)
+    for shipped, expected, again in ((biased, biased, False), (elsewhere, biased, True)):
+        monkeypatch.setattr(bias_floor, "load", lambda path, shipped=shipped: shipped)
+        recording, twin, resimulated = recording_and_twin("paper-sim-1s", None, None)
+        assert recording is expected and twin is rigid_exact and resimulated is again
+        assert np.abs(floor_deflection(recording, twin)).max() > 2e-4
+    with pytest.raises(ValueError, match="differs in more than the accelerometers"):
+        floor_deflection(elsewhere, rigid_exact)
