@@ -143,7 +143,8 @@ def test_a_frame_of_another_arm_is_a_clear_error(name, links, paper_exp, frames)
     "kalman",
     pytest.param("smoother", marks=pytest.mark.xfail(strict=True, reason=(
         "15-17 % too large: its disturbance tracker clips each keyframe's excess at zero before "
-        "averaging; the fix (branch issue-18-nees-disturbance) moves a shipped accuracy guard"))),
+        "averaging; the fix (averaging it with its sign, Keyframer.track_disturbance; issue 18's "
+        "notes) moves a shipped accuracy guard"))),
 ])
 def test_deflection_std_at_rest_is_what_the_turn_on_biases_leave(name, paper_exp):
     """Over the rest before paper-exp-5s's first move, the accelerometer tells inclination plus
