@@ -138,6 +138,9 @@ def _tour(args: argparse.Namespace) -> int:
     from estimation.tour import MOVE_S, REST_S, design_tour, evaluation_poses, tour_sigma
     from flexsag.cli import load_robot
 
+    if args.rests < 2 or args.candidates < 1:
+        raise ValueError(f"--rests, --candidates: expected at least 2 rests and 1 candidate, got "
+                         f"{args.rests}, {args.candidates}")
     robot = load_robot(args.file)
     if robot.mechanics is None:
         raise ValueError(f"{args.file}: mechanics: absent; a tour is designed on the arm's static shape")

@@ -59,7 +59,10 @@ def test_tour_designs_rests_inside_the_ranges_and_refuses_a_bad_range(tmp_path, 
     assert len(sigma) == 2 and all(0 < s < 50 for s in sigma)
     for limits, start, message in (("30:150", None, "expected 2 ranges"),
                                    ("30:150,-30:-150", None, "joint 2: expected LO < HI"),
-                                   ("30:150,-150:-30", "0,0", "--start: expected 2 angles inside")):
+                                   ("30:150,-150:-30", "0,0", "--start: expected 2 angles inside"),
+                                   ("30:150,-150:-30", "a,b", "--start: expected angles in degrees")):
         argv = ["robot", "tour", str(out), "--limits", limits] + (["--start", start] if start else [])
         assert main(argv) == 2
         assert message in capsys.readouterr().err
+    assert main(["robot", "tour", str(out), "--limits", "30:150,-150:-30", "--rests", "1"]) == 2
+    assert "--rests, --candidates: expected at least 2 rests" in capsys.readouterr().err
