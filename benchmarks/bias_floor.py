@@ -65,15 +65,15 @@ def twins(recording: Recording, twin: Recording) -> bool:
     return np.array_equal(fb.t, fb_twin.t) and np.array_equal(fb.gyro, fb_twin.gyro)
 
 
-def recording_and_twin(folder: str, seed: int | None,
-                       datasets: Path | None) -> tuple[Recording, Recording, bool]:
+def recording_and_twin(folder: str, seed: int | None, datasets: Path | None,
+                       twin: Recording | None = None) -> tuple[Recording, Recording, bool]:
     """The recording ``folder`` (shipped in ``datasets``, or with ``seed`` its scenario simulated
-    with that seed), its unbiased twin, and whether the recording had to be simulated here
-    instead of loaded. The flexible recordings come out bit for bit only on the kind of CPU that
-    wrote them (``datasets/README.md``); elsewhere the twin differs from the shipped recording in
-    the last digits of its encoders, and through the drives in its IMUs, so the pair is then
-    simulated alike on this machine."""
-    twin = unbiased_twin(folder, seed)
+    with that seed), its unbiased twin (``twin``, else simulated), and whether the recording had
+    to be simulated here instead of loaded. The flexible recordings come out bit for bit only on
+    the kind of CPU that wrote them (``datasets/README.md``); elsewhere the twin differs from the
+    shipped recording in the last digits of its encoders, and through the drives in its IMUs, so
+    the pair is then simulated alike on this machine."""
+    twin = unbiased_twin(folder, seed) if twin is None else twin
     if seed is None:
         shipped = load(datasets_dir(datasets) / folder)
         if twins(shipped, twin):

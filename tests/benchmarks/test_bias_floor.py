@@ -1,11 +1,21 @@
+import math
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from benchmarks import bias_floor, metrics
-from benchmarks.bias_floor import carried_floor, floor_deflection, main, recording_and_twin
+from benchmarks.bias_floor import (
+    carried_floor,
+    estimator_errors,
+    floor_deflection,
+    main,
+    recording_and_twin,
+    settled_rms,
+)
 from estimation.kinematics import link_in_plane
+from sensors.recording import load
+from tests.conftest import DATASETS
 
 BIAS_IMU_M_S2 = np.array([[3e-3, -2e-3, 1e-3], [-4e-3, 1e-3, 0.0], [1e-3, 4e-3, -2e-3]])  # ~0.4 mg
 
@@ -72,3 +82,28 @@ def test_a_shipped_recording_this_machine_does_not_reproduce_is_simulated_again(
         assert np.abs(floor_deflection(recording, twin)).max() > 2e-4
     with pytest.raises(ValueError, match="differs in more than the accelerometers"):
         floor_deflection(elsewhere, rigid_exact)
+
+
+@pytest.fixture(scope="module")
+def paper_exp_and_floor(paper_exp_unbiased):
+    """paper-exp-5s (simulated again here where this CPU does not reproduce it) and its settled
+    bias floor per link, both with the robot file's nominal description."""
+    nominal = load(DATASETS / "paper-exp-5s").robot
+    shipped, twin, _ = recording_and_twin("paper-exp-5s", None, None, paper_exp_unbiased.with_robot(nominal))
+    return shipped, settled_rms(shipped, floor_deflection(shipped, twin))
+
+
+@pytest.mark.parametrize("estimator", [
+    "complementary", "kalman",
+    pytest.param("smoother", marks=pytest.mark.xfail(strict=True, reason=(
+        "30.4/58.4/30.0 against a floor of 31.4/55.3/25.2 mdeg: it carries the first rest's bias "
+        "projection across the move (carried floor 29.2/71.2/41.3); which floor the check means is "
+        "issue 14's open question"))),
+])
+def test_settled_error_within_the_bias_floor_plus_3_mdeg(estimator, paper_exp_and_floor):
+    """Issue 14's check in place of the withdrawn settled orderings: with the arm known but for
+    the accelerometer biases, every estimator's settled error is at most the floor they cause
+    plus 3 mdeg per link."""
+    recording, floor = paper_exp_and_floor
+    deflection, _ = estimator_errors(recording, estimator)
+    assert np.all(deflection["settled"] <= floor + math.radians(3e-3)), (deflection["settled"], floor)
