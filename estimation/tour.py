@@ -32,7 +32,8 @@ from estimation.calibration import (
     RestModel,
     calibrate_rests,
     mechanics_vector,
-    rest_weights,
+    rest_length,
+    rest_of_window,
 )
 from estimation.robot import RobotModel
 
@@ -47,8 +48,9 @@ def planned_rests(robot: RobotModel, q_rad: np.ndarray, rest_s: float = REST_S, 
                   params: CalibrationParams | None = None) -> list[Rest]:
     """The rests (``Rest``, one recording) that a tour of rests at encoder angles ``q_rad`` (R, n),
     each ``rest_s`` long and joined by ``move_s`` moves, gives on ``robot``'s nominal arm without
-    noise: windows as ``find_rests`` takes them, the specific force of the static shape, the gyro
-    angle its inclination change from the first rest."""
+    noise: each rest's still stretch taken as ``find_rests`` takes one (``rest_length``,
+    ``rest_of_window``), the specific force of the static shape, the gyro angle its inclination
+    change from the first rest."""
     params = params or CalibrationParams()
     q = np.atleast_2d(np.asarray(q_rad, dtype=float))
     if q.shape[1] != robot.n_links:
@@ -60,16 +62,16 @@ def planned_rests(robot: RobotModel, q_rad: np.ndarray, rest_s: float = REST_S, 
         raise ValueError(f"rest_s, move_s: expected a rest longer than {shortest:g} s and a positive "
                          f"move, got {rest_s!r}, {move_s!r}")
     theta = RestModel(robot, q).evaluate(mechanics_vector(robot.mechanics))[0]
-    g, period = robot.gravity_m_s2, 1.0 / robot.imus[0].rate_hz
+    g, period, n = robot.gravity_m_s2, 1.0 / robot.imus[0].rate_hz, robot.n_links
     rests = []
     for r, q_r in enumerate(q):
         start = r * (rest_s + move_s)
-        t0, t1 = start + params.settle_s, start + min(rest_s, params.max_rest_s)
-        t = np.arange(t0, t1, period)
-        w = rest_weights(t, t0, t1)
-        force = g * np.stack([np.sin(theta[r]), np.cos(theta[r])], axis=1)
-        rests.append(Rest(0, t0, t1, float(w @ t), q_r, force, float(period / (w @ w)),
-                          theta[r] - theta[0]))
+        still = start + np.arange(int(rest_s / period) + 1) * period  # the still stretch's stamps
+        t = still[:rest_length(still, params)]
+        force = np.broadcast_to(g * (np.sin(theta[r]) + 1j * np.cos(theta[r])), (len(t), n))
+        rests.append(rest_of_window(0, t, np.broadcast_to(q_r, (len(t), n)), force,
+                                    np.broadcast_to(theta[r] - theta[0], (len(t), n)),
+                                    np.ones((len(t), n), bool), start + params.settle_s, params))
     return rests
 
 
