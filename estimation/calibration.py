@@ -281,7 +281,8 @@ class RestModel:
         self._size = cache_size
 
     def evaluate(self, c: np.ndarray, target_m: np.ndarray | None = None):
-        key = np.r_[c, [] if target_m is None else target_m].tobytes()
+        key = np.asarray(c, dtype=float).tobytes() + (
+            b"" if target_m is None else np.asarray(target_m, dtype=float).tobytes())
         if key not in self._cache:
             robot = replace(self.robot, mechanics=scaled_mechanics(self.robot.mechanics, c))
             shape = statics.static_shape(robot, self.q_rad, order=2)
