@@ -50,7 +50,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.rests < 2:
         parser.error(f"--rests: expected at least 2, got {args.rests}")
-    robot = paper_rig(paper_mechanics(5.0)) if args.robot is None else load_robot(args.robot)
+    if args.candidates < 1:
+        parser.error(f"--candidates: expected at least 1, got {args.candidates}")
+    try:
+        robot = paper_rig(paper_mechanics(5.0)) if args.robot is None else load_robot(args.robot)
+    except (OSError, ValueError) as error:
+        parser.error(f"--robot: {error}")
     params = CalibrationParams(imu=replace(STIM300, acc_bias_instability_m_s2=1e-9)) if args.stable \
         else CalibrationParams()
     n = robot.n_links

@@ -1,7 +1,9 @@
 """``benchmarks/calibration_tour.py`` runs as its docstring says, on the paper's arm and on a
-robot file's."""
+robot file's, and refuses bad arguments by name."""
 
 import json
+
+import pytest
 
 from benchmarks.calibration_tour import main
 from flexsag.robot_cli import starting_point
@@ -32,3 +34,12 @@ def test_a_robot_file_s_tour(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "worst over 17 poses" in printed
     assert list(sigmas(printed)) == ["designed, 3 rests", "designed, first 1"]
+
+
+@pytest.mark.parametrize("argv, message", [(["--rests", "1"], "--rests"),
+                                           (["--candidates", "0"], "--candidates"),
+                                           (["--robot", "no-such.json"], "--robot")])
+def test_bad_arguments_are_clear_errors(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    assert exit_.value.code == 2 and message in capsys.readouterr().err
