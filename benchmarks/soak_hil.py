@@ -7,7 +7,8 @@ and commands over 127.0.0.1, the live loop with tool compensation (``sensors.pla
 ``--duration`` s of the paper's 5 s move followed by rest. Prints and checks:
 
 - frames lost: per IMU, loop frames with no matching sample (``HilSource.imu_stats``), and the
-  parser's CRC errors and skipped bytes (the pseudo-terminals lose nothing they carry);
+  parser's CRC errors and skipped bytes (the pseudo-terminals lose nothing they carry; the bytes
+  of the partial datagram a driver joins its stream with are not counted: ``leading_bytes``);
 - deadline misses and the worst lateness (reported; this 2-core machine misses some);
 - command steps: the largest change of the correction (desired - commanded joint angle) from one
   period to the next in the recording, against the controller's slew limit
@@ -51,7 +52,7 @@ def soak(duration_s: float, estimator: str, folder: Path) -> dict:
     recording = load(folder)
     return {"report": report, "missing": stats["missing"],
             "crc_errors": [d.parser.crc_errors for d in stats["drivers"]],
-            "bytes_skipped": [d.parser.bytes_skipped for d in stats["drivers"]],
+            "bytes_skipped": [d.parser.bytes_skipped - d.parser.leading_bytes for d in stats["drivers"]],
             "step_rad": largest_correction_step(recording),
             "limit_rad": CompensationParams().max_rate_rad_s * report.period_s}
 

@@ -26,7 +26,9 @@ class ParserStats:
     ``counter_gaps`` datagrams whose counter did not advance by the stride, 2000/f_out (mod
     256), taken from the configuration or the given scaling, else learnt from the stream;
     ``flagged`` datagrams with any status bit set; ``init_datagrams`` part-number, serial and
-    configuration datagrams seen."""
+    configuration datagrams seen; ``leading_bytes``, of ``bytes_skipped``, those before the first
+    datagram since the parser started or ``reset_counter``: a reader that opens a streaming
+    port joins it mid-datagram, which is not damage to the stream."""
 
     datagrams: int = 0
     crc_errors: int = 0
@@ -34,6 +36,7 @@ class ParserStats:
     counter_gaps: int = 0
     flagged: int = 0
     init_datagrams: int = 0
+    leading_bytes: int = 0
 
 
 class Parser:
@@ -60,6 +63,7 @@ class Parser:
         self._crlf = crlf
         self._buffer = bytearray()
         self._in_sync = True
+        self._joined = False  # a datagram seen since the start or reset_counter
         self._last_counter: int | None = None
         self._stride: int | None = None if scaling is None else self._scaling.counter_step
         self._learning_steps: list[int] = []
@@ -87,8 +91,10 @@ class Parser:
         return self._scaling
 
     def reset_counter(self) -> None:
-        """Forget the last counter (e.g. after a reconnect), so no gap is counted across it."""
+        """Forget the last counter (e.g. after a reconnect), so no gap is counted across it; the
+        bytes before the next datagram are counted as ``leading_bytes`` (joining the stream)."""
         self._last_counter = None
+        self._joined = False
 
     def feed(self, data: bytes) -> list[Datagram]:
         """Consume ``data``; return every datagram completed by it, in stream order."""
@@ -102,10 +108,9 @@ class Parser:
             length = self._candidate_length(buf[i])
             consumed = 0 if length is None else self._accept(buf, i, length, size, out)
             if consumed > 0:
-                if i > last_end:
-                    self._count("bytes_skipped", i - last_end)
+                self._skip(i - last_end)
                 i = last_end = i + consumed
-                self._in_sync, hold = True, None
+                self._in_sync, self._joined, hold = True, True, None
                 continue
             if consumed < 0:
                 hold = i if hold is None else hold
@@ -114,8 +119,7 @@ class Parser:
                 self._in_sync = False
             i += 1
         keep = size if hold is None else hold
-        if keep > last_end:
-            self._count("bytes_skipped", keep - last_end)
+        self._skip(keep - last_end)
         self._in_sync = self._in_sync and keep == last_end
         del buf[:keep]
         return out
@@ -225,15 +229,22 @@ class Parser:
                 if len(buf) >= step and _valid(buf, 0, layout.body_length, crlf):
                     self._layout, self._crlf = layout, crlf
                     self._emit(buf, 0, layout, crlf, out)
+                    self._joined = True
                     del buf[:step]
                     break
-        if buf:
-            self._count("bytes_skipped", len(buf))
-            buf.clear()
+        self._skip(len(buf))
+        buf.clear()
         return out
 
     def _count(self, name: str, n: int = 1) -> None:
         self._counters[name] += n
+
+    def _skip(self, n: int) -> None:
+        """Count ``n`` discarded bytes; before the first datagram also as leading bytes."""
+        if n > 0:
+            self._count("bytes_skipped", n)
+            if not self._joined:
+                self._count("leading_bytes", n)
 
 
 def _valid(buf: bytes | bytearray, i: int, body_length: int, crlf: bool) -> bool:

@@ -59,8 +59,9 @@ def test_hil_closes_the_loop_through_the_devices(hil_run):
         # clock writes in bursts, the terminal's buffer overflows and the emulator drops bytes
         # (a CI run here on an idle machine: plant 234 ms behind, 42-100 kB dropped per port, 2
         # CRC errors); bytes damaged in place would show CRC errors without a counter gap.
-        # A clean stream is checked as realtime below.
-        damaged = stats.crc_errors + stats.bytes_skipped
+        # A clean stream is checked as realtime below. The driver opens its port while the
+        # emulator streams, so it joins mid-datagram: those leading bytes are no damage.
+        damaged = stats.crc_errors + stats.bytes_skipped - stats.leading_bytes
         assert damaged == 0 or stats.counter_gaps > 0, stats
     assert len(rec.imus) == 3 and all(imu.t_s.size > 1000 for imu in rec.imus)
     # frames reached the estimator and its estimates the recording (one row per period that
@@ -89,6 +90,6 @@ def test_hil_keeps_the_wall_clock(hil_run):
     assert rec.encoders.t_s.size > 0.9 * 1000 * DURATION_S
     for driver in source.drivers:  # the plant kept pace: every byte parsed clean
         stats = driver.stats.parser
-        assert stats.crc_errors == 0 and stats.bytes_skipped == 0, stats
+        assert stats.crc_errors == 0 and stats.bytes_skipped == stats.leading_bytes, stats
     # frames arrive spread over the periods, not in bursts (under load: 655 of 10 000 periods)
     assert rec.estimates.t_s.size > 1000

@@ -51,7 +51,22 @@ def test_learns_format_mid_stream():
     p = Parser()
     out = p.feed(data)
     assert p.datagram_id == 0x93 and len(out) == 5
-    assert p.stats.bytes_skipped == 38 - 17
+    assert p.stats.bytes_skipped == p.stats.leading_bytes == 38 - 17
+
+
+def test_only_the_bytes_before_the_first_datagram_are_leading():
+    """A reader that joins mid-datagram skips leading bytes; a damaged datagram after that is
+    skipped as damage; after ``reset_counter`` (a reconnect) the stream is joined again."""
+    _, raw = stream(0x93, 8)
+    data = bytearray(b"".join(raw))
+    data[3 * 38 + 5] ^= 0x01  # the fourth datagram
+    p = Parser(datagram_id=0x93)
+    assert len(p.feed(bytes(data[10:4 * 38 + 20]))) == 2
+    assert len(p.feed(bytes(data[4 * 38 + 20:]))) == 4
+    assert p.stats.leading_bytes == 28 and p.stats.bytes_skipped == 28 + 38
+    p.reset_counter()
+    assert len(p.feed(bytes(data[5:3 * 38]))) == 2
+    assert p.stats.leading_bytes == 28 + 33 and p.stats.bytes_skipped == 28 + 38 + 33
 
 
 def test_learns_crlf_mid_stream():
