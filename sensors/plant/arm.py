@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimation.robot import Mechanics
-from sensors.plant.arm_kernels import kinematics, mass_and_forces
+from sensors.plant.arm_kernels import kinematics, mass_and_forces, midpoint_step
 
 
 @dataclass(frozen=True)
@@ -237,20 +237,19 @@ class FlexibleArm:
 
         Springs and dampers are trapezoidal (linearly implicit), the mass matrix and the
         nonlinear forces are evaluated at the midpoint by ``passes`` fixed-point passes:
-        (M/dt + dt/4 K + D/2) dv = Q(x_m, v_m) - K x - dt/2 K v - D v + B tau.
+        (M/dt + dt/4 K + D/2) dv = Q(x_m, v_m) - K x - dt/2 K v - D v + B tau,
+        compiled (``sensors.plant.arm_kernels.midpoint_step``).
         """
-        K, D = self.K, (self.D if damping else np.zeros_like(self.D))
-        tau = np.zeros(self.nx)
-        tau[:self.n] = motor_torque
-        static = -K @ x - 0.5 * dt * (K @ v) - D @ v + tau
-        v_mid, x_mid = v, x + 0.5 * dt * v
-        for _ in range(passes):
-            M, Q, ev = self.full_terms(x_mid, v_mid)
-            dv = np.linalg.solve(M / dt + 0.25 * dt * K + 0.5 * D, Q + static)
-            v_mid = v + 0.5 * dv
-            x_mid = x + 0.5 * dt * v_mid
-        self.last_midpoint = (ev, v_mid, dv / dt)
-        return x + dt * v_mid, v + dv
+        if passes < 1:
+            raise ValueError(f"FlexibleArm.step: passes must be at least 1, got {passes}")
+        D = self.D if damping else np.zeros_like(self.D)
+        x_new, v_new, *midpoint, v_mid, dv = midpoint_step(
+            np.asarray(x, dtype=float), np.asarray(v, dtype=float),
+            np.asarray(motor_torque, dtype=float), float(dt), int(passes), self.K, D,
+            self.motor_inertia, self.n, self._x, self._normal, self._link, self._tips, self._Psi,
+            self._dPsi, self._station_index, self.masses, self.gravity_m_s2)
+        self.last_midpoint = (Evaluation(*midpoint), v_mid, dv / dt)
+        return x_new, v_new
 
     # -- statics -----------------------------------------------------------------------------
 

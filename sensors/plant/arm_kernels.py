@@ -5,7 +5,10 @@ Why compiled: the plant evaluates the kinematics of its 25 row points two or thr
 evaluation, each costing more to dispatch than to compute: on a 2-core AMD EPYC 77 us per
 evaluation and 16 us for the mass matrix, of a 500 us step; compiled, 8 and 4 us of a 280 us
 step. ``numba.njit(cache=True)`` compiles these loops once per machine, as
-``estimation.kalman_frames`` does for the Kalman recursion. The sums run in another order than
+``estimation.kalman_frames`` does for the Kalman recursion. The step itself (``midpoint_step``:
+passes, assembly, solve) is compiled too, which leaves the Python layer one call per step: on the
+same machine 103 against 30 us for a two-pass step (``benchmarks/speed_plant.py``: paper-exp-5s in
+27.5 against 18.4 s wall). The sums run in another order than
 numpy's BLAS: the results agree with the numpy version to 2e-15 relative.
 
 The equations are the module docstring's of ``sensors.plant.arm``; names follow
@@ -118,3 +121,33 @@ def mass_and_forces(J, acc0, masses, gravity_m_s2):
         for b in range(a):
             M[a, b] = M[b, a]
     return M, Q
+
+
+@njit(cache=True)
+def midpoint_step(x, v, tau, dt, passes, K, D, motor_inertia, n, row_x, normal, link, tips,
+                  psi, dpsi, station_rows, masses, gravity_m_s2):
+    """One implicit-midpoint step of ``FlexibleArm.step`` over the full coordinates
+    x = [q_m, y]: ``passes`` fixed-point passes of
+    (M/dt + dt/4 K + D/2) dv = Q(x_m, v_m) - K x - dt/2 K v - D v + B tau,
+    with M = diag(motor inertia, M_arm(y_m)) and Q = [0, Q_arm] at the midpoint.
+
+    Returns the new x and v, the midpoint's kinematics (``kinematics``' five arrays), the
+    midpoint velocity and the step's velocity change dv.
+    """
+    nx = x.size
+    static = -(K @ x) - 0.5 * dt * (K @ v) - D @ v
+    static[:n] += tau
+    M = np.zeros((nx, nx))
+    for i in range(n):
+        M[i, i] = motor_inertia[i]
+    Q = np.zeros(nx)
+    v_mid = v.copy()
+    x_mid = x + 0.5 * dt * v
+    for _ in range(passes):
+        r, J, acc0, theta, dtheta = kinematics(x_mid[n:], v_mid[n:], n, row_x, normal, link, tips,
+                                               psi, dpsi, station_rows)
+        M[n:, n:], Q[n:] = mass_and_forces(J, acc0, masses, gravity_m_s2)
+        dv = np.linalg.solve(M / dt + 0.25 * dt * K + 0.5 * D, Q + static)
+        v_mid = v + 0.5 * dv
+        x_mid = x + 0.5 * dt * v_mid
+    return x + dt * v_mid, v + dv, r, J, acc0, theta, dtheta, v_mid, dv

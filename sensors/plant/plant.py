@@ -190,11 +190,10 @@ class FlexiblePlant:
     def _imu_readings(self, theta: np.ndarray, theta_dot: np.ndarray, acc: np.ndarray):
         """Noise-free gyro and accelerometer (n, 3) in each IMU frame: the rate of the local
         beam slope, and the specific force (acceleration + upward g) in the local tangent frame."""
-        n = theta.size
         f_local = (acc + 1j * self.robot.gravity_m_s2) * np.exp(-1j * theta)
-        zeros = np.zeros(n)
-        true_acc = np.einsum("kij,kj->ki", self._imu_R, np.stack([f_local.real, f_local.imag, zeros], 1))
-        true_gyro = np.einsum("kij,kj->ki", self._imu_R, np.stack([zeros, zeros, theta_dot], 1))
+        R = self._imu_R  # (n, 3, 3): the local tangent frame's x, y, z axes in each IMU frame
+        true_acc = R[:, :, 0] * f_local.real[:, None] + R[:, :, 1] * f_local.imag[:, None]
+        true_gyro = R[:, :, 2] * theta_dot[:, None]
         return true_gyro, true_acc
 
     def static_inclinations(self, q_motor: np.ndarray, y_guess: np.ndarray | None = None):

@@ -1,5 +1,6 @@
 """The compiled kinematics and mass matrix against their definitions, by finite differences of
-the row positions and the gravitational potential, on the paper's three-link arm."""
+the row positions and the gravitational potential, and the compiled step against its equation
+in numpy, on the paper's three-link arm."""
 
 import numpy as np
 import pytest
@@ -69,3 +70,37 @@ def test_mass_matrix_and_gravity_force_follow_from_the_row_points(arm, seed):
 
     dV = np.array([central(potential, y, np.eye(arm.ny)[j]) for j in range(arm.ny)])
     np.testing.assert_allclose(Q, -dV, atol=1e-6 * np.abs(Q).max())
+
+
+def numpy_midpoint_step(arm, x, v, tau, dt, passes):
+    """``FlexibleArm.step``'s equation written out in numpy over ``full_terms``:
+    (M/dt + dt/4 K + D/2) dv = Q(x_m, v_m) - K x - dt/2 K v - D v + B tau; also the last pass's
+    evaluation and midpoint velocity."""
+    static = -arm.K @ x - 0.5 * dt * (arm.K @ v) - arm.D @ v + np.r_[tau, np.zeros(arm.ny)]
+    v_mid, x_mid = v, x + 0.5 * dt * v
+    for _ in range(passes):
+        M, Q, ev = arm.full_terms(x_mid, v_mid)
+        dv = np.linalg.solve(M / dt + 0.25 * dt * arm.K + 0.5 * arm.D, Q + static)
+        v_mid = v + 0.5 * dv
+        x_mid = x + 0.5 * dt * v_mid
+    return x + dt * v_mid, v + dv, ev, v_mid
+
+
+@pytest.mark.parametrize("passes", [1, 2, 3])
+def test_the_compiled_step_is_the_midpoint_equation(arm, passes):
+    rng = np.random.default_rng(passes)
+    y, ydot = some_state(arm, passes)
+    x = np.concatenate([y[:arm.n] + rng.normal(0.0, 1e-3, arm.n), y])
+    v = np.concatenate([ydot[:arm.n], ydot])
+    tau = rng.normal(0.0, 50.0, arm.n)
+    x_new, v_new = arm.step(x, v, tau, 5e-4, passes=passes)
+    x_ref, v_ref, ev_ref, v_mid_ref = numpy_midpoint_step(arm, x, v, tau, 5e-4, passes)
+    ev, v_mid, _ = arm.last_midpoint
+    np.testing.assert_allclose(x_new, x_ref, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(v_new, v_ref, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(v_mid, v_mid_ref, rtol=1e-12, atol=1e-13)
+    for field in ("r", "J", "acc0", "theta", "dtheta"):
+        np.testing.assert_allclose(getattr(ev, field), getattr(ev_ref, field), rtol=1e-12, atol=1e-13,
+                                   err_msg=field)
+    with pytest.raises(ValueError, match="passes must be at least 1"):
+        arm.step(x, v, tau, 5e-4, passes=0)
