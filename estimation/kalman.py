@@ -23,9 +23,12 @@ Two stages per link i (IMU i on link i), run for every frame:
    averaged over ``static_average_s``, with the ringing as coloured noise of the power the
    residual shows around its slow mean. theta_i - Q_i is not taken in while theta's coasting
    error (from a gap in the gyro) that the accelerometer has not yet corrected exceeds a
-   window's noise: that error is common to every window after the gap, no average removes it
-   (taken in, a 0.5 s outage while paper-sim-1s rings left 15-42 mdeg at its end against the
-   run without, 1.8-9.4 mdeg without). A block over which the encoders moved (a compensation
+   window's noise: that error is common to every window after the gap, no average removes it.
+   Meanwhile the accelerometer's own inclination less Q_i is taken in, with its noise, the
+   unmodelled accelerations and the ringing as its variance. (A 0.5 s outage of link 2's IMU
+   at the end of paper-sim-1s's move or while it rings, against the run without, at its end:
+   the coasted theta taken in left 15-42 mdeg; theta waited for alone 1.8-73 mdeg; with the
+   accelerometer meanwhile 0.8-3.9 mdeg.) A block over which the encoders moved (a compensation
    controller slewing the joints while the reference rests) is not used. In motion the dynamic
    deflection dominates theta_i - Q_i and the pose model alone carries S: it does not lag
    behind a move, and what is learned at one pose carries to the next. An accelerometer bias

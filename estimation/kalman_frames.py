@@ -227,9 +227,16 @@ def link_step(links, coefs, all_sums, counts, i: int, c, dt: float, ok: bool, om
     if at_rest and link[RUNNING_S] >= c[AVERAGE_S]:
         r_static = link[P_TT] + c[RINGING_COLORED] * (c[DYNAMIC_REST2] + ringing2)
         # theta's coasting error not yet corrected is common to every window after a gap, so
-        # no average removes it: theta - Q measures S again once it is below a window's noise
+        # no average removes it: theta - Q measures S again once it is below a window's noise;
+        # until then the accelerometer's own inclination does (a sample the gate let through),
+        # with its noise, the unmodelled accelerations and the ringing
         if link[COAST_VAR] * c[AVERAGE_S] <= r_static * dt:
             accumulate_static(sums, residual, r_static, phi)
+        elif used:
+            offset = math.atan2(fx, fy) - link[THETA]
+            offset = math.atan2(math.sin(offset), math.cos(offset))
+            r_acc = r / (c[G] * c[G]) + c[RINGING_COLORED] * (c[DYNAMIC_REST2] + ringing2)
+            accumulate_static(sums, residual + offset, r_acc, phi)
     return used
 
 

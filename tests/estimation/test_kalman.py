@@ -187,18 +187,19 @@ def test_deflection_std_is_consistent_over_seeds(fresh_paper_sims):
 
 
 
-def test_a_long_imu_outage_while_ringing_is_not_learned_as_deflection():
-    """Link 2's IMU out for 0.5 s at 5, 6, 8 or 10 s of paper-sim-1s, the links ringing by up to
-    0.25 deg: theta comes back off by its coasting error, which the accelerometer corrects only
-    slowly while the arm rings. The static stage waits for that (``COAST_VAR``): at the end the
-    static deflection is within 10 mdeg RMS of the run without the outage (measured 6.9; what
-    is left is what the clean run learns while theta is being corrected). Taking the coasted
-    theta in as deflection left 30 mdeg RMS (42 after the outage at 8 s)."""
+def test_a_long_imu_outage_while_moving_or_ringing_is_recovered():
+    """Link 2's IMU out for 0.5 s at 2.5 s (the end of paper-sim-1s's move), 5, 6, 8 or 10 s (the
+    links ringing by up to 0.25 deg): theta comes back off by its coasting error, which the
+    accelerometer corrects only slowly while the arm rings. The static stage does not take the
+    coasted theta in as deflection (``COAST_VAR``: that left 30 mdeg RMS, 42 after the outage at
+    8 s), and until theta is corrected it takes the accelerometer's own inclination instead: at
+    the end the static deflection is within 3 mdeg RMS of the run without the outage (measured
+    2.1; waiting on theta alone left 33, the outage at 2.5 s 73 mdeg off)."""
     recording = load(DATASETS / "paper-sim-1s")
     fb = recording.frame_batch()
     clean = KalmanEstimator(recording.robot).run(fb)
     differences = []
-    for start_s in (5.0, 6.0, 8.0, 10.0):
+    for start_s in (2.5, 5.0, 6.0, 8.0, 10.0):
         out = (fb.t >= start_s) & (fb.t < start_s + 0.5)
         gyro, acc = fb.gyro.copy(), fb.acc.copy()
         gyro[out, 1] = acc[out, 1] = np.nan
@@ -206,4 +207,4 @@ def test_a_long_imu_outage_while_ringing_is_not_learned_as_deflection():
         assert holed.valid[-1].all()
         differences.append(holed.deflection[-1] - clean.deflection[-1])
     rms = np.sqrt(np.mean(np.square(np.array(differences)[:, 1:])))  # links 2 and 3 (eq 4)
-    assert np.degrees(rms) < 10e-3, np.degrees(differences) * 1e3
+    assert np.degrees(rms) < 3e-3, np.degrees(differences) * 1e3
