@@ -9,7 +9,9 @@ and commands over 127.0.0.1, the live loop with tool compensation (``sensors.pla
 - frames lost: per IMU, loop frames with no matching sample (``HilSource.imu_stats``), and the
   parser's CRC errors and skipped bytes (the pseudo-terminals lose nothing they carry; the bytes
   of the partial datagram a driver joins its stream with are not counted: ``leading_bytes``);
-- deadline misses and the worst lateness (reported; this 2-core machine misses some);
+- deadline misses and the worst lateness (reported; this 2-core machine misses some), and the
+  commands the loop still sent after the plant's run had ended (a loop that lagged by more than
+  the plant's 1 s margin; reported);
 - command steps: the largest change of the correction (desired - commanded joint angle) from one
   period to the next in the recording, against the controller's slew limit
   (``CompensationParams.max_rate_rad_s`` x period).
@@ -53,6 +55,7 @@ def soak(duration_s: float, estimator: str, folder: Path) -> dict:
     return {"report": report, "missing": stats["missing"],
             "crc_errors": [d.parser.crc_errors for d in stats["drivers"]],
             "bytes_skipped": [d.parser.bytes_skipped - d.parser.leading_bytes for d in stats["drivers"]],
+            "commands_unsent": stats["commands_unsent"],
             "step_rad": largest_correction_step(recording),
             "limit_rad": CompensationParams().max_rate_rad_s * report.period_s}
 
@@ -70,7 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{args.duration:g} s HIL, {args.estimator}: {report.periods} periods, {report.frames} frames; "
           f"frames without a sample per IMU {r['missing']}, CRC errors {r['crc_errors']}, bytes "
           f"skipped {r['bytes_skipped']}; deadline misses {report.deadline_misses}, worst lateness "
-          f"{report.worst_lateness_s * 1e3:.1f} ms; largest correction step "
+          f"{report.worst_lateness_s * 1e3:.1f} ms; commands after the plant's end "
+          f"{r['commands_unsent']}; largest correction step "
           f"{np.degrees(r['step_rad']) * 1e3:.2f} mdeg (slew limit {np.degrees(r['limit_rad']) * 1e3:.2f} "
           f"mdeg per period): {'pass' if lost == 0 and steps_ok else 'FAIL'}")
     return 0 if lost == 0 and steps_ok else 1

@@ -128,6 +128,8 @@ class PlantLink:
         self.encoder_log: collections.deque = collections.deque()
         """Every encoder sample read, for the recorder to drain."""
         self.closed_by_plant = False
+        self.commands_unsent = 0
+        """Commands not sent because the plant had closed the link (its run ended first)."""
 
     def _receive(self) -> None:
         while not self.closed_by_plant:
@@ -161,8 +163,15 @@ class PlantLink:
                 for v in _drain(self._queues[b"G"])]
 
     def send_command(self, t_s: float, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
+        """Send a joint command; once the plant has closed the link (a reset or a broken pipe
+        here, or the end of its stream read by ``_receive``), count it as unsent instead."""
         if not self.closed_by_plant:
-            self.sock.sendall(pack(b"C", t_s, q, qd, qdd))
+            try:
+                self.sock.sendall(pack(b"C", t_s, q, qd, qdd))
+                return
+            except ConnectionError:
+                self.closed_by_plant = True
+        self.commands_unsent += 1
 
     def close(self) -> None:
         try:

@@ -103,8 +103,10 @@ class HilSource:
 
     @property
     def imu_stats(self) -> dict:
-        """Per IMU: frames without a matching sample, driver statistics."""
-        return {"missing": self.imu.missing.tolist(), "drivers": [d.stats for d in self.drivers]}
+        """Per IMU: frames without a matching sample, driver statistics; the loop's commands the
+        plant did not take because its run had ended (the loop lagged past the plant's margin)."""
+        return {"missing": self.imu.missing.tolist(), "drivers": [d.stats for d in self.drivers],
+                "commands_unsent": self.link.commands_unsent}
 
 
 def _separate_cores(plant_pid: int) -> set[int] | None:

@@ -93,3 +93,23 @@ def test_hil_keeps_the_wall_clock(hil_run):
         assert stats.crc_errors == 0 and stats.bytes_skipped == stats.leading_bytes, stats
     # frames arrive spread over the periods, not in bursts (under load: 655 of 10 000 periods)
     assert rec.estimates.t_s.size > 1000
+
+
+def test_a_command_after_the_plant_has_gone_is_counted_not_raised():
+    """The plant's run ends before a loop that lags: its socket resets under the next command."""
+    import socket
+    import struct
+
+    from sensors.plant.hil import PlantLink
+
+    server = socket.create_server(("127.0.0.1", 0))
+    link = PlantLink(server.getsockname()[1], 3)
+    peer, _ = server.accept()
+    peer.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+    peer.close()  # a reset, as a plant process that exits with the link open
+    server.close()
+    q = np.zeros(3)
+    for k in range(50):
+        link.send_command(float(k), q, q, q)
+    assert link.closed_by_plant and 0 < link.commands_unsent <= 50
+    link.close()
