@@ -22,8 +22,8 @@ STRIDE_LEARNING = 3
 @dataclass(frozen=True)
 class ParserStats:
     """Read-only counters: ``datagrams`` yielded; ``crc_errors`` candidates at the in-sync
-    position whose CRC (or CRLF) failed; ``bytes_skipped`` discarded while out of sync;
-    ``counter_gaps`` datagrams whose counter did not advance by the stride, 2000/f_out (mod
+    position whose CRC (or CRLF) failed, after the first datagram; ``bytes_skipped`` discarded
+    while out of sync; ``counter_gaps`` datagrams whose counter did not advance by the stride, 2000/f_out (mod
     256), taken from the configuration or the given scaling, else learnt from the stream;
     ``flagged`` datagrams with any status bit set; ``init_datagrams`` part-number, serial and
     configuration datagrams seen; ``leading_bytes``, of ``bytes_skipped``, those before the first
@@ -114,7 +114,7 @@ class Parser:
                 continue
             if consumed < 0:
                 hold = i if hold is None else hold
-            elif i == last_end and self._in_sync and self._layout is not None:
+            elif i == last_end and self._in_sync and self._joined and self._layout is not None:
                 self._count("crc_errors")  # the datagram expected here is damaged
                 self._in_sync = False
             i += 1

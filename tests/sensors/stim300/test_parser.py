@@ -67,6 +67,11 @@ def test_only_the_bytes_before_the_first_datagram_are_leading():
     p.reset_counter()
     assert len(p.feed(bytes(data[5:3 * 38]))) == 2
     assert p.stats.leading_bytes == 28 + 33 and p.stats.bytes_skipped == 28 + 38 + 33
+    assert p.stats.crc_errors == 1  # the damaged fourth datagram
+    # a join whose first byte looks like the ID: the candidate there fails, which is no CRC error
+    joined = Parser(datagram_id=0x93)
+    assert len(joined.feed(b"\x93" + bytes(10) + b"".join(raw))) == 8
+    assert joined.stats.crc_errors == 0 and joined.stats.leading_bytes == 11
 
 
 def test_learns_crlf_mid_stream():
