@@ -97,8 +97,8 @@ def paper_exp_and_floor(paper_exp_unbiased):
     "complementary", "kalman",
     pytest.param("smoother", marks=pytest.mark.xfail(strict=True, reason=(
         "30.4/58.4/30.0 against a floor of 31.4/55.3/25.2 mdeg: it carries the first rest's bias "
-        "projection across the move (carried floor 29.2/71.2/41.3); which floor the check means is "
-        "issue 14's open question"))),
+        "projection across the move (carried floor 29.2/71.2/41.3), a floor that is below the "
+        "rest-only one on other recordings (joint3-2s): issue 14, blocked"))),
 ])
 def test_settled_error_within_the_bias_floor_plus_3_mdeg(estimator, paper_exp_and_floor):
     """Issue 14's check in place of the withdrawn settled orderings: with the arm known but for
