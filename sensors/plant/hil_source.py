@@ -42,15 +42,14 @@ class HilSource:
         self.tracker_frame, self.truth_rig = recorded_truth(rig, self.robot)
         self.moves = moves
         n = self.robot.n_links
-        self.process, ports, tcp_port = start_process(config, q0_rad, seed, duration_s)
+        self.process, ports, self._tcp_port = start_process(config, q0_rad, seed, duration_s)
         self.ports = ports
         self._affinity = _separate_cores(self.process.pid)
-        self.link = PlantLink(tcp_port, n)
+        self.link: PlantLink | None = None
+        """The rig link, connected by ``start``: the plant runs from then on."""
         self.drivers = [Stim300Serial(p, baudrate=baudrate) for p in ports]
         self._raw = [collections.deque() for _ in range(n)]
-        self.imu = LiveImuSource(self.drivers, self.link, reference=self._reference,
-                                 imu_period_s=1.0 / self.robot.imus[0].rate_hz,
-                                 tap=lambda k, s: self._raw[k].append(s), threaded=False)
+        self.imu: LiveImuSource | None = None
         self.epoch = 0.0
         self._ref_rate_hz = 1000.0
         grid = np.arange(int((duration_s + 1.0) * self._ref_rate_hz) + 1) / self._ref_rate_hz
@@ -62,8 +61,16 @@ class HilSource:
         return self._ref[0][k], self._ref[1][k], self._ref[2][k]
 
     def start(self) -> None:
+        """Open the ports, then connect: the plant (the hardware's power-on) starts streaming
+        only now, as a device does, so no datagram has waited in a port or in an emulator's
+        backlog before the driver reads it; a stale first batch read as fresh would stamp it
+        late, and the clock would take that back only gradually over the next samples."""
         for d in self.drivers:
             d.open()
+        self.link = PlantLink(self._tcp_port, self.robot.n_links)
+        self.imu = LiveImuSource(self.drivers, self.link, reference=self._reference,
+                                 imu_period_s=1.0 / self.robot.imus[0].rate_hz,
+                                 tap=lambda k, s: self._raw[k].append(s), threaded=False)
         self.epoch = self.imu.epoch_s = time.monotonic()
         self.imu.start()
 
@@ -88,8 +95,9 @@ class HilSource:
             self.link.send_command(self.epoch + t_s, q_ref, qd_ref, qdd_ref)
 
     def close(self) -> None:
-        self.imu.stop()
-        self.link.close()
+        if self.imu is not None:
+            self.imu.stop()
+            self.link.close()
         for d in self.drivers:
             d.close()
         try:

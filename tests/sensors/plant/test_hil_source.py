@@ -59,11 +59,15 @@ def test_hil_closes_the_loop_through_the_devices(hil_run):
         # clock writes in bursts, the terminal's buffer overflows and the emulator drops bytes
         # (a CI run here on an idle machine: plant 234 ms behind, 42-100 kB dropped per port, 2
         # CRC errors); bytes damaged in place would show CRC errors without a counter gap.
-        # A clean stream is checked as realtime below. The driver opens its port while the
-        # emulator streams, so it joins mid-datagram: those leading bytes are no damage.
+        # A clean stream is checked as realtime below. Leading bytes (a driver that joins a
+        # stream mid-datagram) would be no damage either.
         damaged = stats.crc_errors + stats.bytes_skipped - stats.leading_bytes
         assert damaged == 0 or stats.counter_gaps > 0, stats
     assert len(rec.imus) == 3 and all(imu.t_s.size > 1000 for imu in rec.imus)
+    # the plant is switched on by the source's start, after the ports are open: no sample from
+    # before it waited in a socket, a port or an emulator's backlog (before, the plant ran from
+    # the source's construction, and the loop's setup time came stale into its first reads)
+    assert rec.encoders.t_s[0] > -0.01
     # frames reached the estimator and its estimates the recording (one row per period that
     # received frames: how many periods did depends on the wall clock, checked as realtime below)
     assert report.frames > 1000 and rec.estimates.t_s.size > 0
