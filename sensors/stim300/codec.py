@@ -323,9 +323,6 @@ def _triple(data: bytes, offset: int, width: int) -> list[int]:
             int.from_bytes(data[offset + 2 * width:offset + 3 * width], "big", signed=True)]
 
 
-
-
-
 def decode(data: bytes, scaling: Scaling = DEFAULT_SCALING, check_crc: bool = True) -> Datagram:
     """Decode one normal-mode datagram (without CRLF) from ``data``; raises ``ValueError`` on an
     unknown ID, a wrong length or (with ``check_crc``) a CRC mismatch."""
