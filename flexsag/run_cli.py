@@ -116,9 +116,9 @@ def run(args: argparse.Namespace) -> int:
         robot = source.robot if described is None else described  # a calibrated file: its values
         estimator = loop_estimator(args.estimator, robot, **parse_params(args.param))
         # beside the loop: the tool step and the recording (children of this process), with the
-        # simulated plant; the HIL plant runs from its construction on and pins this process to
-        # one core, so children started after it would cost its run their start-up (about 1 s
-        # each) and share the loop's core: there both stay in the loop
+        # simulated plant; the HIL source pins this process to one core when it is built (its
+        # plant gets the other), so children started after it would share the loop's core:
+        # there both stay in the loop
         beside = args.plant == "sim"
         controller = make_controller(robot, estimator, None, args.compensation, args.force, compensate,
                                      background_tool=beside)
