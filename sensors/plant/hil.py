@@ -35,6 +35,8 @@ from sensors.rig_link import FrameReader, LinkStats, check_bind, hello, pack
 from sensors.stim300.emulator import Emulator, EmulatorGroup, PlantFeed
 
 HOST = "127.0.0.1"
+ACCEPT_TIMEOUT_S = 30.0
+"""How long the plant process waits for the controller to connect before it gives up [s]."""
 
 
 def serve(config: PlantConfig, q0_rad: np.ndarray, seed: int, duration_s: float, report,
@@ -93,7 +95,7 @@ def serve(config: PlantConfig, q0_rad: np.ndarray, seed: int, duration_s: float,
     emulators = EmulatorGroup([Emulator(stream, rate_hz=rate) for stream in feed.streams()], rate,
                               on_tick=receive)
     report(emulators.open(), listener.getsockname()[1])
-    listener.settimeout(30.0)
+    listener.settimeout(ACCEPT_TIMEOUT_S)
     sock, _ = listener.accept()
     sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     try:

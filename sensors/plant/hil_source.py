@@ -14,7 +14,7 @@ from dataclasses import replace
 import numpy as np
 
 from estimation.child_process import set_process_affinity, usable_cores
-from sensors.plant.hil import PlantLink, start_process
+from sensors.plant.hil import ACCEPT_TIMEOUT_S, PlantLink, start_process
 from sensors.plant.plant import PlantConfig, true_rig
 from sensors.plant.realism import recorded_truth
 from sensors.source import SourceBlock, Trajectory
@@ -23,7 +23,9 @@ from sensors.stim300.live import LiveImuSource
 
 
 class HilSource:
-    """``LoopSource`` over the HIL plant process; loop time 0 is when ``start`` is called.
+    """``LoopSource`` over the HIL plant process; loop time 0 is when ``start`` is called, and the
+    plant runs from then on. Call it within ``ACCEPT_TIMEOUT_S`` of construction: the plant
+    process waits that long for the loop, then exits.
 
     ``moves`` is the desired trajectory (``Trajectory``): its rates feed the frames' ``qd``/``qdd`` (as the
     reference of a live source on hardware). ``midpoint_passes`` of the plant (default 1, see
@@ -65,6 +67,10 @@ class HilSource:
         only now, as a device does, so no datagram has waited in a port or in an emulator's
         backlog before the driver reads it; a stale first batch read as fresh would stamp it
         late, and the clock would take that back only gradually over the next samples."""
+        if self.process.poll() is not None:
+            raise RuntimeError(f"HIL plant process exited (status {self.process.returncode}) before "
+                               f"start: it waits {ACCEPT_TIMEOUT_S:g} s after it is built for the loop "
+                               f"to connect")
         for d in self.drivers:
             d.open()
         self.link = PlantLink(self._tcp_port, self.robot.n_links)
@@ -113,6 +119,8 @@ class HilSource:
     def imu_stats(self) -> dict:
         """Per IMU: frames without a matching sample, driver statistics; the loop's commands the
         plant did not take because its run had ended (the loop lagged past the plant's margin)."""
+        if self.imu is None:
+            raise RuntimeError("imu_stats: the source has not been started")
         return {"missing": self.imu.missing.tolist(), "drivers": [d.stats for d in self.drivers],
                 "commands_unsent": self.link.commands_unsent}
 

@@ -117,3 +117,14 @@ def test_a_command_after_the_plant_has_gone_is_counted_not_raised():
         link.send_command(float(k), q, q, q)
     assert link.closed_by_plant and 0 < link.commands_unsent <= 50
     link.close()
+
+
+def test_a_source_started_after_its_plant_has_gone_says_so():
+    source = HilSource(plant_config("paper-exp-5s"), MOVE(np.zeros(1))[0][0], 1, DURATION_S, MOVE)
+    source.process.kill()
+    source.process.wait()
+    with pytest.raises(RuntimeError, match=r"HIL plant process exited \(status -9\) before start"):
+        source.start()
+    with pytest.raises(RuntimeError, match="imu_stats: the source has not been started"):
+        source.imu_stats  # noqa: B018
+    source.close()
