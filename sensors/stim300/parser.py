@@ -23,8 +23,9 @@ STRIDE_LEARNING = 3
 class ParserStats:
     """Read-only counters: ``datagrams`` yielded; ``crc_errors`` candidates at the in-sync
     position whose CRC (or CRLF) failed, after the first datagram; ``bytes_skipped`` discarded
-    while out of sync; ``counter_gaps`` datagrams whose counter did not advance by the stride, 2000/f_out (mod
-    256), taken from the configuration or the given scaling, else learnt from the stream;
+    while out of sync; ``counter_gaps`` datagrams whose counter did not advance by the stride,
+    2000/f_out (mod 256), taken from the configuration or the given scaling, else learnt from the
+    stream;
     ``flagged`` datagrams with any status bit set; ``init_datagrams`` part-number, serial and
     configuration datagrams seen; ``leading_bytes``, of ``bytes_skipped``, those before the first
     datagram since the parser started or ``reset_counter``: a reader that opens a streaming

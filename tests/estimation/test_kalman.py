@@ -186,7 +186,6 @@ def test_deflection_std_is_consistent_over_seeds(fresh_paper_sims):
     assert np.all((nees > 0.5) & (nees < 2.0)), nees
 
 
-
 def test_a_long_imu_outage_while_moving_or_ringing_is_recovered():
     """Link 2's IMU out for 0.5 s at 2.5 s (the end of paper-sim-1s's move), 5, 6, 8 or 10 s (the
     links ringing by up to 0.25 deg): theta comes back off by its coasting error, which the
