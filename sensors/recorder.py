@@ -103,15 +103,19 @@ class Recorder(BlockTicks):
         rows = self._rows.get(stream)
         if rows is None:
             raise KeyError(f"{stream!r}: not a stream of this recording ({sorted(self._rows)})")
-        row = [float(t_s)]
+        row = [t_s]
         for v in values:
             if isinstance(v, np.ndarray):
                 row.extend(v.ravel().tolist())
             else:
-                row.append(v.item() if isinstance(v, np.generic) else v)
+                row.append(v)
         if len(row) != self._width[stream]:
             raise ValueError(f"{stream}: expected {self._width[stream]} values with t_s, got {len(row)}")
-        rows.append(",".join(map(_cell, row)))
+        try:
+            cells = list(map(float, row))
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"{stream}: not a number: {error}") from error
+        rows.append(self._text(stream, cells))
 
     def write_rows(self, stream: str, rows: np.ndarray) -> None:
         """Queue rows (m, columns) of ``stream`` as numbers, the time stamp first; the
@@ -122,11 +126,14 @@ class Recorder(BlockTicks):
         if rows.ndim != 2 or rows.shape[1] != self._width[stream]:
             raise ValueError(f"{stream}: expected rows of {self._width[stream]} values with t_s, "
                              f"got shape {rows.shape}")
-        integer = self._integer[stream]
-        for row in rows.tolist():
-            for j in integer:
-                row[j] = int(row[j])
-            self._rows[stream].append(",".join(map(_cell, row)))
+        self._rows[stream].extend(self._text(stream, row) for row in rows.tolist())
+
+    def _text(self, stream: str, cells: list[float]) -> str:
+        """One CSV row: shortest round-trip text of each number, the ``INTEGER_COLUMNS`` as
+        integers."""
+        for j in self._integer[stream]:
+            cells[j] = int(cells[j])
+        return ",".join(map(repr, cells))
 
     def flush(self) -> None:
         """Append every queued row to its file now."""
@@ -175,8 +182,3 @@ def stream_columns(robot: RobotModel, streams: tuple[str, ...],
                "estimates": estimates_columns(n, estimate_std)}
     headers.update({name: layouts[name] for name in streams})
     return headers
-
-
-def _cell(value: float | int | bool) -> str:
-    """Shortest round-trip text of a number (bools as 0/1)."""
-    return repr(int(value)) if isinstance(value, bool) else repr(value)

@@ -74,7 +74,11 @@ def test_bad_rows_and_folders_are_refused(tmp_path):
         rec.write("commands", 0.0, np.zeros(2))
     with pytest.raises(KeyError, match="truth"):
         rec.write("truth", 0.0, np.zeros(9))
+    for bad in ("x", None, [1.0]):  # never text in a number's cell
+        with pytest.raises(ValueError, match="commands: not a number"):
+            rec.write("commands", 0.0, np.zeros(2), bad)
     rec.close()
+    assert (tmp_path / "r" / "commands.csv").read_text().splitlines()[1:] == []
     with pytest.raises(FileExistsError, match="already holds a recording"):
         Recorder(tmp_path / "r", paper_rig(), (), source="simulated")
     with pytest.raises(ValueError, match="block_s"):
