@@ -47,6 +47,7 @@ def serve(config: PlantConfig, q0_rad: np.ndarray, seed: int, duration_s: float,
     check_bind(host, token)
     n = config.robot.n_links
     plant = FlexiblePlant(config, q0_rad, np.random.default_rng(seed))
+    plant.load_compiled()  # before the clock starts: hardware is ready at its first sample
     command = JointCommand(-np.inf, np.asarray(q0_rad, float), np.zeros(n), np.zeros(n))
     truth = TruthSampler(plant)
     listener = socket.create_server((host, 0))

@@ -144,6 +144,13 @@ class FlexiblePlant:
         self.drives.hold(self.config.encoder.read(q0), spring_torque, self._feedforward(q0, zeros, zeros))
         self.steps = 0
 
+    def load_compiled(self) -> None:
+        """Load the arm's compiled step now (from numba's cache, or compile it without one)
+        instead of in the first ``step``, which a real-time run's first period would wait for
+        (50 ms here with the cache). One step is taken on the side and discarded: the plant's
+        state, time and random draws are unchanged."""
+        self.arm.step(self.x, self.v, np.zeros(self.arm.n), self.dt, passes=self.config.midpoint_passes)
+
     def _feedforward(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray | float:
         if not self.config.torque_feedforward:
             return 0.0

@@ -1,6 +1,8 @@
 """The simulated rig: rigid limit, IMU at rest, truth, determinism, drives."""
 
 import dataclasses
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -122,6 +124,38 @@ def test_same_seed_same_bytes(short_recording, tmp_path):
         assert path.read_bytes() == (b / path.name).read_bytes(), path.name
     other = record(PlantConfig(), MoveSequence([Q0, QF], [0.5], [1.0]), 3.0, seed=6)
     assert not np.array_equal(other.imus[0].acc_m_s2, short_recording.imus[0].acc_m_s2)
+
+
+def test_loading_the_compiled_step_leaves_the_plant_as_it_was():
+    """``load_compiled`` (the HIL plant calls it before its clock starts) steps on the side: the
+    plant then runs bit for bit as one that never called it (state, time, random draws)."""
+    moves = MoveSequence([Q0, QF], [0.02], [0.05])
+    t = np.arange(200) * PlantConfig().control_period_s
+    q, qd, qdd = moves(t)
+    plain, loaded = (FlexiblePlant(PlantConfig(), Q0, np.random.default_rng(4)) for _ in range(2))
+    loaded.load_compiled()
+    assert loaded.t == 0.0
+    for k in range(t.size):
+        a, b = plain.step(q[k], qd[k], qdd[k]), loaded.step(q[k], qd[k], qdd[k])
+        for field in ("gyro_rad_s", "acc_m_s2", "encoders_rad", "true_acc_m_s2"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+    np.testing.assert_array_equal(plain.x, loaded.x)
+    np.testing.assert_array_equal(plain.v, loaded.v)
+
+
+def test_load_compiled_loads_the_step_before_the_first_one():
+    """In a fresh interpreter, a new plant has no compiled step loaded; ``load_compiled``
+    loads it (the first ``step`` would otherwise)."""
+    code = ("import numpy as np\n"
+            "from sensors.plant.arm_kernels import midpoint_step\n"
+            "from sensors.plant.plant import FlexiblePlant, PlantConfig\n"
+            "q0 = np.radians([90.0, -90.0, -45.0])\n"
+            "plant = FlexiblePlant(PlantConfig(), q0, np.random.default_rng(0))\n"
+            "before = len(midpoint_step.signatures)\n"
+            "plant.load_compiled()\n"
+            "print(before, len(midpoint_step.signatures))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["0", "1"]
 
 
 def test_drives_track_and_respect_torque_limits():
