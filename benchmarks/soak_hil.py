@@ -9,6 +9,8 @@ and commands over 127.0.0.1, the live loop with tool compensation (``sensors.pla
 - frames lost: per IMU, loop frames with no matching sample (``HilSource.imu_stats``), and the
   parser's CRC errors and skipped bytes (the pseudo-terminals lose nothing they carry; the bytes
   of the partial datagram a driver joins its stream with are not counted: ``leading_bytes``);
+  reported beside them, the IMU-1 samples from before every IMU streamed, which precede the
+  first frame (``LiveImuSource.skipped_at_start``);
 - deadline misses and the worst lateness (reported; this 2-core machine misses some), and the
   commands the loop still sent after the plant's run had ended (a loop that lagged by more than
   the plant's 1 s margin; reported);
@@ -55,7 +57,7 @@ def soak(duration_s: float, estimator: str, folder: Path) -> dict:
     return {"report": report, "missing": stats["missing"],
             "crc_errors": [d.parser.crc_errors for d in stats["drivers"]],
             "bytes_skipped": [d.parser.bytes_skipped - d.parser.leading_bytes for d in stats["drivers"]],
-            "commands_unsent": stats["commands_unsent"],
+            "skipped_at_start": stats["skipped_at_start"], "commands_unsent": stats["commands_unsent"],
             "step_rad": largest_correction_step(recording),
             "limit_rad": CompensationParams().max_rate_rad_s * report.period_s}
 
@@ -72,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
     steps_ok = r["step_rad"] <= r["limit_rad"] * (1 + 1e-9)
     print(f"{args.duration:g} s HIL, {args.estimator}: {report.periods} periods, {report.frames} frames; "
           f"frames without a sample per IMU {r['missing']}, CRC errors {r['crc_errors']}, bytes "
-          f"skipped {r['bytes_skipped']}; deadline misses {report.deadline_misses}, worst lateness "
+          f"skipped {r['bytes_skipped']}; IMU-1 samples before every IMU streamed "
+          f"{r['skipped_at_start']}; deadline misses {report.deadline_misses}, worst lateness "
           f"{report.worst_lateness_s * 1e3:.1f} ms; commands after the plant's end "
           f"{r['commands_unsent']}; largest correction step "
           f"{np.degrees(r['step_rad']) * 1e3:.2f} mdeg (slew limit {np.degrees(r['limit_rad']) * 1e3:.2f} "

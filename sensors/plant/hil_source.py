@@ -117,11 +117,13 @@ class HilSource:
 
     @property
     def imu_stats(self) -> dict:
-        """Per IMU: frames without a matching sample, driver statistics; the loop's commands the
+        """Per IMU: frames without a matching sample, driver statistics; the IMU-1 samples from
+        before every IMU streamed (``LiveImuSource.skipped_at_start``); the loop's commands the
         plant did not take because its run had ended (the loop lagged past the plant's margin)."""
         if self.imu is None:
             raise RuntimeError("imu_stats: the source has not been started")
         return {"missing": self.imu.missing.tolist(), "drivers": [d.stats for d in self.drivers],
+                "skipped_at_start": self.imu.skipped_at_start,
                 "commands_unsent": self.link.commands_unsent}
 
 

@@ -7,6 +7,13 @@ interpolated to the frame stamp, and ``qd``/``qdd`` come from a reference trajec
 is given, else from a causal Savitzky-Golay differentiator on the encoder samples. An IMU
 sample with a status flag or after a counter gap, or a missing one, marks that IMU invalid in
 the frame; frames before the first encoder sample are invalid throughout.
+
+The first frame is the first IMU-1 sample that every IMU's stream reaches: units opened one
+after another (and each one's first normal datagram replaced by the configuration it was asked
+for) start a sample or more apart, and the IMU-1 samples from before the last one started are
+dropped and counted (``skipped_at_start``), not sent as frames that lack it. An IMU that does
+not start within ``wait_s`` does not hold the frames back: they go out without it, counted in
+``missing``.
 """
 
 from __future__ import annotations
@@ -107,6 +114,10 @@ class LiveImuSource:
         self._last = [None] * len(self.drivers)
         self.missing = np.zeros(len(self.drivers), dtype=np.int64)
         """Per IMU: frames that went out without a matching sample from it."""
+        self.skipped_at_start = 0
+        """IMU-1 samples dropped before the first frame: from before another IMU's stream began."""
+        self._first_t: list[float | None] = [None] * len(self.drivers)
+        self._framed = False
 
     def start(self) -> None:
         if not self.threaded:
@@ -130,6 +141,8 @@ class LiveImuSource:
             self._receive(k, sample)
 
     def _receive(self, k: int, sample: Sample) -> None:
+        if self._first_t[k] is None:
+            self._first_t[k] = sample.t_s
         self._queues[k].append(sample)
         if self.tap is not None:
             self.tap(k, sample)
@@ -150,8 +163,18 @@ class LiveImuSource:
                     self._receive(k, sample)
         out = []
         while self._queues[0] and self._ready(self._queues[0][0]):
-            out.append(self._frame(self._queues[0].popleft()))
+            master = self._queues[0].popleft()
+            if not self._framed and self._before_start(master):
+                self.skipped_at_start += 1
+                continue
+            self._framed = True
+            out.append(self._frame(master))
         return out
+
+    def _before_start(self, master: Sample) -> bool:
+        """Whether another IMU's first sample came later than ``master`` by more than the match
+        tolerance (its stream had not begun)."""
+        return any(first is not None and first > master.t_s + self.match_s for first in self._first_t[1:])
 
     def _ready(self, master: Sample) -> bool:
         """Every other IMU has a sample past t + tolerance and the encoders reach t, or the

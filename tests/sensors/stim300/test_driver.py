@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sensors.stim300 import Scaling, Status
-from sensors.stim300.driver import CounterClock, Stim300Serial
+from sensors.stim300.driver import CounterClock, Sample, Stim300Serial
 from sensors.stim300.emulator import Emulator, Faults, to_datagram
 from sensors.stim300.live import CausalDifferentiator, LiveImuSource
 
@@ -216,6 +216,44 @@ def test_live_source_builds_frames_from_three_ports():
     assert np.all(np.diff(t) > 0)
     qd = np.array([f.qd for f in frames[400:]])
     np.testing.assert_allclose(qd.mean(axis=0), [0.1, 0.2, 0.3], atol=0.02)
+
+
+class ScriptedDriver:
+    """A driver whose first ``poll`` returns samples at the given stamps, received a second ago
+    (so no frame waits for them), and nothing after."""
+
+    def __init__(self, stamps_s):
+        now = time.monotonic()
+        self._samples = [Sample(t, now - 1.0, np.zeros(3), np.array([0.0, 0.0, 9.81]), True, k % 256,
+                                False, Status(0), None) for k, t in enumerate(stamps_s)]
+
+    def poll(self):
+        out, self._samples = self._samples, []
+        return out
+
+
+class StillEncoders:
+    def read(self):
+        return [(t, np.zeros(3)) for t in (-1.0, 1.0)]
+
+
+def test_frames_begin_when_every_imu_streams():
+    """Streams that start apart: the first frame is IMU 1's first sample that every stream
+    reaches; the IMU-1 samples before it are skipped and counted, no frame lacks a sample."""
+    period = 0.5e-3
+    starts = (0, 2, 1)  # IMU 2 begins two samples after IMU 1, IMU 3 one
+    drivers = [ScriptedDriver([(k + start) * period for k in range(20)]) for start in starts]
+    live = LiveImuSource(drivers, StillEncoders(), threaded=False)
+    frames = live.poll()
+    assert frames[0].t == pytest.approx(2 * period)
+    assert live.skipped_at_start == 2 and live.missing.tolist() == [0, 0, 0]
+    assert len(frames) == 18 and all(f.valid.all() for f in frames)
+    # an IMU that never streams does not hold the frames back: they go out without it
+    drivers = [ScriptedDriver([k * period for k in range(20)]) for _ in range(2)] + [ScriptedDriver([])]
+    live = LiveImuSource(drivers, StillEncoders(), threaded=False)
+    frames = live.poll()
+    assert len(frames) == 20 and live.skipped_at_start == 0 and live.missing.tolist() == [0, 0, 20]
+    assert not any(f.valid[2] for f in frames)
 
 
 def test_causal_differentiator_on_a_cubic():
