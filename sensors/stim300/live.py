@@ -9,9 +9,8 @@ sample with a status flag or after a counter gap, or a missing one, marks that I
 the frame; frames before the first encoder sample are invalid throughout.
 
 The first frame is the first IMU-1 sample that every IMU's stream reaches: units opened one
-after another (and each one's first normal datagram replaced by the configuration it was asked
-for) start a sample or more apart, and the IMU-1 samples from before the last one started are
-dropped and counted (``skipped_at_start``), not sent as frames that lack it. An IMU that does
+after another start a sample or more apart, and the IMU-1 samples from before the last one
+started are dropped and counted (``skipped_at_start``), not sent as frames that lack it. An IMU that does
 not start within ``wait_s`` does not hold the frames back: they go out without it, counted in
 ``missing``.
 """
