@@ -11,6 +11,10 @@ and commands over 127.0.0.1, the live loop with tool compensation (``sensors.pla
   of the partial datagram a driver joins its stream with are not counted: ``leading_bytes``);
   reported beside them, the IMU-1 samples from before every IMU streamed, which precede the
   first frame (``LiveImuSource.skipped_at_start``);
+- the CPU the loop's process used per second of the run, in cores (the plant process prints
+  its own beside its end line): near 1, a process has no headroom on its core, and any slower
+  phase of the machine puts it behind (``benchmarks/wakeup_jitter.py`` measures the machine
+  without the work);
 - deadline misses and the worst lateness (reported; this 2-core machine misses some), and the
   commands the loop still sent after the plant's run had ended (a loop that lagged by more than
   the plant's 1 s margin; reported);
@@ -26,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -51,14 +56,16 @@ def soak(duration_s: float, estimator: str, folder: Path) -> dict:
     est = loop_estimator(estimator, source.robot)
     recorder = Recorder(folder, source.robot, (*source.streams, "reference", "commands", "estimates"),
                         source="simulated")
+    wall0, cpu0 = time.monotonic(), time.process_time()
     report = run_loop(source, est, moves, duration_s, realtime=True, recorder=recorder)
+    loop_core = (time.process_time() - cpu0) / (time.monotonic() - wall0)
     stats = source.imu_stats
     recording = load(folder)
     return {"report": report, "missing": stats["missing"],
             "crc_errors": [d.parser.crc_errors for d in stats["drivers"]],
             "bytes_skipped": [d.parser.bytes_skipped - d.parser.leading_bytes for d in stats["drivers"]],
             "skipped_at_start": stats["skipped_at_start"], "commands_unsent": stats["commands_unsent"],
-            "step_rad": largest_correction_step(recording),
+            "loop_core": loop_core, "step_rad": largest_correction_step(recording),
             "limit_rad": CompensationParams().max_rate_rad_s * report.period_s}
 
 
@@ -75,7 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{args.duration:g} s HIL, {args.estimator}: {report.periods} periods, {report.frames} frames; "
           f"frames without a sample per IMU {r['missing']}, CRC errors {r['crc_errors']}, bytes "
           f"skipped {r['bytes_skipped']}; IMU-1 samples before every IMU streamed "
-          f"{r['skipped_at_start']}; deadline misses {report.deadline_misses}, worst lateness "
+          f"{r['skipped_at_start']}; loop process using {r['loop_core']:.2f} of a core; deadline "
+          f"misses {report.deadline_misses}, worst lateness "
           f"{report.worst_lateness_s * 1e3:.1f} ms; commands after the plant's end "
           f"{r['commands_unsent']}; largest correction step "
           f"{np.degrees(r['step_rad']) * 1e3:.2f} mdeg (slew limit {np.degrees(r['limit_rad']) * 1e3:.2f} "

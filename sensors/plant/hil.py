@@ -100,16 +100,18 @@ def serve(config: PlantConfig, q0_rad: np.ndarray, seed: int, duration_s: float,
     sock, _ = listener.accept()
     sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     try:
-        epoch = time.monotonic()
+        epoch, cpu0 = time.monotonic(), time.process_time()
         emulators.start()
         emulators.wait()
     finally:
         emulators.stop()
         sock.close()
         listener.close()
-        lag = time.monotonic() - epoch - plant.t
-        print(f"HIL plant: {plant.t:.3f} s simulated, {lag * 1e3:.0f} ms behind the wall clock at the "
-              f"end, at worst {emulators.worst_backlog} datagrams behind; STIM300 emulators: "
+        wall = time.monotonic() - epoch
+        core = (time.process_time() - cpu0) / wall if wall > 0 else 0.0
+        print(f"HIL plant: {plant.t:.3f} s simulated, {(wall - plant.t) * 1e3:.0f} ms behind the wall "
+              f"clock at the end, at worst {emulators.worst_backlog} datagrams behind, using {core:.2f} "
+              f"of a core; STIM300 emulators: "
               f"{[e.stats for e in emulators.emulators]}; rig link: {reader.stats}", file=sys.stderr)
     return reader.stats
 
