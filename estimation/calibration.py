@@ -37,6 +37,7 @@ from typing import Any
 
 import gtsam
 import numpy as np
+from scipy import signal
 from gtsam.symbol_shorthand import B, C, G, M, P, T, X
 
 from flexsag.estimation import statics
@@ -91,6 +92,14 @@ class CalibrationParams:
     imu: Stim300Spec = STIM300
     """The IMUs' noise figures (``estimation.specs``): white noise, turn-on spreads and the
     accelerometer bias instability the rests' Gauss-Markov states follow."""
+    ringing_band_hz: tuple[float, float] = (0.3, 30.0)
+    """The band searched for ringing left in a rest (``rest_ringing``): the arm's modes."""
+    test_level: float = 1e-3
+    """False-alarm probability of each chi-square test of an online solution
+    (``estimation.calibration_checks``)."""
+    max_rests: int = 16
+    """The online calibration solves on at most this many rests: the newest and those whose
+    poses differ most (``estimation.online_calibration``), so that a solve's cost is bounded."""
 
 
 def rest_weights(t_s: np.ndarray, t0_s: float, t1_s: float) -> np.ndarray:
@@ -128,6 +137,17 @@ class Rest:
     gyro_angle_rad: np.ndarray
     tracker_p_m: np.ndarray | None = None
     tracker_samples: float = 0.0
+    ringing_rad: float = 0.0
+    """``rest_ringing``: the largest inclination swing left in the rest [rad], and its frequency
+    [Hz]."""
+    ringing_hz: float = math.nan
+
+    def rings(self, params: CalibrationParams, gravity_m_s2: float) -> bool:
+        """Whether the arm still rings in the rest: over a swing of amplitude a about theta the
+        mean of cos(theta + a sin wt) is J0(a) cos(theta), about (1 - a^2 / 4) cos(theta), so the
+        rest's mean specific force is off the static one by g a^2 / 4, more than the
+        ``rest_floor_m_s2`` its factor allows once a exceeds 2 sqrt(floor / g) (0.37 deg)."""
+        return self.ringing_rad > 2.0 * math.sqrt(params.rest_floor_m_s2 / gravity_m_s2)
 
 
 def find_rests(fb: FrameBatch, robot: RobotModel, recording: int = 0,
@@ -207,6 +227,24 @@ def rest_length(t_still_s: np.ndarray, params: CalibrationParams) -> int | None:
     return int(np.searchsorted(t_still_s, t_still_s[0] + params.max_rest_s, side="right"))
 
 
+def rest_ringing(t_s: np.ndarray, gyro_angle_rad: np.ndarray, params: CalibrationParams) -> tuple[float, float]:
+    """The ringing left in a rest: the largest amplitude [rad] of a sinusoid in the gyro angles
+    (N, n) at stamps ``t_s`` within ``ringing_band_hz`` (the Hann-windowed periodogram's highest
+    ordinate, its linear trend, the gyro bias, removed: a sinusoid of amplitude a has the
+    ordinate a^2 / 2, up to 15 % less between two bins) and its frequency [Hz]."""
+    if len(t_s) < 16:
+        return 0.0, math.nan
+    fs = 1.0 / float(np.median(np.diff(t_s)))
+    freq, power = signal.periodogram(gyro_angle_rad, fs, window="hann", detrend="linear",
+                                     scaling="spectrum", axis=0)
+    lo, hi = params.ringing_band_hz
+    band = (freq >= lo) & (freq <= hi)
+    if not band.any():
+        return 0.0, math.nan
+    k, link = np.unravel_index(np.argmax(power[band]), power[band].shape)
+    return math.sqrt(2.0 * power[band][k, link]), float(freq[band][k])
+
+
 def rest_of_window(recording: int, t_s, q_rad, f_link, gyro_angle_rad, valid, t0_s: float,
                    params: CalibrationParams,
                    tracker: tuple[np.ndarray, np.ndarray] | None = None) -> Rest | None:
@@ -228,9 +266,10 @@ def rest_of_window(recording: int, t_s, q_rad, f_link, gyro_angle_rad, valid, t0
             w_trk = rest_weights(tracker[0][inside], t0_s, t1)
             trk_p, trk_n = w_trk @ tracker[1][inside], float(1.0 / (w_trk @ w_trk))
     w_all = rest_weights(t_s[window], t0_s, t1)
+    ringing = rest_ringing(t_s[window], gyro_angle_rad[window], params)
     return Rest(recording, float(t0_s), t1, float(w_all @ t_s[window]), q_rad[window].mean(axis=0),
                 np.stack([f.real, f.imag], axis=1), float(np.median(np.diff(t_s[window])) / (w @ w)),
-                w_all @ gyro_angle_rad[window], trk_p, trk_n)
+                w_all @ gyro_angle_rad[window], trk_p, trk_n, *ringing)
 
 
 # -- the arm's model at the rests -------------------------------------------------------------
@@ -375,6 +414,10 @@ class Calibration:
     covariance: np.ndarray
     residuals: dict[str, Any]
     rests: list[Rest] = field(repr=False, default_factory=list)
+    fit_chi2: float = math.nan
+    """Twice the solved problem's cost, every factor whitened (priors too): chi-square with
+    ``fit_dof`` degrees of freedom (factor rows less unknowns) if the noise models hold."""
+    fit_dof: int = 0
 
     def report(self) -> str:
         lines = [f"{'value':<22}{'estimate':>14}{'1-sigma':>12}{'prior':>12}{'data alone':>12}"]
@@ -659,7 +702,10 @@ class _Problem:
             prior_sigma=dict(zip(names, prior.tolist(), strict=True)),
             data_sigma=dict(zip(names, (data_sigma * prior).tolist(), strict=True)),
             undetermined=undetermined,
-            weak_combinations=weak, covariance=cov, residuals=self._residuals(result), rests=self.rests)
+            weak_combinations=weak, covariance=cov, residuals=self._residuals(result), rests=self.rests,
+            fit_chi2=2.0 * self.graph.error(result),
+            fit_dof=sum(self.graph.at(k).dim() for k in range(self.graph.size()))
+            - sum(_dim(_get(result, k)) for k in result.keys()))
 
     def _data_only(self, result: gtsam.Values, keys: list[int], dims: list[int], index: list[int],
                    prior: np.ndarray, names: list[str]):

@@ -126,8 +126,10 @@ class FactorGraphSmoother(Estimator):
         self._use_robot(self.nominal)
         self._replace_online(OnlineCalibration(self.nominal, background=self.params.online_background)
                              if self._calibrates else None)
-        self._adopted_solve = 0  # the online solve in use (its count; 0: none)
+        self._adopted_version = 0  # the online calibration's version in use (0: the nominal)
         self._adopted_moves: int | None = None
+        self._in_use = None  # the online solution in use (None: the nominal description)
+        self._pose_checked: tuple | None = None  # (version, rest) whose pose test failed
         self._valid_from = -math.inf  # estimates are invalid before this after a break
         self._restart()
 
@@ -171,8 +173,9 @@ class FactorGraphSmoother(Estimator):
                              tuple(self._std), self._std_t, copy.deepcopy(kfr.interval),
                              tuple(kfr.z_prev), tuple(kfr.disturbance), tuple(kfr.held_rate),
                              tuple(kfr.coasted_s), copy.deepcopy(kfr.bending_prev),
-                             None if self._online is None else (self._online.snapshot(), self._adopted_solve,
-                                                                 self._adopted_moves, self.robot),
+                             None if self._online is None else (self._online.snapshot(), self._adopted_version,
+                                                                 self._adopted_moves, self._in_use,
+                                                                 self._pose_checked, self.robot),
                              self._valid_from)
 
     @state.setter
@@ -216,7 +219,8 @@ class FactorGraphSmoother(Estimator):
         kfr.bending_prev = copy.deepcopy(value.bending_prev)
         self._valid_from = value.valid_from
         if value.online is not None:
-            online, self._adopted_solve, self._adopted_moves, robot = value.online
+            (online, self._adopted_version, self._adopted_moves, self._in_use, self._pose_checked,
+             robot) = value.online
             self._replace_online(copy.deepcopy(online))
             self._use_robot(robot)
 
@@ -310,28 +314,43 @@ class FactorGraphSmoother(Estimator):
             self._online.break_stream()
 
     def _calibrate_online(self, frame: Frame) -> None:
-        """Feed the online calibration; a newer solution is adopted once the arm has stood still
-        for ``settle_s``."""
+        """Feed the online calibration; once the arm has stood still for ``settle_s``, a change
+        of its solution in use is taken: a new one if it is determined at this pose
+        (``OnlineCalibration.usable_at``, tried once per rest), the nominal description after a
+        withdrawal."""
         online = self._online
         online.add(frame)
-        if online.solves != self._adopted_solve and online.collector.still_for_s >= online.params.settle_s:
-            self._adopt(frame)
+        if online.version == self._adopted_version or online.collector.still_for_s < online.params.settle_s:
+            return
+        if online.latest is not None:
+            attempt = (online.version, online.collector.still_since_s)
+            if attempt == self._pose_checked:
+                return
+            self._pose_checked = attempt
+            if online.usable_at(frame.q) is not None:
+                return
+        self._adopt(frame)
 
     def _adopt(self, frame: Frame | None = None) -> None:
-        """Run on the newest online solution (the MAP estimate: what the rests leave
-        undetermined stays near its prior, the nominal value). The graph starts again; with a
-        ``frame`` (online) from the current estimate read with the new robot (``_warm_start``),
-        so that the estimate continues without a transient."""
+        """Run on the online calibration's solution in use (the MAP estimate: what the rests
+        leave undetermined stays near its prior, the nominal value), or on the nominal
+        description when it has none (a withdrawal). The graph starts again; with a ``frame``
+        (online) from the current estimate read with the new robot (``_warm_start``: the change's
+        1-sigma is the solution's, or the withdrawn one's prior), so that the estimate continues
+        without a transient."""
         calibration = self._online.latest
         before = None
         if frame is not None and self._smoother is not None:
             before = self._current(frame)
-        self._adopted_solve = self._online.solves
-        self._adopted_moves = self._online.latest_moves
-        self._use_robot(calibration.robot)
+        change = calibration.sigma if calibration is not None else (
+            self._in_use.prior_sigma if self._in_use is not None else None)
+        self._adopted_version = self._online.version
+        self._adopted_moves = None if calibration is None else self._online.latest_moves
+        self._in_use = calibration
+        self._use_robot(self.nominal if calibration is None else calibration.robot)
         self._restart()
-        if before is not None:
-            self._warm = self._warm_start(frame, calibration, *before)
+        if before is not None and change is not None:
+            self._warm = self._warm_start(frame, change, *before)
 
     def _acc_inclinations(self, frame: Frame) -> list[float]:
         """The accelerometers' inclination per link in ``frame`` as the robot in use reads it
@@ -350,15 +369,15 @@ class FactorGraphSmoother(Estimator):
                for kind in (THETA, BIAS, DEFLECTION)] for i in range(n)]
         return self._acc_inclinations(frame), mean, sd
 
-    def _warm_start(self, frame: Frame, calibration, z_before: list[float], mean, sd):
+    def _warm_start(self, frame: Frame, sigma: dict[str, float], z_before: list[float], mean, sd):
         """Per link (mean, 1-sigma) of theta, b and d for the first keyframe of the graph on the
         robot now in use: theta shifted by how much it reads ``frame``'s inclination differently
-        (its mount and bias), that change's 1-sigma from the calibration added to the marginal;
-        d from the shifted chain less q and the new pose model."""
+        (its mount and bias), that change's 1-sigma (``sigma`` per calibration value) added to
+        the marginal; d from the shifted chain less q and the new pose model."""
         q = frame.q.tolist()
         model = self.graph_builder.model_floats(q)
         z_after = self._acc_inclinations(frame)
-        sigma, n = calibration.sigma, self.n
+        n = self.n
         theta, offset_sd = [], []
         for i in range(n):
             theta.append(mean[i][THETA] + z_after[i] - z_before[i])
@@ -420,11 +439,13 @@ class FactorGraphSmoother(Estimator):
         self.reset()
         breaks = np.flatnonzero(self.params.breaks(fb.t, fb.q, fb.qd, -math.inf, None))
         segments = [fb.slice(a, b) for a, b in zip(np.r_[0, breaks], np.r_[breaks, len(fb)], strict=True)]
-        if self._online is not None:  # acausal: the whole recording's rests, then the solve on them
-            self._replace_online(OnlineCalibration(self.nominal))
+        if self._online is not None:  # acausal: the whole recording's rests reviewed, then its solution
+            online = OnlineCalibration(self.nominal)
+            self._replace_online(online)
             for k, segment in enumerate(segments):  # no gyro factor across a break
-                self._online.add_rests(find_rests(segment, self.nominal, k, params=self._online.params))
-            if self._online.latest is not None:
+                online.add_rests(find_rests(segment, self.nominal, k, params=online.params))
+            still = [r for r in online.collector.rests if not r.rings(online.params, self._g)]
+            if online.latest is not None and all(online.usable_at(r.q_rad) is None for r in still):
                 self._adopt()
             # a stream that continues after this batch integrates its gyro from its own start:
             # its rests are those of another recording of the same arm (no gyro factor across)

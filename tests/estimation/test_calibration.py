@@ -161,3 +161,19 @@ def test_a_compliance_the_data_put_at_or_below_zero_is_a_clear_error():
     with pytest.raises(CalibrationError, match="link2.compliance at or below zero"):
         physical_mechanics(np.r_[1.0, -0.2, 1.0, 1.0, 1.0, 1.0, 5.0], 3)
     np.testing.assert_array_equal(physical_mechanics(np.r_[np.ones(6), -0.1], 3), np.r_[np.ones(6), 0.0])
+
+
+def test_the_ringing_of_a_rest_is_its_largest_swing_in_the_gyro_angle():
+    from flexsag.estimation.calibration import Rest, rest_ringing
+
+    params = CalibrationParams()
+    t = np.arange(0.0, 8.0, 1e-3)
+    angle = np.zeros((t.size, 3))
+    angle[:, 1] = 1e-6 * t + np.radians(0.5) * np.sin(2 * np.pi * 2.1 * t)  # a gyro bias, a swing
+    amplitude, hz = rest_ringing(t, angle, params)
+    assert amplitude == pytest.approx(np.radians(0.5), rel=0.15) and hz == pytest.approx(2.1, abs=0.13)
+
+    def rest(swing_rad):
+        return Rest(0, 0.0, 8.0, 4.0, np.zeros(3), np.zeros((3, 2)), 1.0, np.zeros(3), ringing_rad=swing_rad)
+    bound = 2 * np.sqrt(params.rest_floor_m_s2 / 9.81)  # g a^2 / 4 = the rest floor
+    assert rest(1.1 * bound).rings(params, 9.81) and not rest(0.9 * bound).rings(params, 9.81)

@@ -8,9 +8,13 @@ import pytest
 
 from flexsag.controller.scenarios import CALIBRATION_TOUR_DEG
 from flexsag.estimation import create
-from flexsag.estimation.calibration import CalibrationParams, calibrate_rests, find_rests
+from scipy.spatial.transform import Rotation
+
+from flexsag.estimation.calibration import CalibrationParams, Rest, calibrate_rests, find_rests
 from flexsag.estimation.interface import FrameBatch
-from flexsag.estimation.online_calibration import OnlineCalibration, RestCollector
+from flexsag.estimation.online_calibration import OnlineCalibration, RestCollector, prune
+from flexsag.sensors.recording import load
+from tests.conftest import DATASETS
 from tests.estimation.synthetic import TRUE_BIAS, TRUE_MOUNT, nominal_robot, synthetic_tour, true_inclinations
 
 POSES_DEG = CALIBRATION_TOUR_DEG[:6]
@@ -145,9 +149,10 @@ def test_the_smoother_calibrates_itself_from_ordinary_motion(robot, tour, exact)
     # stream without dynamics (its absolute accuracy: benchmarks/scripts/online_calibration.py)
     assert np.all(errors[True] < 0.05 * errors[False]), np.degrees([errors[True], errors[False]])
     assert np.all(errors[True] < 0.05 * errors[False].min() + exact), np.degrees([errors[True], exact])
-    # in a stream the last rest is still open at its end: its own solve has not come yet
+    # in a stream the last rest is still open at its end: its own solve has not come yet; the
+    # newest solution waits for a rest it was not solved on, the one before is in use
     assert report["moves"] == len(POSES_DEG) - 2
-    assert report["in_use_after_moves"] == len(POSES_DEG) - 2
+    assert report["state"] == "adopted" and report["in_use_after_moves"] == len(POSES_DEG) - 3
 
 
 def test_batch_runs_on_the_whole_recordings_calibration_and_a_calibrated_robot_is_left_alone(
@@ -156,7 +161,8 @@ def test_batch_runs_on_the_whole_recordings_calibration_and_a_calibrated_robot_i
     smoother = create("smoother", robot, **SMOOTHER)
     error = last_rest_error(smoother, tour, truth, stream=False)
     calibration = smoother.diagnostics["calibration"]
-    assert calibration["in_use_after_moves"] == calibration["moves"] == len(POSES_DEG) - 1
+    assert calibration["moves"] == len(POSES_DEG) - 1  # the last solution has no rest to confirm it
+    assert calibration["state"] == "adopted" and calibration["in_use_after_moves"] == len(POSES_DEG) - 2
     assert np.all(error < np.radians(0.15)), np.degrees(error)  # nominal: 0.2-0.5 deg
     exact_batch = last_rest_error(create("smoother", exact_robot, **SMOOTHER), tour, truth, stream=False)
     assert np.all(error < exact_batch + np.radians(3e-3)), np.degrees([error, exact_batch])
@@ -187,7 +193,7 @@ def test_a_stream_after_a_batch_run_keeps_calibrating_on_its_own_gyro_origin(rob
     for k in range(cut, len(tour)):
         smoother.update(tour.frame(k))
     report = smoother.diagnostics["calibration"]
-    assert report["rests"] == 5 and report["in_use_after_moves"] == 4
+    assert report["rests"] == 5 and report["in_use_after_moves"] == 3
     for i in range(3):  # the rests of the stream join those of the batch, not its gyro angles
         key = f"imu{i + 1}.mount_rad"
         assert abs(report["values"][key] - TRUE_MOUNT[i]) < 3 * report["sigma"][key], key
@@ -230,3 +236,89 @@ def test_a_frame_of_another_arm_reaches_no_online_calibration(robot, tour):
     for key, value in clean_report["values"].items():
         assert report["values"][key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
     assert clean_report["rests"] >= 2
+
+
+def knocked(frames: FrameBatch, robot, link: int, t_s: float, angle_rad: float) -> FrameBatch:
+    """The frames with IMU ``link`` (0-based) turned by a further ``angle_rad`` about its joint
+    axis from ``t_s`` on (an IMU knocked in a move: the gyro does not see the turn)."""
+    R = robot.link_R_imus[link]
+    turn = R.T @ Rotation.from_rotvec([0.0, 0.0, -angle_rad]).as_matrix() @ R
+    after = frames.t >= t_s
+    acc, gyro = frames.acc.copy(), frames.gyro.copy()
+    acc[after, link] = acc[after, link] @ turn.T
+    gyro[after, link] = gyro[after, link] @ turn.T
+    return replace(frames, acc=acc, gyro=gyro)
+
+
+def test_a_rest_that_contradicts_the_solution_in_use_withdraws_it(robot):
+    poses = CALIBRATION_TOUR_DEG[:8]
+    frames = synthetic_tour(robot, poses, rest_s=6.0, move_s=3.0)
+    knock_s = 4 * 9.0 - 1.0  # in the move before the fifth rest
+    online = OnlineCalibration(robot)
+    for k in range(len(frames)):
+        online.add(knocked(frames, robot, 1, knock_s, np.radians(1.0)).frame(k))
+        if frames.t[k] == knock_s:  # before the knock: confirmed and in use
+            assert online.state == "adopted" and online.latest is not None
+            mount_before = online.latest.values["imu2.mount_rad"]
+    online.finish()
+    report = online.report()
+    assert report["withdrawn"] == 1, report["reason"]
+    # the solves started again from the contradicting rest: the later rests confirm a solution
+    # of the knocked arm, its second mount 1 deg on
+    assert report["state"] == "adopted" and online.latest_moves >= 5
+    assert abs(mount_before - TRUE_MOUNT[1]) < 1e-3
+    assert online.latest.values["imu2.mount_rad"] - mount_before == pytest.approx(np.radians(1.0), abs=0.05)
+
+
+def test_the_withdrawal_says_which_rest_and_imu_contradicted(robot):
+    frames = synthetic_tour(robot, CALIBRATION_TOUR_DEG[:5], rest_s=6.0, move_s=3.0)
+    online = OnlineCalibration(robot)
+    rests = find_rests(knocked(frames, robot, 2, 3 * 9.0 - 1.0, np.radians(0.5)), robot)
+    online.add_rests(rests[:4])  # the fourth rest is the first after the knock
+    assert online.state == "withdrawn" and online.latest is None
+    assert "IMU 3" in online.reason and "t = 28.5" in online.reason, online.reason
+
+
+def test_a_single_move_between_two_rests_is_not_used_and_the_report_says_why():
+    """The shipped paper-exp-5s (one move between two rests, a realistic rig): its solution has
+    no rest it was not solved on, so the smoother runs on the description it was given."""
+    recording = load(DATASETS / "paper-exp-5s")
+    fb = recording.frame_batch()
+    on = create("smoother", recording.robot, keyframe_hz=10.0)
+    estimates = on.run(fb)
+    report = on.diagnostics["calibration"]
+    assert report["rests"] == 2 and report["solves"] == 1
+    assert report["state"] == "waiting" and not report["in_use"] and report["in_use_after_moves"] is None
+    assert "waits for a rest it was not solved on" in report["reason"]
+    off = create("smoother", recording.robot, keyframe_hz=10.0, online_calibration=False).run(fb)
+    np.testing.assert_array_equal(estimates.deflection, off.deflection)
+
+
+def test_a_rest_where_the_arm_still_rings_is_left_out():
+    """The shipped fast-joint3: the rest after the fast move still swings by about 1.3 deg."""
+    recording = load(DATASETS / "fast-joint3")
+    smoother = create("smoother", recording.robot, keyframe_hz=10.0)
+    smoother.run(recording.frame_batch())
+    report = smoother.diagnostics["calibration"]
+    assert report["rests"] == 2 and report["ringing_rests"] == 1 and report["solves"] == 0
+    assert "still rang there" in report["reason"] and not report["in_use"]
+
+
+def test_the_solves_use_at_most_max_rests_rests(robot, tour):
+    online = OnlineCalibration(robot, CalibrationParams(max_rests=4))
+    for k in range(len(tour)):
+        online.add(tour.frame(k))
+    online.finish()
+    report = online.report()
+    assert report["rests"] == len(POSES_DEG) and report["rests_in_solve"] == 4
+    assert report["state"] == "adopted" and len(online.latest.rests) == 4
+    assert online.latest.rests[-1].t0_s == online.collector.rests[-2].t0_s  # the newest stays
+
+
+def test_prune_drops_the_older_of_the_two_nearest_poses():
+    def rest(t0, q_deg):
+        return Rest(0, t0, t0 + 5.0, t0 + 2.5, np.radians(q_deg), np.zeros((3, 2)), 1.0, np.zeros(3))
+    rests = [rest(0, (0, 0, 0)), rest(10, (30, 0, 0)), rest(20, (31, 0, 0)), rest(30, (60, 0, 0))]
+    assert [r.t0_s for r in prune(rests, 3)] == [0, 20, 30]
+    assert [r.t0_s for r in prune(rests, 2)] == [0, 30]
+    assert prune(rests, 8) == rests
