@@ -37,8 +37,8 @@ from typing import Any
 
 import gtsam
 import numpy as np
-from scipy import signal
 from gtsam.symbol_shorthand import B, C, G, M, P, T, X
+from scipy import signal
 
 from flexsag.estimation import statics
 from flexsag.estimation.interface import FrameBatch
@@ -227,7 +227,8 @@ def rest_length(t_still_s: np.ndarray, params: CalibrationParams) -> int | None:
     return int(np.searchsorted(t_still_s, t_still_s[0] + params.max_rest_s, side="right"))
 
 
-def rest_ringing(t_s: np.ndarray, gyro_angle_rad: np.ndarray, params: CalibrationParams) -> tuple[float, float]:
+def rest_ringing(t_s: np.ndarray, gyro_angle_rad: np.ndarray,
+                 params: CalibrationParams) -> tuple[float, float]:
     """The ringing left in a rest: the largest amplitude [rad] of a sinusoid in the gyro angles
     (N, n) at stamps ``t_s`` within ``ringing_band_hz`` (the Hann-windowed periodogram's highest
     ordinate, its linear trend, the gyro bias, removed: a sinusoid of amplitude a has the

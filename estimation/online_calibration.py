@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from flexsag.estimation import calibration_checks as checks
 from flexsag.estimation.calibration import (
     Calibration,
     CalibrationParams,
@@ -43,7 +44,6 @@ from flexsag.estimation.calibration import (
     rest_of_window,
     rest_signals,
 )
-from flexsag.estimation import calibration_checks as checks
 from flexsag.estimation.interface import Frame
 from flexsag.estimation.robot import RobotModel
 from flexsag.processes import ChildProcess, serve

@@ -173,9 +173,9 @@ class FactorGraphSmoother(Estimator):
                              tuple(self._std), self._std_t, copy.deepcopy(kfr.interval),
                              tuple(kfr.z_prev), tuple(kfr.disturbance), tuple(kfr.held_rate),
                              tuple(kfr.coasted_s), copy.deepcopy(kfr.bending_prev),
-                             None if self._online is None else (self._online.snapshot(), self._adopted_version,
-                                                                 self._adopted_moves, self._in_use,
-                                                                 self._pose_checked, self.robot),
+                             None if self._online is None else (
+                                 self._online.snapshot(), self._adopted_version, self._adopted_moves,
+                                 self._in_use, self._pose_checked, self.robot),
                              self._valid_from)
 
     @state.setter

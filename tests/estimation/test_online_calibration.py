@@ -5,11 +5,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from flexsag.controller.scenarios import CALIBRATION_TOUR_DEG
 from flexsag.estimation import create
-from scipy.spatial.transform import Rotation
-
 from flexsag.estimation.calibration import CalibrationParams, Rest, calibrate_rests, find_rests
 from flexsag.estimation.interface import FrameBatch
 from flexsag.estimation.online_calibration import OnlineCalibration, RestCollector, prune
