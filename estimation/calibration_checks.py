@@ -111,8 +111,7 @@ def _inclination_jacobian(robot: RobotModel, q_rad: np.ndarray, c: np.ndarray) -
 
 def _force_model(robot: RobotModel, calibration: Calibration, q_rad: np.ndarray):
     """At a rest at ``q_rad``: the in-plane specific force (n, 2) [m/s^2] the solution predicts
-    (the acc factor without its bias-instability state), its Jacobian (2 n, values) and the
-    inclinations (n,)."""
+    (the acc factor without its bias-instability state) and its Jacobian (2 n, values)."""
     n, g = robot.n_links, robot.gravity_m_s2
     x = _vector(calibration)
     b, d, c = _parts(x, n)
@@ -126,14 +125,14 @@ def _force_model(robot: RobotModel, calibration: Calibration, q_rad: np.ndarray)
         J[i, :, 4 * i:4 * i + 2] = np.eye(2)
         J[i, :, 4 * i + 2] = d_force[i]
         J[i, :, 4 * n:4 * n + c.size] = np.outer(d_force[i], dtheta[i])
-    return force, J.reshape(2 * n, x.size), theta
+    return force, J.reshape(2 * n, x.size)
 
 
 def prediction_test(calibration: Calibration, robot: RobotModel, rest: Rest,
                     params: CalibrationParams) -> str | None:
     """Test 3 (module docstring) at ``rest``, a rest the solution was not solved on."""
     n, spec = robot.n_links, params.imu
-    force, J, _ = _force_model(robot, calibration, rest.q_rad)
+    force, J = _force_model(robot, calibration, rest.q_rad)
     noise = (math.hypot(spec.acc_vrw_m_s_sqrt_s / math.sqrt(rest.effective_s), params.rest_floor_m_s2) ** 2
              + (spec.acc_bias_instability_m_s2 / 0.617) ** 2)
     cov = J @ calibration.covariance @ J.T + noise * np.eye(2 * n)
