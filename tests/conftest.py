@@ -1,4 +1,5 @@
 import fcntl
+import multiprocessing
 import os
 import pickle
 from concurrent.futures import ProcessPoolExecutor
@@ -55,6 +56,13 @@ def paper_exp_calibrated():
     return load(DATASETS / "paper-exp-5s").with_robot(calibrated)
 
 
+def process_pool() -> ProcessPoolExecutor:
+    """Two processes, one per core, spawned: a fork of a test worker while another of its threads
+    holds a lock (a solver child's reader, a thread pool) copies the lock held, and the child
+    waits on it for ever (a full run hung so, its forked children idle in a futex wait)."""
+    return ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn"))
+
+
 def once_per_session(tmp_path_factory, name: str, make):
     """``make()`` computed once per test session however many xdist workers ask for it: the first
     to take the lock computes and pickles it into the session's shared temporary folder, the
@@ -85,11 +93,22 @@ def paper_exp_unbiased(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def ringing_twin(tmp_path_factory):
+    """``fast-joint3`` simulated again with seed 122 (a rig not in datasets/), the arm known but
+    for the accelerometer biases: after the 1 s joint-3 move the arm rings through the rest, with
+    the 8 kg payload, for the rest of the recording."""
+    from flexsag.simulation import simulate_shipped
+
+    return once_per_session(tmp_path_factory, "ringing-twin",
+                            lambda: simulate_shipped("fast-joint3", seed=122).known_arm())
+
+
+@pytest.fixture(scope="session")
 def fresh_paper_sims(tmp_path_factory):
     """Three fresh flexible-plant runs of the paper's 1 s move (seeds not in datasets/), the arm
     known but for the accelerometer biases."""
     def make():
-        with ProcessPoolExecutor(max_workers=2) as pool:  # one per core
+        with process_pool() as pool:
             return list(pool.map(known_paper_sim, (11, 12, 13)))
 
     return once_per_session(tmp_path_factory, "fresh-paper-sims", make)

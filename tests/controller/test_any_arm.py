@@ -1,7 +1,6 @@
 """Any arm, end to end: a 2-link and a 4-link robot file simulate, estimate, bench and run in
 closed loop; their kinematics against an independent computation."""
 
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 
 import numpy as np
@@ -17,7 +16,7 @@ from flexsag.estimation.statics import imu_deflection, static_shape
 from flexsag.robot_cli import starting_point
 from flexsag.sensors.plant.plant import PlantConfig
 from flexsag.simulation import plant_config, simulate
-from tests.conftest import simulated_source
+from tests.conftest import process_pool, simulated_source
 
 
 def arm(n: int) -> RobotModel:
@@ -83,7 +82,7 @@ def settled_tracker_error_m(n: int, compensate: bool) -> float:
 @pytest.mark.parametrize("n", [2, 4])
 def test_closed_loop_reduces_the_settled_error(n):
     """Without and with compensation (both runs at once, one per core)."""
-    with ProcessPoolExecutor(max_workers=2) as pool:
+    with process_pool() as pool:
         without, with_ = pool.map(settled_tracker_error_m, (n, n), (False, True))
     assert without > 1e-3  # the arm sags a millimetre or more
     assert with_ < 0.2 * without, (without, with_)

@@ -2,7 +2,6 @@
 rest, on the simulated rig."""
 
 import math
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 
 import numpy as np
@@ -31,6 +30,7 @@ from flexsag.sensors.faults import FaultySource, ImuFault
 from flexsag.sensors.plant.plant import FlexiblePlant
 from flexsag.sensors.plant.sim_source import SimSource
 from flexsag.simulation import plant_config
+from tests.conftest import process_pool
 
 PARAMS = DampingParams()
 POSES_DEG = [(90.0, -90.0, 0.0), (90.0, -90.0, -90.0), (80.0, -45.0, -90.0)]
@@ -157,6 +157,6 @@ def rest_rms_m(damping):
 def test_at_rest_with_noise_and_quantisation_the_damping_adds_no_limit_cycle():
     """60 s at rest (both runs at once, one per core): the reflector moves no more with damping
     than without."""
-    with ProcessPoolExecutor(max_workers=2) as pool:
+    with process_pool() as pool:
         without, damped = pool.map(rest_rms_m, (None, PARAMS))
     assert damped <= without * 1.05

@@ -7,7 +7,6 @@ import subprocess
 import sys
 import time
 import warnings
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 
 import numpy as np
@@ -24,7 +23,7 @@ from flexsag.sensors.plant.plant import FlexiblePlant
 from flexsag.sensors.plant.sim_source import SimSource
 from flexsag.sensors.recording import TruncatedRowWarning, load
 from flexsag.simulation import plant_config
-from tests.conftest import PAPER_Q0_RAD, simulated_source
+from tests.conftest import PAPER_Q0_RAD, process_pool, simulated_source
 
 
 def closed_loop(scenario: str, estimator: str, compensate: bool, duration_s: float | None = None,
@@ -63,7 +62,7 @@ def paper_exp_loops():
     """The uncompensated run and one per estimator, two at a time (one per core), the longest
     first: the same runs as one after the other, in about half the time."""
     runs = sorted(available(), key=lambda name: name != "smoother") + [None]
-    with ProcessPoolExecutor(max_workers=2) as pool:
+    with process_pool() as pool:
         return dict(zip(runs, pool.map(paper_exp_loop, runs), strict=True))
 
 
