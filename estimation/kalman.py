@@ -65,7 +65,7 @@ from flexsag.estimation import kalman_frames as F
 from flexsag.estimation.interface import Estimate, Estimates, Estimator, Frame, FrameBatch, check_links
 from flexsag.estimation.link_signals import geometry
 from flexsag.estimation.robot import RobotModel
-from flexsag.estimation.statics import sag_matrix
+from flexsag.estimation.statics import sag_matrix, sag_relative_sigma
 from flexsag.estimation.tuning import ImuNoise, LinkModel
 
 THETA_INITIAL_VAR = 1.0
@@ -107,8 +107,25 @@ class KalmanParams(LinkModel, ImuNoise):
     gate_probability: float = 0.9999
     """Chi-square gate on each accelerometer innovation (2 dof)."""
     static_initial_rad: float = 0.02
-    """Prior 1-sigma of each static-deflection coefficient beyond the mechanics [rad] (all of it
-    without mechanics; with them it covers the sin terms, a base tilt, the accelerometer bias)."""
+    """Prior 1-sigma of each static-deflection coefficient beyond the mechanics [rad], for a robot
+    description without a calibration: all of the sag without mechanics; with them, what the
+    description may have wrong beyond its sag error, the IMUs' mounts (a tenth of a degree or
+    more) first."""
+    static_residual_rad: float = 2e-4
+    """The same for a calibrated description (``RobotModel.calibration``: ``flexsag calibrate``'s,
+    or the rig as it is) [rad]: what the small-deflection model leaves out at a pose it has not
+    seen, its second-order terms (0.1-0.6 mrad RMS in S over the shipped rig's joint ranges,
+    0.06-0.4 beyond what the features absorb). The accelerometer bias, which the coefficients
+    absorb at the poses they are measured at, is not among them: at every pose the output's floor
+    carries it. Looser, the coefficients that the poses before a fast move leave open follow the
+    ringing's first windows after it, and the 1-sigma says degrees where the estimate is
+    hundredths of a degree off."""
+    static_pose_rad_sqrt_s: float = 2e-4
+    """Drift density of the static coefficients per unit joint speed [rad/sqrt(s) per rad/s]:
+    what the pose model leaves out changes with the pose. Here that is its second-order terms
+    alone, since the mechanics' error at a pose not yet seen is in the coefficients' prior
+    (``static_model_error``); a 90 deg move in 1 s opens each by 0.37 mrad. (The smoother's walk
+    of the same name also carries the mechanics' error.)"""
     static_rw_rad_sqrt_s: float = 1e-6
     """Drift density of the static coefficients at rest (creep, temperature) [rad/sqrt(s)]."""
     static_block_s: float = 0.01
@@ -353,15 +370,19 @@ def frame_constants(params: KalmanParams, g_m_s2: float, sample_period_s: float)
 
 def static_prior(robot: RobotModel, params: KalmanParams) -> tuple[np.ndarray, np.ndarray]:
     """Prior mean (n, 2n) and covariance (n, 2n, 2n) of the static coefficients a_i on
-    phi = [cos Q, sin Q]: the closed-form sag of ``estimation.statics`` with its relative error
-    when the robot has mechanics, plus ``static_initial_rad`` on every coefficient."""
+    phi = [cos Q, sin Q]: the closed-form sag of ``estimation.statics`` with the relative error
+    its description states (``statics.sag_relative_sigma``) when the robot has mechanics; beyond
+    it ``static_initial_rad`` on every coefficient, or ``static_residual_rad`` for a calibrated
+    description with mechanics."""
     n = robot.n_links
     mean = np.zeros((n, 2 * n))
     var = np.full((n, 2 * n), params.static_initial_rad**2)
     if robot.mechanics is not None:
         A = sag_matrix(robot)
         mean[:, :n] = A
-        var[:, :n] += (params.static_model_error * A) ** 2
+        if robot.calibration is not None:
+            var = np.full((n, 2 * n), params.static_residual_rad**2)
+        var[:, :n] += (sag_relative_sigma(robot, params.static_model_error) * A) ** 2
     return mean, np.array([np.diag(v) for v in var])
 
 

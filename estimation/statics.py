@@ -243,6 +243,25 @@ def sag_matrix(robot: RobotModel) -> np.ndarray:
     return np.cumsum(imu_deflection(robot, shape), axis=-1).T
 
 
+def sag_relative_sigma(robot: RobotModel, uncalibrated: float) -> float:
+    """The relative 1-sigma of ``sag_matrix`` that ``robot``'s description states [-]: the largest
+    of its calibration's 1-sigma of the compliance scales and of the payload relative to its mass
+    (``flexsag calibrate``), none for a description of the rig as it is (``"source": "truth"``,
+    ``Recording.true_robot``), ``uncalibrated`` otherwise (no calibration, or one that did not
+    identify the mechanics)."""
+    calibration = robot.calibration or {}
+    if calibration.get("source") == "truth":
+        return 0.0
+    sigma = calibration.get("sigma", {})
+    relative = [v for k, v in sigma.items() if k.endswith(".compliance")]
+    if not relative:
+        return uncalibrated
+    payload = robot.mechanics.payload_kg if robot.mechanics is not None else 0.0
+    if "payload_kg" in sigma and payload > 0:
+        relative.append(sigma["payload_kg"] / payload)
+    return float(max(relative))
+
+
 def static_sag(robot: RobotModel, q_rad: np.ndarray) -> np.ndarray:
     """Cumulative first-order static deflection S (..., n) [rad] at encoder angles q (..., n)."""
     Q = np.cumsum(np.asarray(q_rad, dtype=float), axis=-1)

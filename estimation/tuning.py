@@ -138,10 +138,9 @@ class LinkModel(StreamBreaks):
     """Relative error of that compensation [-] (reference against actual joint rates, flexible
     links)."""
     static_model_error: float = 0.1
-    """Relative 1-sigma of the mechanics' sag (``estimation.statics``) [-]."""
-    static_pose_rad_sqrt_s: float = 2e-3
-    """Drift density of the static deflection beyond the pose model per unit joint speed
-    [rad/sqrt(s) per rad/s]: what the first-order pose model leaves out changes with the pose."""
+    """Relative 1-sigma of the mechanics' sag (``estimation.statics``) of a robot description
+    that states none [-]; a calibrated robot's own 1-sigma replaces it
+    (``statics.sag_relative_sigma``)."""
     static_rest_speed_rad_s: float = 1e-3
     """Joint speed (norm) below which the inclination less the joint angles measures the static
     deflection [rad/s]; in motion the dynamic deflection dominates it and the pose model alone

@@ -47,8 +47,8 @@ class SmootherState:
     linearisation point, as Jacobian factors) with that point {key: value} and the keyframe
     times {index: t}; the next keyframe index, the newest estimate and its 1-sigma, the open
     keyframe interval, the last frame's time and joint angles, the accelerometer
-    disturbance tracker, per link the held bending rate and the time coasted, and the bending
-    tracker. Empty
+    disturbance tracker and the ringing's envelope, per link the held bending rate and the time
+    coasted, and the bending tracker. Empty
     (``graph`` None) before the first frame."""
 
     t_prev: float
@@ -63,6 +63,7 @@ class SmootherState:
     interval: Any
     z_prev: tuple
     disturbance: tuple
+    ringing: tuple | None
     held_rate: tuple
     coasted_s: tuple
     bending_prev: tuple | None
@@ -171,7 +172,8 @@ class FactorGraphSmoother(Estimator):
                              self._k,
                              None if self._estimate is None else tuple(map(tuple, self._estimate)),
                              tuple(self._std), self._std_t, copy.deepcopy(kfr.interval),
-                             tuple(kfr.z_prev), tuple(kfr.disturbance), tuple(kfr.held_rate),
+                             tuple(kfr.z_prev), tuple(kfr.disturbance),
+                             None if kfr.ringing is None else tuple(kfr.ringing), tuple(kfr.held_rate),
                              tuple(kfr.coasted_s), copy.deepcopy(kfr.bending_prev),
                              None if self._online is None else (
                                  self._online.snapshot(), self._adopted_version, self._adopted_moves,
@@ -214,6 +216,7 @@ class FactorGraphSmoother(Estimator):
         kfr.interval = copy.deepcopy(value.interval)
         kfr.z_prev = list(value.z_prev)
         kfr.disturbance = list(value.disturbance)
+        kfr.ringing = None if value.ringing is None else list(value.ringing)
         kfr.held_rate = list(value.held_rate)
         kfr.coasted_s = list(value.coasted_s)
         kfr.bending_prev = copy.deepcopy(value.bending_prev)

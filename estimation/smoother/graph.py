@@ -23,7 +23,7 @@ from gtsam import symbol_shorthand
 from flexsag.estimation.robot import RobotModel
 from flexsag.estimation.smoother.keyframes import Keyframe, Keyframes
 from flexsag.estimation.smoother.params import SmootherParams
-from flexsag.estimation.statics import sag_matrix
+from flexsag.estimation.statics import sag_matrix, sag_relative_sigma
 
 THETA, BIAS, DEFLECTION, ACC_BIAS = range(4)
 """Variable kinds per link and keyframe."""
@@ -65,6 +65,7 @@ class GraphBuilder:
         self._g = robot.gravity_m_s2
         self._model = sag_matrix(robot) if robot.mechanics is not None else None
         self._model_rows = self._model.tolist() if self._model is not None else None
+        self._model_error = sag_relative_sigma(robot, params.static_model_error)
         sigma = (robot.calibration or {}).get("sigma", {})
         names = [[f"imu{i + 1}.acc_bias_{a}_m_s2" for a in "xy"] for i in range(n)]
         self._beta_sigma = [[(math.hypot(sigma[k], params.acc_bias_instability_m_s2) if k in sigma
@@ -99,7 +100,7 @@ class GraphBuilder:
         out = []
         for i in range(self.n):
             theta0 = kf.z[i] if kf.z[i] is not None else sum(kf.q[:i + 1]) + sum(model[:i + 1])
-            sd = math.hypot(p.static_initial_rad, p.static_model_error * model[i])
+            sd = math.hypot(p.static_initial_rad, self._model_error * model[i])
             out.append([(theta0, 0.1), (0.0, p.gyro_bias_initial_rad_s), (0.0, sd)])
         return out
 
@@ -140,13 +141,14 @@ class GraphBuilder:
         gyro = np.sqrt(np.maximum(p.gyro_arw_rad_sqrt_s**2 * dt + coast, 1e-18))
         static = np.sqrt(p.static_rw_rad_sqrt_s**2 * dt + p.static_pose_rad_sqrt_s**2 * speed2_dt)
         static = np.broadcast_to(static, gyro.shape)
+        ringing2 = np.asarray(kf.ringing2, dtype=float)
         chain = np.sqrt(p.dynamic_rest_rad**2 + p.inertial_deflection_s2**2 * np.asarray(kf.accel2)[..., None]
-                        + p.vibration_deflection_s**2 * bending2)
+                        + p.vibration_deflection_s**2 * ringing2)
         count = np.maximum(np.asarray(kf.count), 1)
         # the samples' spread over their count, the compensation error, the vibration the gyro
         # sees and the tracked disturbance (coloured over disturbance_correlation_s)
         var_z = (np.asarray(kf.z_var) / count + p.compensation_error**2 * np.asarray(kf.a_joint2) / self._g**2
-                 + p.vibration_acceleration_s**2 * bending2
+                 + p.vibration_acceleration_s**2 * ringing2
                  + 2.0 * p.disturbance_correlation_s / dt * np.asarray(kf.disturbance))
         bias = np.broadcast_to(p.gyro_bias_rw_rad_s_sqrt_s * np.sqrt(dt), gyro.shape)
         return Sigmas(gyro, bias, static, np.sqrt(var_z), chain)

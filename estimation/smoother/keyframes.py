@@ -7,8 +7,8 @@ the interval start by the gyro's turn (so vibration does not rectify into the an
 atan2 would) and the samples' spread about it, the mean joint-induced acceleration^2 and the
 bending rate's mean square beyond the gyro noise; for the arm the joint speed^2 integral and the
 interval's largest speed and acceleration. Across intervals, the accelerometer's disturbance
-power (``Keyframer.track_disturbance``). The factor graph (``estimation.smoother.graph``) reads
-nothing else of the frames.
+power (``Keyframer.track_disturbance``) and the ringing's envelope (``Keyframer.track_ringing``).
+The factor graph (``estimation.smoother.graph``) reads nothing else of the frames.
 """
 
 from __future__ import annotations
@@ -29,10 +29,11 @@ class Keyframe:
     [s], the gyro integral [rad] and the coasted time [s], the aligned accelerometer inclination
     ``z`` [rad] (None without a valid sample), the samples' variance about it [rad^2] and their
     count, the mean joint-induced acceleration^2 [m^2/s^4], the bending rate's mean square
-    beyond the gyro noise [rad^2/s^2], the accelerometer's disturbance power [rad^2], the bending
-    acceleration's square since the last keyframe [rad^2/s^4] (NaN before two intervals); for the arm
-    the encoder angles q at the keyframe, the joint speed^2 integral [rad^2/s] and the largest
-    joint speed norm^2 [rad^2/s^2] and acceleration norm^2 [rad^2/s^4] of the interval."""
+    beyond the gyro noise [rad^2/s^2], its envelope (``Keyframer.track_ringing``) [rad^2/s^2], the
+    accelerometer's disturbance power [rad^2], the bending acceleration's square since the last
+    keyframe [rad^2/s^4] (NaN before two intervals); for the arm the encoder angles q at the
+    keyframe, the joint speed^2 integral [rad^2/s] and the largest joint speed norm^2
+    [rad^2/s^2] and acceleration norm^2 [rad^2/s^4] of the interval."""
 
     t: float
     q: list[float]
@@ -44,6 +45,7 @@ class Keyframe:
     count: list[int]
     a_joint2: list[float]
     bending2: list[float]
+    ringing2: list[float]
     disturbance: list[float]
     bending_accel2: list[float]
     speed2_dt: float
@@ -67,6 +69,7 @@ class Keyframes:
     count: np.ndarray
     a_joint2: np.ndarray
     bending2: np.ndarray
+    ringing2: np.ndarray
     disturbance: np.ndarray
     bending_accel2: np.ndarray
     speed2_dt: np.ndarray
@@ -83,7 +86,7 @@ class Keyframes:
     def keyframe(self, k: int) -> Keyframe:
         """Keyframe ``k`` as the streaming keyframer gives it."""
         lists = {name: getattr(self, name)[k].tolist() for name in
-                 ("q", "gyro", "coast_s", "z_var", "count", "a_joint2", "bending2", "disturbance",
+                 ("q", "gyro", "coast_s", "z_var", "count", "a_joint2", "bending2", "ringing2", "disturbance",
                   "bending_accel2")}
         z = [float(x) if c else None for x, c in zip(self.z[k], self.count[k], strict=True)]
         return Keyframe(float(self.t[k]), dt=float(self.dt[k]), z=z, speed2_dt=float(self.speed2_dt[k]),
@@ -121,7 +124,8 @@ class Interval:
 class Keyframer:
     """Frames (the per-link signals of ``estimation.link_signals.LinkSignals``) to keyframes.
     State: the last frame's time ``t_prev``, the open ``interval``, the disturbance tracker
-    (``z_prev``, ``disturbance``), per link the bending rate at the last gyro sample and the time
+    (``z_prev``, ``disturbance``), the ringing's envelope (``ringing``; None before a keyframe),
+    per link the bending rate at the last gyro sample and the time
     coasted since (``held_rate``, ``coasted_s``), the last keyframe's bending (``bending_prev``:
     its cumulative encoder angles, mean bending rates and interval, for ``track_bending``);
     ``invalid`` counts per link the samples whose accelerometer was not used (status, NaN, zero
@@ -142,6 +146,7 @@ class Keyframer:
         self.interval: Interval | None = None
         self.z_prev: list[float | None] = [None] * self.n
         self.disturbance = [0.0] * self.n
+        self.ringing: list[float] | None = None
         self.held_rate = [0.0] * self.n
         self.coasted_s = [0.0] * self.n
         self.bending_prev: tuple | None = None
@@ -209,7 +214,7 @@ class Keyframer:
         dt = t - iv.t0
         disturbance = self.track_disturbance(dt, z, z_var, iv.count, iv.gyro)
         kf = Keyframe(t, list(q), dt, list(iv.gyro), list(iv.coast_s), z, z_var, list(iv.count),
-                      a_joint2, bending2, disturbance,
+                      a_joint2, bending2, self.track_ringing(dt, bending2), disturbance,
                       self.track_bending(dt, q, iv.gyro, iv.longest_coast_s),
                       iv.speed2_dt, iv.speed2_max, iv.accel2)
         self.interval = Interval(n, t)
@@ -301,7 +306,7 @@ class Keyframer:
 
     def _keyframes(self, t, q, gyro, coast_s, longest_coast_s, z, z_var, bending2, a_joint2, count,
                    speed2_dt, speed2_max, accel2) -> Keyframes:
-        """Keyframes of the given arrays, their disturbance and bending tracked in order."""
+        """Keyframes of the given arrays, their disturbance, ringing and bending tracked in order."""
         dt = np.diff(t, prepend=t[:1])
         disturbance = np.array([self.track_disturbance(
             float(dt[k]), [None if c == 0 else x for x, c in zip(z[k].tolist(), count[k], strict=True)],
@@ -309,7 +314,9 @@ class Keyframer:
         bending_accel2 = np.array([self.track_bending(float(dt[k]), q[k].tolist(), gyro[k].tolist(),
                                                       longest_coast_s[k].tolist())
                                    for k in range(t.size)]).reshape(z.shape)
-        return Keyframes(t, q, dt, gyro, coast_s, z, z_var, count, a_joint2, bending2, disturbance,
+        ringing2 = np.array([self.track_ringing(float(dt[k]), bending2[k].tolist())
+                             for k in range(t.size)]).reshape(z.shape)
+        return Keyframes(t, q, dt, gyro, coast_s, z, z_var, count, a_joint2, bending2, ringing2, disturbance,
                          bending_accel2, speed2_dt, speed2_max, accel2)
 
     def track_bending(self, dt: float, q, gyro, longest_coast_s) -> list[float]:
@@ -332,18 +339,33 @@ class Keyframer:
             self.bending_prev = (q_cum, None, dt)
         return out
 
+    def track_ringing(self, dt: float, bending2) -> list[float]:
+        """The ringing's envelope per link [rad^2/s^2]: the keyframes' bending rate mean square
+        averaged over ``ringing_power_s`` (the first keyframe's own to start). A keyframe is
+        shorter than a period of the arm's modes, so its own mean square follows the ringing's
+        phase and is zero where the dynamic deflection peaks; the envelope does not."""
+        if self.ringing is None:
+            self.ringing = list(bending2)
+        else:
+            w = min(1.0, dt / self.params.ringing_power_s)
+            self.ringing = [r + w * (b - r) for r, b in zip(self.ringing, bending2, strict=True)]
+        return list(self.ringing)
+
     def track_disturbance(self, dt: float, z, z_var, count, gyro) -> list[float]:
         """The accelerometer's disturbance power per link [rad^2]: how much the keyframe's
         inclination changed beyond the gyro's turn and beyond its own white noise (half the
-        excess square per keyframe, averaged over ``disturbance_time_s``), what vibration and
-        unmodelled accelerations slower than a keyframe put into it."""
+        square per keyframe less that noise, averaged with its sign over ``disturbance_time_s``,
+        then at least zero), what vibration and unmodelled accelerations slower than a keyframe
+        put into it. Averaged with its sign, white noise alone averages to zero; each keyframe's
+        excess clipped at zero first would average to a positive power (about 0.4 of the noise's
+        own), which the disturbance's correlation factor then multiplies."""
         w = min(1.0, dt / self.params.disturbance_time_s) if dt > 0 else 0.0
         for i in range(self.n):
             previous = self.z_prev[i]
             if z[i] is not None and previous is not None:
                 change = math.remainder(z[i] - previous - gyro[i], 2.0 * math.pi)
-                excess = max(0.0, 0.5 * change * change - z_var[i] / count[i])
+                excess = 0.5 * change * change - z_var[i] / count[i]
                 self.disturbance[i] += w * (excess - self.disturbance[i])
             if z[i] is not None:
                 self.z_prev[i] = z[i]
-        return list(self.disturbance)
+        return [max(0.0, d) for d in self.disturbance]

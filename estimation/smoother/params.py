@@ -35,6 +35,12 @@ class SmootherParams(LinkModel, ImuNoise):
     disturbance_correlation_s: float = 0.5
     """Correlation time of that disturbance [s]: a keyframe's accelerometer factor weighs
     2 tau / dt times less than the disturbance's variance alone says."""
+    ringing_power_s: float = 2.0
+    """Averaging time of the bending rate's mean square, the ringing's envelope that the
+    vibration terms of the accelerometer and chain factors scale [s]: longer than a period of the
+    first mode, so that their weights do not follow the ringing's phase (a keyframe's own mean
+    square is zero where the dynamic deflection peaks, and a chain weighted by it is fitted to
+    those peaks)."""
     vibration_deflection_s: float = 0.1
     """Dynamic deflection per unit bending rate [rad per rad/s] (1 / omega_1)."""
     inertial_deflection_s2: float = 2e-3
@@ -49,6 +55,11 @@ class SmootherParams(LinkModel, ImuNoise):
     more tightly (``smoother.graph.coast_variance``)."""
     static_initial_rad: float = 0.01
     """Prior 1-sigma of d beyond the mechanics [rad] (all of it without mechanics)."""
+    static_pose_rad_sqrt_s: float = 2e-3
+    """Drift density of d per unit joint speed [rad/sqrt(s) per rad/s]: what the pose model
+    leaves out changes with the pose, the mechanics' error first (d has no pose-dependent prior,
+    so its walk carries that error from one pose to the next; the Kalman filter's prior on its
+    pose model's coefficients does, and its walk is ten times smaller)."""
     static_rw_rad_sqrt_s: float = 1e-5
     """Drift density of d at rest [rad/sqrt(s)]."""
     relinearize: bool = False
@@ -74,4 +85,5 @@ class SmootherParams(LinkModel, ImuNoise):
     live loop)."""
 
     POSITIVE: ClassVar[tuple[str, ...]] = ImuNoise.POSITIVE + (
-        "keyframe_hz", "lag_s", "static_initial_rad", "dynamic_rest_rad", "coast_hold_s", "gap_s", "jump_rad")
+        "keyframe_hz", "lag_s", "ringing_power_s", "static_initial_rad", "dynamic_rest_rad", "coast_hold_s",
+        "gap_s", "jump_rad")

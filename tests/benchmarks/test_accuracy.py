@@ -13,8 +13,10 @@ the shape model's settled reflector error measured on the same datasets, each ti
 The datasets are seeded, so a failure means the code changed what it computes.
 """
 
+import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from flexsag import estimation
@@ -39,6 +41,20 @@ def test_settled_errors_below_measured_thresholds(estimator, recording):
     # compensation is the point: the estimate beats the rigid model by far at rest
     rigid_mm = accuracy(rec, estimates)["reflector"]["rigid_settled_rms_m"] * 1e3
     assert figures["paper_mm"] < 0.35 * rigid_mm and figures["tracker_mm"] < figures["paper_mm"]
+
+
+def test_the_smoother_on_the_heavy_payload_within_its_carried_floor_and_own_share():
+    """Issue 37's restatement of the payload-10kg smoother guard (a fixed [15, 38, 126] mdeg
+    until then): the smoother carries the first rest's accelerometer-bias projection across the
+    move (``bias_floor.carried_floor``), so its settled error per link is at most that draw's
+    carried floor plus what it leaves without the bias, its error on the bias-free twin (the RMS
+    of a sum is at most the sum of the RMS), with issue 14's 3 mdeg. Measured: 12.4 / 38.7 / 99.2
+    against 7.1 + 5.4 / 36.6 + 2.8 / 93.3 + 6.9 mdeg."""
+    from flexsag.benchmarks.scripts.bias_floor import measure
+
+    m = measure("paper-sim-1s-payload-10kg", ["smoother"])
+    bound = m["carried floor"] + m["smoother unbiased"] + math.radians(3e-3)
+    assert np.all(m["smoother"] <= bound), np.degrees([m["smoother"], bound]) * 1e3
 
 
 def test_every_registered_estimator_has_thresholds():

@@ -143,13 +143,7 @@ def test_a_frame_of_another_arm_is_a_clear_error(name, links, paper_exp, frames)
         create(name, paper_exp.robot).run(foreign)
 
 
-@pytest.mark.parametrize("name", [
-    "kalman",
-    pytest.param("smoother", marks=pytest.mark.xfail(strict=True, reason=(
-        "15-17 % too large: its disturbance tracker clips each keyframe's excess at zero before "
-        "averaging; the fix (averaging it with its sign, Keyframer.track_disturbance; issue 18's "
-        "notes) moves a shipped accuracy guard"))),
-])
+@pytest.mark.parametrize("name", ["kalman", "smoother"])
 def test_deflection_std_at_rest_is_what_the_turn_on_biases_leave(name, paper_exp):
     """Over the rest before paper-exp-5s's first move, the accelerometer tells inclination plus
     the turn-on bias' projection gamma, so d_i is known to gamma_i - gamma_{i-1}: the datasheet's

@@ -6,7 +6,7 @@ from filterpy.kalman import KalmanFilter, rts_smoother
 
 from flexsag import estimation
 from flexsag.benchmarks import metrics
-from flexsag.benchmarks.scripts.nees import settled_normalised_errors
+from flexsag.benchmarks.scripts.honest_sigma import rest_windows, settled_normalised_errors
 from flexsag.estimation.interface import Estimates
 from flexsag.estimation.kalman import (
     KalmanEstimator,
@@ -191,6 +191,22 @@ def test_deflection_std_is_consistent_over_seeds(fresh_paper_sims):
                         for rec in fresh_paper_sims])
     nees = np.sqrt(np.mean(z**2, axis=0))
     assert np.all((nees > 0.5) & (nees < 2.0)), nees
+
+
+@pytest.mark.accuracy
+def test_after_a_fast_move_the_sigma_is_the_error_s_not_the_prior_s(ringing_twin):
+    """At rest after fast-joint3's move (rig 122, the arm known): the 1-sigma stays below 0.1 deg
+    and covers the error (within 3 sigma at every frame). With the prior of an unknown description
+    and the pose walk of the smoother's size (until issue 37) it said 1.5-2.2 deg, above the
+    compensation's ``max_std_rad`` (0.5 deg), while the estimate was 0.04 deg off; and the
+    coefficients that the first rest left open followed the ringing, 0.55 deg off."""
+    out = KalmanEstimator(ringing_twin.robot).run(ringing_twin)
+    after = rest_windows(ringing_twin)["after move"] & out.valid.all(axis=1)
+    truth = metrics.at_times(out.t, ringing_twin.truth.t_s, ringing_twin.truth.static_deflection_rad)
+    std = out.deflection_std[after]
+    z = (out.deflection - truth)[after] / std
+    assert np.degrees(std.max()) < 0.1, np.degrees(std.max(axis=0))
+    assert np.abs(z).max() < 3.0, np.abs(z).max(axis=0)
 
 
 def test_a_long_imu_outage_while_moving_or_ringing_is_recovered():

@@ -163,6 +163,27 @@ def test_sag_matrix_equals_the_shape_at_first_order():
                                atol=1e-15)
 
 
+def test_the_sag_error_is_what_the_robot_description_states():
+    """No calibration: the estimators' default; a calibration (the shipped one of rig 1): its
+    largest 1-sigma among the compliance scales and the payload over its mass; a description of
+    the rig as it is: none; a calibration that identified no mechanics: the default."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from flexsag.estimation.robot import RobotModel
+
+    robot, _ = paper_arm()
+    assert statics.sag_relative_sigma(robot, 0.1) == 0.1
+    calibrated = RobotModel.from_file(Path(__file__).parents[2] / "datasets" / "calibrated-rig-1.json")
+    sigma = calibrated.calibration["sigma"]
+    largest = max([v for k, v in sigma.items() if k.endswith(".compliance")]
+                  + [sigma["payload_kg"] / calibrated.mechanics.payload_kg])
+    assert statics.sag_relative_sigma(calibrated, 0.1) == largest == sigma["link3.compliance"]
+    assert statics.sag_relative_sigma(replace(robot, calibration={"source": "truth"}), 0.1) == 0.0
+    imus_only = {"sigma": {"imu1.mount_rad": 1e-4}}
+    assert statics.sag_relative_sigma(replace(robot, calibration=imus_only), 0.1) == 0.1
+
+
 def test_zero_shape_is_rigid_kinematics_to_rounding():
     robot, _ = paper_arm()
     q = np.random.default_rng(4).uniform(-2, 2, (20, 3))

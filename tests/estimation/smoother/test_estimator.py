@@ -124,6 +124,22 @@ def test_invalid_and_nan_samples_never_give_nan(paper_exp, segment):
     assert np.all(nothing.deflection == 0.0) and np.all(np.isinf(nothing.deflection_std))
 
 
+@pytest.mark.accuracy
+def test_a_ringing_arm_does_not_pull_the_batch_solution_off(ringing_twin):
+    """fast-joint3 on rig 122, the arm known: its chain and accelerometer factors weigh the
+    ringing by its envelope (``Keyframer.track_ringing``), so the settled deflection stays within
+    0.1 deg and 3 of its 1-sigma on every link. Weighed by each keyframe's own bending rate (zero
+    where the dynamic deflection peaks) the solve fitted the chain to those peaks, took a gyro
+    bias of -122 deg/h, and ended 0.64 deg off at 0.028 deg 1-sigma (23 sigma)."""
+    out = FactorGraphSmoother(ringing_twin.robot).run(ringing_twin)
+    fb = ringing_twin.frame_batch()
+    settled = metrics.windows(fb.t, fb.qd).settled
+    truth = metrics.at_times(out.t, ringing_twin.truth.t_s, ringing_twin.truth.static_deflection_rad)
+    error = (out.deflection - truth)[settled]
+    assert np.degrees(np.abs(error).max()) < 0.1, np.degrees(np.abs(error).max(axis=0))
+    assert np.abs(error / out.deflection_std[settled]).max() < 3.0
+
+
 def test_params_are_checked():
     with pytest.raises(ValueError, match="keyframe_hz"):
         SmootherParams(keyframe_hz=0.0)

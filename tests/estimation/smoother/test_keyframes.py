@@ -56,6 +56,32 @@ def test_keyframes_follow_the_gyro_and_the_accelerometer_of_each_interval():
     assert coasted[0].gyro[1] == 0.0 and keyframer.invalid == [0, 0]
 
 
+def test_the_ringing_envelope_holds_where_the_bending_rate_passes_zero():
+    """Link 1 rings at 2 Hz beyond its resting joints, its bending rate A w cos(w t): a keyframe's
+    own mean square of it follows the phase (a 25 ms keyframe is an eighth of a period), nearly
+    zero where the dynamic deflection peaks; the envelope over ``ringing_power_s`` stays at the
+    mean square (A w)^2 / 2 over every phase."""
+    params = SmootherParams(keyframe_hz=40.0)
+    keyframer = Keyframer(2, params, G0_M_S2, 1.0 / RATE_HZ)
+    w, amplitude = 2 * math.pi * 2.0, 0.01
+    keyframes = []
+    for j in range(int(7.0 * RATE_HZ)):
+        t = j / RATE_HZ
+        theta = [0.3 + amplitude * math.sin(w * t), 0.0]
+        kf = keyframer.feed(t, [True, True], [amplitude * w * math.cos(w * t), 0.0],
+                            [G0_M_S2 * math.sin(x) for x in theta], [G0_M_S2 * math.cos(x) for x in theta],
+                            [0.0, 0.0], [0.3, -0.3], [0.0, 0.0], [0.0, 0.0])
+        if kf is not None:
+            keyframes.append(kf)
+    late = [kf for kf in keyframes if kf.t >= 5.0]  # its start (the first keyframe's own) averaged out
+    mean_square = (amplitude * w) ** 2 / 2
+    own = np.array([kf.bending2[0] for kf in late])
+    envelope = np.array([kf.ringing2[0] for kf in late])
+    assert own.min() < 0.1 * mean_square and own.max() > 1.8 * mean_square
+    np.testing.assert_allclose(envelope, mean_square, rtol=0.15)
+    assert max(kf.ringing2[1] for kf in keyframes) == 0.0
+
+
 def test_a_gyro_gap_keeps_the_link_turning_at_its_last_bending_rate():
     """Link 1 turns 0.2 rad/s beyond its resting joints (bending); its gyro is out for 4 samples:
     the keyframe's gyro integral holds the last rate, fading over ``coast_hold_s`` (20 ms), and
@@ -153,7 +179,7 @@ def test_batch_keyframing_equals_feeding_the_frames_one_by_one(paper_exp):
         got = keyframes.keyframe(k)
         assert got.t == expected.t and got.count == expected.count and got.q == expected.q
         assert [z is None for z in got.z] == [z is None for z in expected.z]
-        for name in ("dt", "gyro", "coast_s", "z_var", "a_joint2", "bending2", "disturbance",
+        for name in ("dt", "gyro", "coast_s", "z_var", "a_joint2", "bending2", "ringing2", "disturbance",
                      "bending_accel2", "speed2_dt", "speed2_max", "accel2"):
             np.testing.assert_allclose(getattr(got, name), getattr(expected, name), rtol=1e-9, atol=1e-15,
                                        err_msg=f"keyframe {k}, {name}")
@@ -162,6 +188,7 @@ def test_batch_keyframing_equals_feeding_the_frames_one_by_one(paper_exp):
     assert batch.invalid == stream.invalid and sum(batch.invalid) > 100
     assert batch.t_prev == stream.t_prev and batch.interval.samples == stream.interval.samples > 0
     np.testing.assert_allclose(batch.disturbance, stream.disturbance, rtol=1e-9)
+    np.testing.assert_allclose(batch.ringing, stream.ringing, rtol=1e-9)
     np.testing.assert_allclose(batch.held_rate, stream.held_rate, rtol=1e-12)
     np.testing.assert_allclose(batch.coasted_s, stream.coasted_s, rtol=1e-9, atol=1e-15)
     after = [[keyframer.feed(float(fb.t[j]), *(x[j].tolist() for x in columns))
