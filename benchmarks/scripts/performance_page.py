@@ -132,8 +132,8 @@ def shaping_section(shaping: dict) -> list[str]:
     sweep = [r for r in res["runs"] if r["scale"] != 1.0]
     if sweep:
         out += ["The shaper designed on the model's first frequency scaled by (1 + error):", ""]
-        out += _table(["scenario", "error", "vibration × less", "settle × sooner"],
-                      [[r["scenario"], f"{100 * (r['scale'] - 1):+.0f} %",
+        out += _table(["scenario", "variant", "error", "vibration × less", "settle × sooner"],
+                      [[r["scenario"], r["variant"], f"{100 * (r['scale'] - 1):+.0f} %",
                         f"{plain[r['scenario']]['vibration5_m'] / r['vibration5_m']:.1f}",
                         f"{plain[r['scenario']]['settle_s'] / max(r['settle_s'], 1e-3):.1f}"] for r in sweep])
         out += [""]

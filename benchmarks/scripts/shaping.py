@@ -16,7 +16,8 @@ natural frequency); ``settle 1 mm``, when the reflector stays within 1 mm of its
 (the mean of its last second); and the static error, the length of the mean error over the run's
 last ``STATIC_S`` (its vibration averaged out), which shaping must not change. The shaper's delay
 is set beside the first mode's damped period at the end pose, what it rings with. The sweep
-designs the shaper from the model's first frequencies scaled by each error.
+designs the shaper from the model's first frequencies scaled by each error, shaped and shaped plus
+damped.
 """
 
 from __future__ import annotations
@@ -100,8 +101,8 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"unknown scenario {s!r}")
     errors = [float(e) for e in args.errors.split(",") if e]
     jobs = [(s, v, args.shaper, args.estimator, 1.0) for s in scenarios for v in VARIANTS]
-    jobs += [(s, "shaped", args.shaper, args.estimator, 1.0 + e / 100.0) for s in args.sweep.split(",")
-             for e in errors]
+    jobs += [(s, v, args.shaper, args.estimator, 1.0 + e / 100.0) for s in args.sweep.split(",")
+             for e in errors for v in ("shaped", "both")]
     with ProcessPoolExecutor(args.jobs) as pool:
         rows = list(pool.map(case, *zip(*jobs, strict=True)))
     print(f"{args.shaper.upper()} shaper, {args.estimator}, tool compensation, ideal rig; from each run's "
@@ -124,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         if r["scale"] == 1.0:
             continue
         p = plain[r["scenario"]]
-        print(f"{r['scenario']:14s} error {100 * (r['scale'] - 1):+5.0f} %  vibration 5 s "
+        print(f"{r['scenario']:14s} {r['variant']:8s} error {100 * (r['scale'] - 1):+5.0f} %  vibration 5 s "
               f"{p['vibration5_m'] / r['vibration5_m']:6.1f} x less, settle 1 mm "
               f"{p['settle_s'] / max(r['settle_s'], 1e-3):6.1f} x sooner")
     return 0
