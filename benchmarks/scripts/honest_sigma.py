@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from flexsag.benchmarks import metrics
+from flexsag.benchmarks.scripts.calibration import seeds
 from flexsag.estimation import available, create
 from flexsag.estimation.interface import Estimates, estimator_class
 from flexsag.sensors.recording import Recording, load, save
@@ -60,11 +61,6 @@ def normalised_errors(estimates: Estimates, recording: Recording, mask: np.ndarr
 def settled_normalised_errors(estimates: Estimates, recording: Recording) -> np.ndarray:
     """(estimate - truth) / sigma over the settled windows, (samples, n)."""
     return normalised_errors(estimates, recording, rest_windows(recording)["settled"])
-
-
-def seeds(text: str) -> list[int]:
-    first, _, last = text.partition("-")
-    return list(range(int(first), int(last or first) + 1))
 
 
 def recording(folder: str, seed: int, arm: str, cache: Path | None) -> Recording:
