@@ -16,7 +16,7 @@ import numpy as np
 from flexsag.processes import set_process_affinity, usable_cores
 from flexsag.sensors.plant.hil import ACCEPT_TIMEOUT_S, RigOptions, start_process
 from flexsag.sensors.plant.plant import PlantConfig, true_rig
-from flexsag.sensors.plant.realism import recorded_truth
+from flexsag.sensors.plant.realism import described_robot, recorded_truth
 from flexsag.sensors.rig import RigSource
 from flexsag.sensors.source import SourceBlock, SourceInfo
 
@@ -35,8 +35,8 @@ class HilSource:
                  baudrate: int = 1843200, midpoint_passes: int = 1,
                  options: RigOptions | None = None) -> None:
         config = replace(config, midpoint_passes=midpoint_passes)
-        robot = replace(config.robot, mechanics=config.mechanics)
         rig = true_rig(config, np.random.default_rng(seed))  # the plant process draws the same
+        robot = described_robot(rig, replace(config.robot, mechanics=config.mechanics))
         _, truth_rig = recorded_truth(rig, robot)
         options = replace(options or RigOptions(), duration_s=duration_s + 30.0, end_with_client=True,
                           accept_timeout_s=ACCEPT_TIMEOUT_S)

@@ -57,6 +57,15 @@ class TrueRig:
                 "gyro_bias_rad_s": self.turn_on_bias[:, :3].tolist()}
 
 
+def described_robot(rig: TrueRig | None, robot: RobotModel) -> RobotModel:
+    """The description a source of the plant hands its estimators: ``robot``, marked as the rig as
+    it is for the ideal rig (``rig`` None), as ``Recording.true_robot`` does, so that they take
+    its mechanics as known and do not calibrate it online; otherwise as written down."""
+    if rig is not None or robot.calibration is not None:
+        return robot
+    return replace(robot, calibration={"nominal": robot.to_json(), "source": "truth"})
+
+
 def recorded_truth(rig: TrueRig | None, nominal: RobotModel) -> tuple[str, dict | None]:
     """What a recording of ``rig`` (None: the ideal rig) says of it: its ``tracker.frame`` and
     its ``truth.rig`` (None for the ideal rig)."""

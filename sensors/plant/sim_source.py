@@ -10,7 +10,7 @@ import numpy as np
 from flexsag.estimation.interface import Frame
 from flexsag.sensors.plant.drives import JointCommand
 from flexsag.sensors.plant.plant import FlexiblePlant
-from flexsag.sensors.plant.realism import recorded_truth
+from flexsag.sensors.plant.realism import described_robot, recorded_truth
 from flexsag.sensors.plant.record import TruthSampler
 from flexsag.sensors.source import SourceBlock, SourceInfo
 
@@ -28,12 +28,7 @@ class SimSource:
 
     def __init__(self, plant: FlexiblePlant, truth_rate_hz: float = 50.0) -> None:
         self.plant = plant
-        robot = replace(plant.robot, mechanics=plant.config.mechanics)
-        if plant.rig is None and robot.calibration is None:
-            # the ideal rig is exactly its description: say so, as ``Recording.true_robot`` does
-            # (the estimators then take its mechanics as known and do not calibrate it online)
-            robot = replace(robot, calibration={"nominal": robot.to_json(), "source": "truth"})
-        self.robot = robot
+        self.robot = described_robot(plant.rig, replace(plant.robot, mechanics=plant.config.mechanics))
         tracker_frame, truth_rig = recorded_truth(plant.rig, self.robot)
         config = plant.config
         self.info = SourceInfo("simulated", config.encoder.rate_hz, config.tracker.rate_hz, tracker_frame,
