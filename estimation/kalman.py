@@ -28,6 +28,12 @@ Two stages per link i (IMU i on link i), run for every frame:
    unmodelled accelerations and the ringing as its variance: of the three ways through a long
    IMU outage (the coasted theta taken in, theta waited for alone, the accelerometer meanwhile)
    the last leaves the least error (``test_a_long_imu_outage_while_moving_or_ringing_is_recovered``).
+   An outage at rest is bridged instead (``kalman_frames.bridge_offset``): with the joints at
+   rest S_i did not change, so theta_i - Q_i after the outage less its value before is theta's
+   coasting error, once the ringing, one damped mode continuous through the outage, is fitted
+   out of the windows on both sides. That error is taken out of theta when the coast's variance
+   explains it (chi-square, 1 dof), and the accelerometer meanwhile leaves theta's coasting
+   variance alone, so its updates do not pull theta onto the ringing.
    A block over which the encoders moved (a compensation controller slewing the joints while the
    reference rests) is not used. In motion the dynamic
    deflection dominates theta_i - Q_i and the pose model alone carries S: it does not lag
@@ -157,11 +163,12 @@ class KalmanState:
     residual's slow mean and ringing power, the accelerometer disturbance power; the static
     coefficients (n, 2n), their covariance (n, 2n, 2n), the last S and var S; per link the
     dynamic rate at the last gyro sample, its mean square, the time coasted and theta's coasting
-    variance not yet corrected; the open block's
+    variance not yet corrected, the outage bridge's phase, samples held, ring head, samples after
+    the outage and frequency searched about [Hz] (``kalman_frames.track_bridge``); the open block's
     start time, its speed^2 dt integral, the open window's start time, the time before which the
     estimates are invalid after a break in the stream, the encoder angles at the window's start,
     the last frame's encoder angles, and per link the window's sums [sum w, sum w e,
-    sum w phi] (n, 2 + 2n)."""
+    sum w phi] (n, 2 + 2n); the bridge's samples (n, 4, N)."""
 
     t_prev: float
     started: np.ndarray
@@ -180,6 +187,11 @@ class KalmanState:
     dynamic_rate_power: np.ndarray
     coast_s: np.ndarray
     coast_var: np.ndarray
+    bridge_phase: np.ndarray
+    bridge_samples: np.ndarray
+    bridge_head: np.ndarray
+    bridge_post: np.ndarray
+    bridge_hz: np.ndarray
     block_t0: float
     block_speed2_dt: float
     window_t0: float
@@ -187,19 +199,21 @@ class KalmanState:
     window_q0: np.ndarray
     q_prev: np.ndarray
     block_sums: np.ndarray
+    bridge: np.ndarray
 
 
 _LINK_FIELDS = {"started": F.STARTED, "running_s": F.RUNNING_S, "theta": F.THETA, "bias": F.BIAS,
                 "ringing_mean": F.RING_MEAN, "ringing_power": F.RING_POWER,
                 "disturbance2": F.DIST2, "static": F.STATIC, "static_var": F.STATIC_VAR,
                 "dynamic_rate": F.RATE_DYN, "dynamic_rate_power": F.RATE_POWER, "coast_s": F.COAST_S,
-                "coast_var": F.COAST_VAR}
+                "coast_var": F.COAST_VAR, "bridge_phase": F.BRIDGE, "bridge_samples": F.BRIDGE_SAMPLES,
+                "bridge_head": F.BRIDGE_HEAD, "bridge_post": F.BRIDGE_POST, "bridge_hz": F.BRIDGE_HZ}
 """KalmanState fields that are one column of the per-link state rows (``kalman_frames``)."""
 _P_COLUMNS = [F.P_TT, F.P_TB, F.P_BB]
 _CLOCK_FIELDS = {"t_prev": F.T_PREV, "block_t0": F.BLOCK_T0, "block_speed2_dt": F.BLOCK_SPEED2_DT,
                  "window_t0": F.WINDOW_T0, "valid_from": F.VALID_FROM}
 _ARRAY_FIELDS = {"coef": "_coef", "coef_cov": "_coef_cov", "window_q0": "_window_q0",
-                 "q_prev": "_q_prev", "block_sums": "_sums"}
+                 "q_prev": "_q_prev", "block_sums": "_sums", "bridge": "_bridge"}
 """KalmanState fields held as arrays of their own, by attribute."""
 
 
@@ -222,7 +236,8 @@ class KalmanEstimator(Estimator):
         self._constants = frame_constants(params, robot.gravity_m_s2, ts)
         self._geometry = geometry(robot, params.compensate)
         self._coef_prior, self._coef_prior_cov = static_prior(robot, params)
-        self._counts = np.zeros((self.n, 3), np.int64)
+        self._counts = np.zeros((self.n, F.COUNTS), np.int64)
+        self._bridge_size = max(2, round(params.static_average_s / ts))
         self._rejected = 0
         self._no_history = self._history(np.zeros(0))
         self.reset()
@@ -249,6 +264,7 @@ class KalmanEstimator(Estimator):
         self._window_q0 = np.zeros(n)
         self._q_prev = np.zeros(n)
         self._sums = np.zeros((n, 2 + 2 * n))
+        self._bridge = np.zeros((n, 4, self._bridge_size))
 
     @property
     def state(self) -> KalmanState:
@@ -283,10 +299,14 @@ class KalmanEstimator(Estimator):
         accelerometer not used), ``gated_samples`` (innovation outside the chi-square gate),
         ``downweighted_samples`` (used, but with the measured disturbance at least
         ``DOWNWEIGHTED`` times the white noise: a knock's samples after the first, ringing);
+        ``bridged_outages`` and ``unbridged_outages`` (gyro outages at rest whose coasting error
+        the ringing's continuity measured, or could not, ``kalman_frames.bridge_offset``);
         ``rejected_frames`` (non-increasing time); and the current ``gyro_bias_rad_s``."""
         return {"invalid_samples": self._counts[:, F.INVALID].copy(),
                 "gated_samples": self._counts[:, F.GATED].copy(),
                 "downweighted_samples": self._counts[:, F.DOWNWEIGHTED_COUNT].copy(),
+                "bridged_outages": self._counts[:, F.BRIDGED].copy(),
+                "unbridged_outages": self._counts[:, F.UNBRIDGED].copy(),
                 "rejected_frames": self._rejected, "gyro_bias_rad_s": self._links[:, F.BIAS].copy()}
 
     # -- frames ------------------------------------------------------------------------------
@@ -299,8 +319,7 @@ class KalmanEstimator(Estimator):
         record = history is not None
         return F.frames(t, ok, q, qd, qdd, gyro, acc, self._geometry, self._links, self._coef,
                         self._coef_cov, self._sums, self._clock, self._window_q0, self._q_prev,
-                        self._counts,
-                        self._constants, values, valid, record,
+                        self._counts, self._bridge, self._constants, values, valid, record,
                         *(history if record else self._no_history))
 
     def _history(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -364,6 +383,7 @@ def frame_constants(params: KalmanParams, g_m_s2: float, sample_period_s: float)
         "static_rest_speed_rad_s": p.static_rest_speed_rad_s, "static_block_s": p.static_block_s,
         "static_average_s": p.static_average_s, "downweighted": DOWNWEIGHTED,
         "gap_s": p.gap_s, "jump_rad": p.jump_rad, "theta_initial_var": THETA_INITIAL_VAR,
+        "bridge_gate": float(chi2.ppf(p.gate_probability, 1)),
     }
     return np.array([values[name] for name in F.CONSTANT_NAMES])
 

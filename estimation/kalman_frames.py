@@ -19,14 +19,18 @@ State layout (float64 arrays owned by ``KalmanEstimator``):
   [rad, rad^2], the time since the link's filter started [s], started (0/1), the dynamic rate
   at the last gyro sample and its mean square [rad/s, (rad/s)^2], the time the link has coasted
   without its gyro [s] and the part of P_tt that coasting added and the accelerometer has not
-  yet removed [rad^2]);
+  yet removed [rad^2]; the outage bridge's phase (``IDLE`` ..), its pre-outage samples held and
+  their ring's head, its post-outage samples, and the ringing's frequency it searches about [Hz]);
 - ``coef`` (n, 2n), ``coef_cov`` (n, 2n, 2n): the static coefficients and their covariance;
 - ``sums`` (n, 2 + 2n): the open averaging window's [sum w, sum w e, sum w phi];
 - ``clock`` (CLOCK_SIZE,): last stamp, block start, speed^2 dt over the block, window start, and
   the time before which the estimates are invalid after a break in the stream [s];
 - ``window_q0`` (n,): the encoder angles at the window's start [rad];
 - ``q_prev`` (n,): the encoder angles of the last frame [rad] (a pose jump breaks the chain);
-- ``counts`` (n, 3) int64: invalid, gated, down-weighted samples.
+- ``bridge`` (n, 4, N): per link the outage bridge's samples, N over an averaging window: times
+  [s] and theta - Q_i [rad] of the last window at rest before a gyro outage (a ring), then of the
+  window after it;
+- ``counts`` (n, 5) int64: invalid, gated, down-weighted samples; outages bridged, not bridged.
 
 ``constants`` (CONSTANT_NAMES, float64) carries the parameters the recursion reads.
 """
@@ -41,21 +45,38 @@ from numba import njit
 from flexsag.estimation.link_signals import A_JOINT, FX, FY, OMEGA, SIGNALS, frame_signals
 
 THETA, BIAS, P_TT, P_TB, P_BB, RING_MEAN, RING_POWER, DIST2, STATIC, STATIC_VAR, RUNNING_S, \
-    STARTED, RATE_DYN, RATE_POWER, COAST_S, COAST_VAR = range(16)
-LINK_COLUMNS = 16
+    STARTED, RATE_DYN, RATE_POWER, COAST_S, COAST_VAR, BRIDGE, BRIDGE_SAMPLES, BRIDGE_HEAD, \
+    BRIDGE_POST, BRIDGE_HZ = range(21)
+LINK_COLUMNS = 21
+IDLE, PENDING, COLLECTING, RESUMING = range(4)
+"""Phases of the outage bridge (``track_bridge``): none; the gyro lost at rest, its coasting
+variance held out of P_tt; the window after the outage being collected; bridged, the static stage
+waiting for the next window's start."""
 T_PREV, BLOCK_T0, BLOCK_SPEED2_DT, WINDOW_T0, VALID_FROM = range(5)
 CLOCK_SIZE = 5
-INVALID, GATED, DOWNWEIGHTED_COUNT = range(3)
+INVALID, GATED, DOWNWEIGHTED_COUNT, BRIDGED, UNBRIDGED = range(5)
+COUNTS = 5
+BRIDGE_FIT_SAMPLES = 125
+"""Samples per window the bridge's fit takes (every k-th: the ringing is sampled hundreds of
+times per period, and the fit is searched over a few hundred frequencies and dampings)."""
+BRIDGE_COARSE = 61
+"""Frequencies of the bridge's coarse search, log-spaced over a factor 4 about the ringing's
+measured frequency; then ``BRIDGE_FINE`` within one coarse step of the best, at each damping of
+``BRIDGE_ZETAS``."""
+BRIDGE_FINE = 41
+BRIDGE_ZETAS = (0.0, 0.005, 0.01, 0.02, 0.04)
+"""Damping ratios the bridge's fine search tries (a structure's first mode: 0.5-4 %)."""
 
 CONSTANT_NAMES = ("g", "acc_var", "colored", "ringing_colored", "gate", "floor_var", "arw2",
                   "bias_rw2", "coast2", "coast_hold_s", "compensation_error", "disturbance_time_s",
                   "ringing_mean_s", "ringing_power_s", "dynamic_rest2", "static_rw2",
                   "static_pose2", "static_rest_speed_rad_s", "static_block_s",
-                  "static_average_s", "downweighted", "gap_s", "jump_rad", "theta_initial_var")
+                  "static_average_s", "downweighted", "gap_s", "jump_rad", "theta_initial_var",
+                  "bridge_gate")
 (G, ACC_VAR, COLORED, RINGING_COLORED, GATE, FLOOR_VAR, ARW2, BIAS_RW2, COAST2, COAST_HOLD, COMP_ERROR,
  DISTURBANCE_TIME, RING_MEAN_S, RING_POWER_S, DYNAMIC_REST2, STATIC_RW2, STATIC_POSE2,
  REST_SPEED, BLOCK_S, AVERAGE_S, DOWNWEIGHTED, GAP_S, JUMP_RAD,
- THETA_INITIAL_VAR) = range(len(CONSTANT_NAMES))
+ THETA_INITIAL_VAR, BRIDGE_GATE) = range(len(CONSTANT_NAMES))
 
 
 @njit(cache=True)
@@ -100,28 +121,32 @@ def coast_variance(link, c, t: float) -> float:
 
 
 @njit(cache=True)
-def coast(link, c, dt: float, rate_encoders: float) -> None:
+def coast(link, c, dt: float, rate_encoders: float, into_p: bool) -> None:
     """theta without its gyro (F = I): the encoders' rate plus the last dynamic rate (what the
-    link turned beyond its joints: ringing), held and fading with ``coast_hold_s``; P_tt grows
-    by ``coast_variance`` plus the coasting random walk, and ``COAST_VAR`` keeps that part of
-    P_tt until accelerometer updates remove it (each shrinks it as it shrinks P_tt); the bias
-    walks as in ``predict``."""
+    link turned beyond its joints: ringing), held and fading with ``coast_hold_s``; ``COAST_VAR``
+    grows by ``coast_variance`` plus the coasting random walk, and so does P_tt ``into_p`` (not
+    while the outage bridge holds it apart, ``track_bridge``): it keeps that part of P_tt until
+    accelerometer updates remove it (each shrinks it as it shrinks P_tt); the bias walks as in
+    ``predict``."""
     t0 = link[COAST_S]
     t1 = t0 + dt
     link[COAST_S] = t1
     link[THETA] += (rate_encoders + link[RATE_DYN] * math.exp(-t1 / c[COAST_HOLD])) * dt
     grown = coast_variance(link, c, t1) - coast_variance(link, c, t0) + c[COAST2] * dt
-    link[P_TT] += grown
+    if into_p:
+        link[P_TT] += grown
     link[COAST_VAR] += grown
     link[P_BB] += c[BIAS_RW2] * dt
 
 
 @njit(cache=True)
-def accelerometer_update(link, c, ex: float, ey: float, jx: float, jy: float, r: float) -> bool:
+def accelerometer_update(link, c, ex: float, ey: float, jx: float, jy: float, r: float,
+                         coast_in_p: bool) -> bool:
     """EKF update with the innovation (ex, ey) = f - h(theta) of a specific force of noise
     variance r per axis and H = dh/dtheta = (jx, jy) = g v (``specific_force_jacobian``); False
     when the innovation is outside the chi-square gate. With v = [cos theta, -sin theta] the
-    update is exactly a scalar one along v; the component across v only enters the gate."""
+    update is exactly a scalar one along v; the component across v only enters the gate.
+    ``COAST_VAR`` shrinks with P_tt when it is part of it (``coast_in_p``)."""
     g = c[G]
     along = (jx * ex + jy * ey) / g
     across2 = ex * ex + ey * ey - along * along
@@ -134,7 +159,8 @@ def accelerometer_update(link, c, ex: float, ey: float, jx: float, jy: float, r:
     link[BIAS] += p_tb * k * along
     gk = g * k
     link[P_TT] = p_tt - p_tt * p_tt * gk
-    link[COAST_VAR] *= 1.0 - p_tt * gk
+    if coast_in_p:
+        link[COAST_VAR] *= 1.0 - p_tt * gk
     link[P_TB] = p_tb - p_tt * p_tb * gk
     link[P_BB] = p_bb - p_tb * p_tb * gk
     return True
@@ -172,6 +198,168 @@ def accumulate_static(sums, residual: float, r: float, phi) -> None:
 
 
 @njit(cache=True)
+def static_noise(link, c, ringing2: float) -> float:
+    """Variance of one frame's theta - Q_i as a measurement of S_i at rest [rad^2]: theta's own,
+    and the ringing and what else moves the link at rest, coloured."""
+    return link[P_TT] + c[RINGING_COLORED] * (c[DYNAMIC_REST2] + ringing2)
+
+
+@njit(cache=True)
+def coast_negligible(link, c, dt: float, ringing2: float) -> bool:
+    """Whether theta's coasting error not yet corrected is below a window's noise, so that
+    theta - Q_i measures S_i again (``static_noise`` over ``static_average_s``)."""
+    return link[COAST_VAR] * c[AVERAGE_S] <= static_noise(link, c, ringing2) * dt
+
+
+@njit(cache=True)
+def ringing_hz(link) -> float:
+    """The ringing's frequency from the dynamic rate's and the static residual's mean squares,
+    omega^2 = rate power / deflection power [Hz]; 0 where nothing rings."""
+    if not (link[RING_POWER] > 0.0 and link[RATE_POWER] > 0.0):
+        return 0.0
+    return math.sqrt(link[RATE_POWER] / link[RING_POWER]) / (2.0 * math.pi)
+
+
+@njit(cache=True)
+def bridge_fit(buf, hz: float, zeta: float, stride: int) -> tuple[float, float, float]:
+    """Least squares over the bridge's samples (``buf`` (4, N): pre times and values, post times
+    and values) of y = m_pre [pre] + m_post [post] + e^(-zeta w s) (a cos w s + b sin w s),
+    s = t - (first post time), w = 2 pi ``hz`` (``hz`` 0: the offsets alone). Returns the
+    residual sum of squares, the offset's step m_post - m_pre [rad] and the factor of its
+    variance per unit residual variance."""
+    k = 4 if hz > 0.0 else 2
+    normal, rhs = np.zeros((k, k)), np.zeros(k)
+    basis = np.zeros(k)
+    t_ref, y_ref = buf[2, 0], buf[1, 0]
+    w = 2.0 * math.pi * hz
+    yy = 0.0
+    for row in (0, 2):
+        for j in range(0, buf.shape[1], stride):
+            y = buf[row + 1, j] - y_ref
+            basis[0], basis[1] = row == 0, row == 2
+            if k == 4:
+                u = buf[row, j] - t_ref
+                e = math.exp(-zeta * w * u)
+                basis[2], basis[3] = e * math.cos(w * u), e * math.sin(w * u)
+            yy += y * y
+            for a in range(k):
+                rhs[a] += basis[a] * y
+                for b in range(k):
+                    normal[a, b] += basis[a] * basis[b]
+    solution = np.linalg.solve(normal, rhs)
+    inverse = np.linalg.inv(normal)
+    return (max(0.0, yy - dot(solution, rhs)), solution[1] - solution[0],
+            inverse[0, 0] + inverse[1, 1] - 2.0 * inverse[0, 1])
+
+
+@njit(cache=True)
+def bridge_offset(buf, hz: float, c) -> tuple[float, float]:
+    """theta's coasting error over an outage at rest, measured by the ringing's continuity: S_i
+    did not change (the joints rested), so the mean of theta - Q_i after the outage less its
+    mean before is the error, once the ringing, one narrowband mode, is fitted out
+    (``bridge_fit``) at the frequency and damping that fit best (searched about ``hz``, the
+    ringing's measured frequency, ``BRIDGE_COARSE``). Returns the error [rad] and its variance
+    [rad^2]: the residual's, coloured over ``ringing_correlation_s``."""
+    size = buf.shape[1]
+    stride = max(1, size // BRIDGE_FIT_SAMPLES)
+    if hz > 0.0:
+        best, best_hz = math.inf, hz
+        for j in range(BRIDGE_COARSE):
+            f = hz * 4.0 ** (j / (BRIDGE_COARSE - 1) - 0.5)
+            ss = bridge_fit(buf, f, 0.0, stride)[0]
+            if ss < best:
+                best, best_hz = ss, f
+        step = 4.0 ** (1.0 / (BRIDGE_COARSE - 1))
+        best, delta, factor = math.inf, 0.0, 0.0
+        for j in range(BRIDGE_FINE):
+            f = best_hz * step ** (2.0 * j / (BRIDGE_FINE - 1) - 1.0)
+            for zeta in BRIDGE_ZETAS:
+                ss, d, v = bridge_fit(buf, f, zeta, stride)
+                if ss < best:
+                    best, delta, factor = ss, d, v
+        params = 4
+    else:
+        best, delta, factor = bridge_fit(buf, 0.0, 0.0, stride)
+        params = 2
+    samples = 2 * ((size + stride - 1) // stride)
+    colored = max(1.0, c[RINGING_COLORED] / stride)
+    return delta, factor * best / max(1, samples - params) * colored
+
+
+@njit(cache=True)
+def resolve_bridge(link, buf, count, c) -> None:
+    """The bridge's window after the outage is full: take its measured coasting error out of
+    theta when it is better known than the coast's own variance and consistent with it (a
+    chi-square test), else hand the coasting variance back to P_tt for the accelerometer to
+    correct (``kalman_frames.link_step``); counted either way."""
+    delta, var = bridge_offset(buf, link[BRIDGE_HZ], c)
+    coast_var = link[COAST_VAR]
+    link[BRIDGE_SAMPLES] = 0.0
+    if var < coast_var and delta * delta <= c[BRIDGE_GATE] * (coast_var + var):
+        link[THETA] -= delta
+        link[COAST_VAR] = var
+        link[P_TT] += var
+        link[BRIDGE] = RESUMING
+        count[BRIDGED] += 1
+    else:
+        link[P_TT] += coast_var
+        link[BRIDGE] = IDLE
+        count[UNBRIDGED] += 1
+
+
+@njit(cache=True)
+def bridge_phase(link, count, sums, c, dt: float, gyro_ok: bool, at_rest: bool, size: int) -> None:
+    """The outage bridge's phase before the frame's predict or coast (``track_bridge``): a gyro
+    lost at rest after a full window at rest starts it; the joints moving ends it, the coasting
+    variance handed back to P_tt (the pose, and with it S_i, may have changed); the gyro back
+    either ends it (the coast too short to matter, ``coast_negligible``) or opens the window
+    after the outage, the static stage's open window dropped (a mean over part of a period of
+    the ringing is biased)."""
+    phase = link[BRIDGE]
+    if (phase == PENDING or phase == COLLECTING) and not at_rest:
+        link[P_TT] += link[COAST_VAR]
+        link[BRIDGE] = IDLE
+        link[BRIDGE_SAMPLES] = 0.0
+        count[UNBRIDGED] += 1
+    elif phase == IDLE and not gyro_ok and at_rest and link[BRIDGE_SAMPLES] >= size:
+        link[BRIDGE] = PENDING
+        link[BRIDGE_HZ] = ringing_hz(link)
+    elif phase == COLLECTING and not gyro_ok:
+        link[BRIDGE] = PENDING
+    elif phase == PENDING and gyro_ok:
+        if coast_negligible(link, c, dt, link[RING_POWER]):
+            link[P_TT] += link[COAST_VAR]
+            link[BRIDGE] = IDLE
+        else:
+            link[BRIDGE] = COLLECTING
+            link[BRIDGE_POST] = 0.0
+            sums[:] = 0.0
+
+
+@njit(cache=True)
+def track_bridge(link, buf, count, c, t: float, y: float, gyro_ok: bool, at_rest: bool) -> None:
+    """After the frame's predict: theta - Q_i (``y``) at time ``t`` into the ring of the last
+    window at rest (no outage under way), or into the window after the outage, resolved when
+    full (``resolve_bridge``)."""
+    phase = link[BRIDGE]
+    size = buf.shape[1]
+    if phase == IDLE or phase == RESUMING:
+        if not at_rest:
+            link[BRIDGE_SAMPLES] = 0.0
+        elif gyro_ok:
+            j = int(link[BRIDGE_HEAD])
+            buf[0, j], buf[1, j] = t, y
+            link[BRIDGE_HEAD] = (j + 1) % size
+            link[BRIDGE_SAMPLES] = min(link[BRIDGE_SAMPLES] + 1.0, size)
+    elif phase == COLLECTING:
+        j = int(link[BRIDGE_POST])
+        buf[2, j], buf[3, j] = t, y
+        link[BRIDGE_POST] = j + 1
+        if j + 1 >= size:
+            resolve_bridge(link, buf, count, c)
+
+
+@njit(cache=True)
 def dot(u, v) -> float:
     """u . v of two equally long vectors."""
     total = 0.0
@@ -191,13 +379,13 @@ def quadratic_form(cov, phi) -> float:
 
 
 @njit(cache=True)
-def link_step(links, coefs, all_sums, counts, i: int, c, dt: float, ok: bool, omega: float, fx: float,
-              fy: float, a_joint: float, q_cum: float, qd_cum: float, phi,
+def link_step(links, coefs, all_sums, counts, bridges, i: int, c, t: float, dt: float, ok: bool,
+              omega: float, fx: float, fy: float, a_joint: float, q_cum: float, qd_cum: float, phi,
               at_rest: bool) -> bool:
-    """Both stages of link i for one frame; returns whether the accelerometer was used. (The
-    loop passes whole arrays and an index: a row view per call costs more than the link's
-    arithmetic.)"""
-    link, coef, sums, count = links[i], coefs[i], all_sums[i], counts[i]
+    """Both stages of link i for one frame, with the outage bridge; returns whether the
+    accelerometer was used. (The loop passes whole arrays and an index: a row view per call costs
+    more than the link's arithmetic.)"""
+    link, coef, sums, count, buf = links[i], coefs[i], all_sums[i], counts[i], bridges[i]
     acc_ok = ok and math.isfinite(fx) and math.isfinite(fy) and (fx != 0.0 or fy != 0.0)
     gyro_ok = ok and math.isfinite(omega)
     count[INVALID] += not acc_ok
@@ -209,10 +397,14 @@ def link_step(links, coefs, all_sums, counts, i: int, c, dt: float, ok: bool, om
         link[THETA] = math.atan2(fx, fy)
         return True
     link[RUNNING_S] += dt
+    bridge_phase(link, count, sums, c, dt, gyro_ok, at_rest, buf.shape[1])
+    bridging = link[BRIDGE] == PENDING or link[BRIDGE] == COLLECTING
     if gyro_ok:
         predict(link, c, dt, omega, qd_cum)
     else:
-        coast(link, c, dt, qd_cum)
+        coast(link, c, dt, qd_cum, not bridging)
+    track_bridge(link, buf, count, c, t, link[THETA] - q_cum, gyro_ok, at_rest)
+    bridging = link[BRIDGE] == PENDING or link[BRIDGE] == COLLECTING
     if not acc_ok:
         return False
     r = (c[ACC_VAR] + c[RINGING_COLORED] * link[DIST2]
@@ -220,20 +412,21 @@ def link_step(links, coefs, all_sums, counts, i: int, c, dt: float, ok: bool, om
     hx, hy = specific_force_model(link[THETA], c[G])
     jx, jy = specific_force_jacobian(link[THETA], c[G])
     track_disturbance(link, c, dt, fx - hx, fy - hy)
-    used = accelerometer_update(link, c, fx - hx, fy - hy, jx, jy, r)
+    used = accelerometer_update(link, c, fx - hx, fy - hy, jx, jy, r, not bridging)
     count[GATED] += not used
     count[DOWNWEIGHTED_COUNT] += used and r >= c[DOWNWEIGHTED] * c[ACC_VAR]
     residual = link[THETA] - q_cum - dot(coef, phi)
     ringing2 = track_ringing(link, c, dt, residual)
     # theta - Q measures S once the filter has settled from its first sample: one averaging
-    # window after its start (the window before is its own start-up transient)
-    if at_rest and link[RUNNING_S] >= c[AVERAGE_S]:
-        r_static = link[P_TT] + c[RINGING_COLORED] * (c[DYNAMIC_REST2] + ringing2)
+    # window after its start (the window before is its own start-up transient); not while an
+    # outage is being bridged, nor in the rest of the window it was bridged in
+    if at_rest and link[RUNNING_S] >= c[AVERAGE_S] and link[BRIDGE] == IDLE:
+        r_static = static_noise(link, c, ringing2)
         # theta's coasting error not yet corrected is common to every window after a gap, so
         # no average removes it: theta - Q measures S again once it is below a window's noise;
         # until then the accelerometer's own inclination does (a sample the gate let through),
         # with its noise, the unmodelled accelerations and the ringing
-        if link[COAST_VAR] * c[AVERAGE_S] <= r_static * dt:
+        if coast_negligible(link, c, dt, ringing2):
             accumulate_static(sums, residual, r_static, phi)
         elif used:
             offset = math.atan2(fx, fy) - link[THETA]
@@ -267,13 +460,17 @@ def close_block(links, coef, coef_cov, sums, clock, window_q0, c, t: float, phi,
             cov[a, a] += q_rw
         predicted_out[i] = cov
         if full:
-            if sums[i, 0] > 0.0 and resting:
+            # (a window an outage is under way in is cut short: its mean over part of a
+            # period of the ringing is biased)
+            if sums[i, 0] > 0.0 and resting and links[i, BRIDGE] == IDLE:
                 h = sums[i, 2:] / sums[i, 0]
                 ph = cov @ h
                 gain = ph / (h @ ph + 1.0 / sums[i, 0])
                 coef[i] += gain * (sums[i, 1] / sums[i, 0])
                 cov -= np.outer(gain, ph)
             sums[i] = 0.0
+            if links[i, BRIDGE] == RESUMING:
+                links[i, BRIDGE] = IDLE
         links[i, STATIC_VAR] = quadratic_form(cov, phi)
     clock[BLOCK_T0] = t
     clock[BLOCK_SPEED2_DT] = 0.0
@@ -335,6 +532,8 @@ def restart(links, sums, clock, window_q0, q, q_prev, t: float, dt: float, c) ->
         links[i, RATE_DYN] = 0.0
         links[i, COAST_S] = 0.0
         links[i, COAST_VAR] = 0.0
+        links[i, BRIDGE] = IDLE
+        links[i, BRIDGE_SAMPLES] = 0.0
         sums[i] = 0.0
 
 
@@ -352,7 +551,7 @@ def pose_features(q, phi) -> None:
 
 @njit(cache=True)
 def frames(t, ok, q, qd, qdd, gyro, acc, geometry, links, coef, coef_cov, sums, clock, window_q0,
-           q_prev, counts, c, values_out, valid_out, record, hist_coef, hist_cov,
+           q_prev, counts, bridges, c, values_out, valid_out, record, hist_coef, hist_cov,
            hist_predicted, frame_block, frame_phi) -> int:
     """Every frame k of the arrays (T,) / (T, n) / (T, n, 3) in order: the link signals
     (``link_signals.frame_signals`` with the robot's ``geometry`` table), both stages per link,
@@ -392,9 +591,9 @@ def frames(t, ok, q, qd, qdd, gyro, acc, geometry, links, coef, coef_cov, sums, 
         for i in range(n):
             q_cum += q[k, i]
             qd_cum += qd[k, i]
-            used[i] = link_step(links, coef, sums, counts, i, c, dt, ok[k, i], signals[OMEGA, i],
-                                signals[FX, i], signals[FY, i], signals[A_JOINT, i], q_cum,
-                                qd_cum, phi, at_rest)
+            used[i] = link_step(links, coef, sums, counts, bridges, i, c, t[k], dt, ok[k, i],
+                                signals[OMEGA, i], signals[FX, i], signals[FY, i],
+                                signals[A_JOINT, i], q_cum, qd_cum, phi, at_rest)
         for i in range(n):
             links[i, STATIC] = dot(coef[i], phi)
         if record:

@@ -216,17 +216,58 @@ def test_a_long_imu_outage_while_moving_or_ringing_is_recovered():
     coasted theta in as deflection (``COAST_VAR``: that left 30 mdeg RMS, 42 after the outage at
     8 s), and until theta is corrected it takes the accelerometer's own inclination instead: at
     the end the static deflection is within 3 mdeg RMS of the run without the outage (measured
-    2.1; waiting on theta alone left 33, the outage at 2.5 s 73 mdeg off)."""
+    1.2 with the outages at rest bridged, 2.1 before; waiting on theta alone left 33, the outage
+    at 2.5 s 73 mdeg off)."""
     recording = load(DATASETS / "paper-sim-1s")
     fb = recording.frame_batch()
     clean = KalmanEstimator(recording.robot).run(fb)
     differences = []
     for start_s in (2.5, 5.0, 6.0, 8.0, 10.0):
-        out = (fb.t >= start_s) & (fb.t < start_s + 0.5)
-        gyro, acc = fb.gyro.copy(), fb.acc.copy()
-        gyro[out, 1] = acc[out, 1] = np.nan
-        holed = KalmanEstimator(recording.robot).run(dataclasses.replace(fb, gyro=gyro, acc=acc))
+        holed = KalmanEstimator(recording.robot).run(imu_out(fb, 1, start_s))
         assert holed.valid[-1].all()
         differences.append(holed.deflection[-1] - clean.deflection[-1])
     rms = np.sqrt(np.mean(np.square(np.array(differences)[:, 1:])))  # links 2 and 3 (eq 4)
-    assert np.degrees(rms) < 3e-3, np.degrees(differences) * 1e3
+    assert np.degrees(rms) < 3e-3, (np.degrees(rms) * 1e3, np.degrees(differences) * 1e3)
+
+
+def imu_out(fb, link: int, start_s: float, duration_s: float = 0.5):
+    """``fb`` with link ``link``'s gyro and accelerometer NaN for ``duration_s`` from ``start_s``."""
+    out = (fb.t >= start_s) & (fb.t < start_s + duration_s)
+    gyro, acc = fb.gyro.copy(), fb.acc.copy()
+    gyro[out, link] = acc[out, link] = np.nan
+    return dataclasses.replace(fb, gyro=gyro, acc=acc)
+
+
+def test_an_imu_outage_at_rest_is_bridged_and_keeps_the_ringing_out_of_theta():
+    """Link 2's IMU out for 0.5 s at 5 s of paper-sim-1s, the arm at rest and ringing by 0.2
+    deg: the ringing's continuity measures the coasting error (``kalman_frames.bridge_offset``),
+    counted in ``bridged_outages``, and from the window after the outage on theta is within 3
+    mdeg of the run without it (2.1 measured; the accelerometer re-anchoring theta sample by
+    sample left it 100-170 mdeg off for seconds)."""
+    recording = load(DATASETS / "paper-sim-1s")
+    fb = recording.frame_batch()
+    clean = KalmanEstimator(recording.robot).run(fb)
+    est = KalmanEstimator(recording.robot)
+    holed = est.run(imu_out(fb, 1, 5.0))
+    assert list(est.diagnostics["bridged_outages"]) == [0, 1, 0]
+    assert list(est.diagnostics["unbridged_outages"]) == [0, 0, 0]
+    after = fb.t >= 6.0
+    off = np.abs(holed.inclination - clean.inclination)[after]
+    assert np.degrees(off.max()) < 3e-3, np.degrees(off.max(axis=0)) * 1e3
+
+
+def test_an_imu_outage_the_joints_move_in_is_not_bridged():
+    """Link 2's IMU lost 0.2 s before random-slow's second move starts: the pose, and with it the
+    deflection, changes under the outage, so the bridge gives up (``unbridged_outages``) and
+    the accelerometer corrects the coast; the settled deflection at the end within 5 mdeg of the
+    run without the outage (2.9 measured)."""
+    recording = load(DATASETS / "random-slow")
+    fb = recording.frame_batch()
+    onsets = np.flatnonzero(np.diff(metrics.windows(fb.t, fb.qd).motion.astype(int)) == 1) + 1
+    clean = KalmanEstimator(recording.robot).run(fb)
+    est = KalmanEstimator(recording.robot)
+    holed = est.run(imu_out(fb, 1, fb.t[onsets[1]] - 0.2))
+    assert list(est.diagnostics["unbridged_outages"]) == [0, 1, 0]
+    assert list(est.diagnostics["bridged_outages"]) == [0, 0, 0]
+    off = holed.deflection[-1] - clean.deflection[-1]
+    assert np.degrees(np.abs(off).max()) < 5e-3, np.degrees(off) * 1e3

@@ -26,7 +26,8 @@ def test_one_step_equals_filterpy_ekf(paper_exp):
     fx, fy = g * math.sin(0.41) + 0.02, g * math.cos(0.41) - 0.01
     F.predict(link, c, dt, omega, 0.0)
     hx, hy = F.specific_force_model(link[F.THETA], g)
-    assert F.accelerometer_update(link, c, fx - hx, fy - hy, *F.specific_force_jacobian(link[F.THETA], g), r)
+    jx, jy = F.specific_force_jacobian(link[F.THETA], g)
+    assert F.accelerometer_update(link, c, fx - hx, fy - hy, jx, jy, r, True)
 
     p = est.params
     ekf = ExtendedKalmanFilter(dim_x=2, dim_z=2, dim_u=1)
@@ -72,22 +73,76 @@ def test_coasting_holds_the_bending_rate_and_charges_what_it_misses(paper_exp):
     quiet[F.RING_POWER] = 0.0
     assert F.coast_variance(quiet, c, 0.1) == 0.0
     dt = 5e-4
-    F.coast(link, c, dt, 0.1)
-    F.coast(link, c, dt, 0.1)
+    F.coast(link, c, dt, 0.1, True)
+    F.coast(link, c, dt, 0.1, True)
     turned = 0.1 * 2 * dt + 0.02 * dt * (math.exp(-dt / hold) + math.exp(-2 * dt / hold))
     assert link[F.THETA] == pytest.approx(turned, rel=1e-12) and link[F.COAST_S] == 2 * dt
     assert link[F.P_TT] - 1e-8 == pytest.approx(F.coast_variance(link, c, 2 * dt), rel=1e-9)
     assert link[F.COAST_VAR] == pytest.approx(link[F.P_TT] - 1e-8, rel=1e-9)
 
 
+
+def bridge_samples(step_rad: float, amplitude_rad: float, n: int, dt: float = 5e-4) -> np.ndarray:
+    """The bridge's buffer (4, n) for theta - Q_i over a window before and one after a 0.5 s
+    outage: a 1.94 Hz ringing damped at 1 %, continuous across the outage, 20 urad white noise,
+    and the coasting error ``step_rad`` after it."""
+    rng = np.random.default_rng(3)
+    t_pre = np.arange(n) * dt
+    t_post = t_pre + n * dt + 0.5
+    w = 2 * math.pi * 1.94
+
+    def ringing(t):
+        s = t - t_post[0]
+        return amplitude_rad * np.exp(-0.01 * w * s) * np.cos(w * s + 0.7)
+
+    noise = 2e-5 * rng.standard_normal((2, n))
+    return np.array([t_pre, 0.3 + ringing(t_pre) + noise[0],
+                     t_post, 0.3 + step_rad + ringing(t_post) + noise[1]])
+
+
+@pytest.mark.parametrize("guess", [0.9, 1.0, 1.1])
+def test_the_bridge_measures_a_step_through_a_ringing_it_only_knows_roughly(paper_exp, guess):
+    """``bridge_offset``: a 2 mrad coasting error under 3.5 mrad (0.2 deg) of ringing, searched
+    from a frequency 10 % off; the step within 4 of its reported sigma, the sigma below 20 urad;
+    without ringing the offsets alone (frequency 0) give the same."""
+    est = KalmanEstimator(paper_exp.robot)
+    c = frame_constants(est.params, paper_exp.robot.gravity_m_s2, 5e-4)
+    delta, var = F.bridge_offset(bridge_samples(2e-3, 3.5e-3, 1000), 1.94 * guess, c)
+    assert abs(delta - 2e-3) < 4 * math.sqrt(var) and math.sqrt(var) < 2e-5
+    delta, var = F.bridge_offset(bridge_samples(2e-3, 0.0, 1000), 0.0, c)
+    assert abs(delta - 2e-3) < 4 * math.sqrt(var) and math.sqrt(var) < 2e-5
+
+
+@pytest.mark.parametrize("step_rad, bridged", [(2e-3, True), (20e-3, False)])
+def test_the_bridge_takes_out_only_a_step_its_coast_explains(paper_exp, step_rad, bridged):
+    """``resolve_bridge`` after a coast of 1 mrad sigma: a 2 mrad step is taken out of theta and
+    its measured variance replaces the coast's; a 20 mrad one fails the chi-square test, theta is
+    left alone and the coast's variance goes back to P_tt for the accelerometer."""
+    est = KalmanEstimator(paper_exp.robot)
+    c = frame_constants(est.params, paper_exp.robot.gravity_m_s2, 5e-4)
+    link, count = np.zeros(F.LINK_COLUMNS), np.zeros(F.COUNTS, np.int64)
+    link[[F.THETA, F.P_TT, F.COAST_VAR, F.BRIDGE, F.BRIDGE_HZ]] = 0.5, 1e-8, 1e-6, F.COLLECTING, 1.94
+    buf = bridge_samples(step_rad, 3.5e-3, 1000)
+    F.resolve_bridge(link, buf, count, c)
+    delta, var = F.bridge_offset(buf, 1.94, c)
+    if bridged:
+        assert link[F.THETA] == 0.5 - delta and link[F.COAST_VAR] == var
+        assert link[F.P_TT] == pytest.approx(1e-8 + var, rel=1e-12)
+        assert link[F.BRIDGE] == F.RESUMING and count[F.BRIDGED] == 1 and count[F.UNBRIDGED] == 0
+    else:
+        assert link[F.THETA] == 0.5 and link[F.P_TT] == 1e-8 + 1e-6
+        assert link[F.BRIDGE] == F.IDLE and count[F.UNBRIDGED] == 1 and count[F.BRIDGED] == 0
+
 def test_compiled_loop_equals_its_python_source(paper_exp, monkeypatch):
     """The machine code and the Python it was compiled from give the same numbers on damaged
     frames (NaN, invalid, zero force) through start-up, gating, block closes and smoothing."""
     fb = damaged(paper_exp.frame_batch().slice(0, 3000))
     compiled = KalmanEstimator(paper_exp.robot).run(fb, smooth=True)
-    for name in ("frames", "link_step", "close_block", "output", "predict", "accelerometer_update",
+    for name in ("frames", "link_step", "close_block", "output", "predict", "coast", "accelerometer_update",
                  "track_disturbance", "track_ringing", "accumulate_static", "quadratic_form",
-                 "pose_features", "dot", "specific_force_model", "specific_force_jacobian"):
+                 "pose_features", "dot", "specific_force_model", "specific_force_jacobian",
+                 "bridge_phase", "track_bridge", "resolve_bridge", "bridge_offset", "bridge_fit",
+                 "static_noise", "coast_negligible", "ringing_hz"):
         monkeypatch.setattr(F, name, getattr(F, name).py_func)
     python = KalmanEstimator(paper_exp.robot).run(fb, smooth=True)
     for field in ("inclination", "deflection", "deflection_std"):

@@ -34,3 +34,14 @@ def test_the_script_fails_a_cell_whose_fault_goes_unflagged(monkeypatch, capsys)
                    "--duration", "2.5", "--faults", "imu-stuck", str(DATASETS / "paper-exp-5s")])
     out = capsys.readouterr().out
     assert status == 1 and "not flagged" in out and "1 cells, 1 failed" in out
+
+
+def test_the_kalman_filter_comes_back_from_an_imu_outage_on_a_ringing_arm():
+    """The long form's IMU cells for the Kalman filter (issue 37, item 3): link 2's IMU out for
+    0.5 s at 5 s of ``paper-sim-1s``, the arm at rest and still ringing by 0.2 deg from its move.
+    At the end every link's static deflection is within ``RECOVERY_TOLERANCE_RAD`` (2 mdeg) of
+    the run without the fault: the outage is bridged (``kalman_frames.bridge_offset``; 1.2 mdeg
+    measured, and 3.9-4.0 while the accelerometer re-anchored theta sample by sample)."""
+    imu = ["imu-nan", "imu-stuck", "imu-saturated", "imu-dropped"]
+    cells = matrix(load(DATASETS / "paper-sim-1s"), ["kalman"], 5.0, 0.5, 14.9, names=imu)
+    assert all(not c.failures for c in cells), [(c.fault, c.failures) for c in cells]
