@@ -56,9 +56,10 @@ T_PREV, BLOCK_T0, BLOCK_SPEED2_DT, WINDOW_T0, VALID_FROM = range(5)
 CLOCK_SIZE = 5
 INVALID, GATED, DOWNWEIGHTED_COUNT, BRIDGED, UNBRIDGED = range(5)
 COUNTS = 5
-BRIDGE_FIT_SAMPLES = 125
-"""Samples per window the bridge's fit takes (every k-th: the ringing is sampled hundreds of
-times per period, and the fit is searched over a few hundred frequencies and dampings)."""
+BRIDGE_FIT_SAMPLES = 50
+"""Samples per window the bridge's fit takes, every k-th: 100 Hz over the default 0.5 s window,
+tens per period of a first mode, and the fit is searched over a few hundred frequencies and
+dampings in one frame (``benchmarks/scripts/speed_estimator.py --bridge`` times it)."""
 BRIDGE_COARSE = 61
 """Frequencies of the bridge's coarse search, log-spaced over a factor 4 about the ringing's
 measured frequency; then ``BRIDGE_FINE`` within one coarse step of the best, at each damping of
@@ -78,21 +79,26 @@ CONSTANT_NAMES = ("g", "acc_var", "colored", "ringing_colored", "gate", "floor_v
  REST_SPEED, BLOCK_S, AVERAGE_S, DOWNWEIGHTED, GAP_S, JUMP_RAD,
  THETA_INITIAL_VAR, BRIDGE_GATE) = range(len(CONSTANT_NAMES))
 
+COMPILE = {"cache": True, "error_model": "numpy"}
+"""numba options of every function here: IEEE division (every divisor is checked or a positive
+parameter) instead of a ZeroDivisionError test per division, which costs the loop about a fifth
+of its speed (``benchmarks/scripts/speed_estimator.py``)."""
 
-@njit(cache=True)
+
+@njit(**COMPILE)
 def specific_force_model(theta_rad: float, g_m_s2: float) -> tuple[float, float]:
     """h(theta): the in-plane specific force at rest in the link's (x along, y normal) frame
     after eqs (7)-(11), g (sin theta, cos theta) [m/s^2] (the inclination of eq 5 inverted)."""
     return g_m_s2 * math.sin(theta_rad), g_m_s2 * math.cos(theta_rad)
 
 
-@njit(cache=True)
+@njit(**COMPILE)
 def specific_force_jacobian(theta_rad: float, g_m_s2: float) -> tuple[float, float]:
     """H = dh/dtheta = g (cos theta, -sin theta) [m/s^2 per rad]."""
     return g_m_s2 * math.cos(theta_rad), -g_m_s2 * math.sin(theta_rad)
 
 
-@njit(cache=True)
+@njit(**COMPILE)
 def predict(link, c, dt: float, omega: float, rate_encoders: float) -> None:
     """theta <- theta + (omega - b) dt (F = [[1, -dt], [0, 1]]), and the dynamic rate
     omega - b - (encoders' rate) kept for ``coast``. ``link`` is one row of ``links``, ``c``
@@ -105,7 +111,7 @@ def predict(link, c, dt: float, omega: float, rate_encoders: float) -> None:
     link[COAST_S] = 0.0
 
 
-@njit(cache=True)
+@njit(**COMPILE)
 def coast_variance(link, c, t: float) -> float:
     """Variance of what a coast of ``t`` seconds misses of the link's bending [rad^2]: a bending
     at omega (omega^2 = rate power / deflection power, a narrowband ringing) turns the held rate
@@ -120,7 +126,7 @@ def coast_variance(link, c, t: float) -> float:
     return min(rate2 * (rate2 / ring2 * t2 * t2 / 4.0 + beyond * beyond), 2.0 * ring2)
 
 
-@njit(cache=True)
+@njit(**COMPILE)
 def coast(link, c, dt: float, rate_encoders: float, into_p: bool) -> None:
     """theta without its gyro (F = I): the encoders' rate plus the last dynamic rate (what the
     link turned beyond its joints: ringing), held and fading with ``coast_hold_s``; ``COAST_VAR``
@@ -139,7 +145,7 @@ def coast(link, c, dt: float, rate_encoders: float, into_p: bool) -> None:
     link[P_BB] += c[BIAS_RW2] * dt
 
 
-@njit(cache=True)
+@njit(**COMPILE)
 def accelerometer_update(link, c, ex: float, ey: float, jx: float, jy: float, r: float,
                          coast_in_p: bool) -> bool:
     """EKF update with the innovation (ex, ey) = f - h(theta) of a specific force of noise
@@ -166,7 +172,7 @@ def accelerometer_update(link, c, ex: float, ey: float, jx: float, jy: float, r:
     return True
 
 
-@njit(cache=True)
+@njit(**COMPILE)
 def track_disturbance(link, c, dt: float, ex: float, ey: float) -> None:
     """Excess power of the accelerometer innovation (ex, ey) over its white noise, per axis,
     averaged over ``disturbance_time_s``: what the model leaves out, seen where it enters."""
@@ -174,7 +180,7 @@ def track_disturbance(link, c, dt: float, ex: float, ey: float) -> None:
     link[DIST2] += min(1.0, dt / c[DISTURBANCE_TIME]) * (excess - link[DIST2])
 
 
-@njit(cache=True)
+@njit(**COMPILE)
 def track_ringing(link, c, dt: float, residual: float) -> float:
     """Slow mean of the static residual and the mean square of the deviation from it: the
     ringing's power [rad^2]; over the same time the dynamic rate's mean square [(rad/s)^2]."""
@@ -186,7 +192,7 @@ def track_ringing(link, c, dt: float, residual: float) -> float:
     return link[RING_POWER]
 
 
-@njit(cache=True)
+@njit(**COMPILE)
 def accumulate_static(sums, residual: float, r: float, phi) -> None:
     """Add one frame's static residual (accelerometer inclination - Q_i - a_i . phi, of
     variance r) to the open window's weighted sums [sum w, sum w e, sum w phi]."""
@@ -197,21 +203,23 @@ def accumulate_static(sums, residual: float, r: float, phi) -> None:
         sums[2 + k] += w * phi[k]
 
 
-@njit(cache=True)
-def static_noise(link, c, ringing2: float) -> float:
-    """Variance of one frame's theta - Q_i as a measurement of S_i at rest [rad^2]: theta's own,
-    and the ringing and what else moves the link at rest, coloured."""
-    return link[P_TT] + c[RINGING_COLORED] * (c[DYNAMIC_REST2] + ringing2)
+@njit(**COMPILE)
+def static_noise(p_tt: float, colored: float, rest2: float, ringing2: float) -> float:
+    """Variance of one frame's theta - Q_i as a measurement of S_i at rest [rad^2]: theta's own
+    (``p_tt``), and the ringing and what else moves the link at rest (``ringing2``, ``rest2``),
+    coloured over ``colored`` samples."""
+    return p_tt + colored * (rest2 + ringing2)
 
 
-@njit(cache=True)
-def coast_negligible(link, c, dt: float, ringing2: float) -> bool:
-    """Whether theta's coasting error not yet corrected is below a window's noise, so that
-    theta - Q_i measures S_i again (``static_noise`` over ``static_average_s``)."""
-    return link[COAST_VAR] * c[AVERAGE_S] <= static_noise(link, c, ringing2) * dt
+@njit(**COMPILE)
+def coast_negligible(coast_var: float, average_s: float, noise: float, dt: float) -> bool:
+    """Whether theta's coasting error not yet corrected (``coast_var``) is below a window's
+    noise, so that theta - Q_i measures S_i again (``noise`` per frame of ``dt``, averaged over
+    ``average_s``)."""
+    return coast_var * average_s <= noise * dt
 
 
-@njit(cache=True)
+@njit(**COMPILE)
 def ringing_hz(link) -> float:
     """The ringing's frequency from the dynamic rate's and the static residual's mean squares,
     omega^2 = rate power / deflection power [Hz]; 0 where nothing rings."""
@@ -220,39 +228,63 @@ def ringing_hz(link) -> float:
     return math.sqrt(link[RATE_POWER] / link[RING_POWER]) / (2.0 * math.pi)
 
 
-@njit(cache=True)
+@njit(**COMPILE)
+def window_moments(times, values, t_ref: float, y_ref: float, w: float, zeta: float,
+                   stride: int) -> tuple[float, float, float, float, float, float, float, float,
+                                         float, float]:
+    """Over every ``stride``-th sample of one window, with y = value - ``y_ref``, s = time -
+    ``t_ref`` and the mode's basis c, d = e^(-zeta w s) (cos w s, sin w s): the count, the means
+    of y, c, d and the centred sums of squares and products yy, cc, dd, cd, yc, yd."""
+    n = sy = sc = sd = syy = scc = sdd = scd = syc = syd = 0.0
+    for j in range(0, times.size, stride):
+        y, u = values[j] - y_ref, times[j] - t_ref
+        e = math.exp(-zeta * w * u) if zeta > 0.0 else 1.0
+        bc, bd = e * math.cos(w * u), e * math.sin(w * u)
+        n += 1.0
+        sy += y
+        sc += bc
+        sd += bd
+        syy += y * y
+        scc += bc * bc
+        sdd += bd * bd
+        scd += bc * bd
+        syc += y * bc
+        syd += y * bd
+    my, mc, md = sy / n, sc / n, sd / n
+    return (n, my, mc, md, syy - n * my * my, scc - n * mc * mc, sdd - n * md * md,
+            scd - n * mc * md, syc - n * my * mc, syd - n * my * md)
+
+
+@njit(**COMPILE)
 def bridge_fit(buf, hz: float, zeta: float, stride: int) -> tuple[float, float, float]:
     """Least squares over the bridge's samples (``buf`` (4, N): pre times and values, post times
-    and values) of y = m_pre [pre] + m_post [post] + e^(-zeta w s) (a cos w s + b sin w s),
-    s = t - (first post time), w = 2 pi ``hz`` (``hz`` 0: the offsets alone). Returns the
-    residual sum of squares, the offset's step m_post - m_pre [rad] and the factor of its
-    variance per unit residual variance."""
-    k = 4 if hz > 0.0 else 2
-    normal, rhs = np.zeros((k, k)), np.zeros(k)
-    basis = np.zeros(k)
-    t_ref, y_ref = buf[2, 0], buf[1, 0]
+    and values) of y = m_pre [pre] + m_post [post] + a c + b d, the mode's basis c, d =
+    e^(-zeta w s) (cos w s, sin w s), s = t - (first post time), w = 2 pi ``hz`` (``hz`` 0: the
+    offsets alone). The offsets are profiled out (each window's means, ``window_moments``),
+    leaving a 2x2 normal system M [a, b] = r in the centred sums. Returns the residual sum of
+    squares, the step m_post - m_pre = dy - g . [a, b] [rad] (dy, g: the windows' differences in
+    the means of y and of c, d) and its variance per unit residual variance, 1/n_pre + 1/n_post
+    + g' M^-1 g."""
     w = 2.0 * math.pi * hz
-    yy = 0.0
-    for row in (0, 2):
-        for j in range(0, buf.shape[1], stride):
-            y = buf[row + 1, j] - y_ref
-            basis[0], basis[1] = row == 0, row == 2
-            if k == 4:
-                u = buf[row, j] - t_ref
-                e = math.exp(-zeta * w * u)
-                basis[2], basis[3] = e * math.cos(w * u), e * math.sin(w * u)
-            yy += y * y
-            for a in range(k):
-                rhs[a] += basis[a] * y
-                for b in range(k):
-                    normal[a, b] += basis[a] * basis[b]
-    solution = np.linalg.solve(normal, rhs)
-    inverse = np.linalg.inv(normal)
-    return (max(0.0, yy - dot(solution, rhs)), solution[1] - solution[0],
-            inverse[0, 0] + inverse[1, 1] - 2.0 * inverse[0, 1])
+    t_ref, y_ref = buf[2, 0], buf[1, 0]
+    n0, y0, c0, d0, yy0, cc0, dd0, cd0, yc0, yd0 = window_moments(buf[0], buf[1], t_ref, y_ref, w,
+                                                                  zeta, stride)
+    n1, y1, c1, d1, yy1, cc1, dd1, cd1, yc1, yd1 = window_moments(buf[2], buf[3], t_ref, y_ref, w,
+                                                                  zeta, stride)
+    rss, step, factor = yy0 + yy1, y1 - y0, 1.0 / n0 + 1.0 / n1
+    if hz <= 0.0:
+        return rss, step, factor
+    m_cc, m_dd, m_cd, r_c, r_d = cc0 + cc1, dd0 + dd1, cd0 + cd1, yc0 + yc1, yd0 + yd1
+    det = m_cc * m_dd - m_cd * m_cd
+    if not det > 1e-12 * (m_cc * m_dd):
+        return math.inf, step, math.inf
+    a, b = (m_dd * r_c - m_cd * r_d) / det, (m_cc * r_d - m_cd * r_c) / det
+    gc, gd = c1 - c0, d1 - d0
+    return (max(0.0, rss - a * r_c - b * r_d), step - a * gc - b * gd,
+            factor + (m_dd * gc * gc - 2.0 * m_cd * gc * gd + m_cc * gd * gd) / det)
 
 
-@njit(cache=True)
+@njit(**COMPILE)
 def bridge_offset(buf, hz: float, c) -> tuple[float, float]:
     """theta's coasting error over an outage at rest, measured by the ringing's continuity: S_i
     did not change (the joints rested), so the mean of theta - Q_i after the outage less its
@@ -286,7 +318,7 @@ def bridge_offset(buf, hz: float, c) -> tuple[float, float]:
     return delta, factor * best / max(1, samples - params) * colored
 
 
-@njit(cache=True)
+@njit(**COMPILE)
 def resolve_bridge(link, buf, count, c) -> None:
     """The bridge's window after the outage is full: take its measured coasting error out of
     theta when it is better known than the coast's own variance and consistent with it (a
@@ -307,14 +339,15 @@ def resolve_bridge(link, buf, count, c) -> None:
         count[UNBRIDGED] += 1
 
 
-@njit(cache=True)
+@njit(**COMPILE)
 def bridge_phase(link, count, sums, c, dt: float, gyro_ok: bool, at_rest: bool, size: int) -> None:
     """The outage bridge's phase before the frame's predict or coast (``track_bridge``): a gyro
     lost at rest after a full window at rest starts it; the joints moving ends it, the coasting
     variance handed back to P_tt (the pose, and with it S_i, may have changed); the gyro back
     either ends it (the coast too short to matter, ``coast_negligible``) or opens the window
     after the outage, the static stage's open window dropped (a mean over part of a period of
-    the ringing is biased)."""
+    the ringing is biased). A sample lost in that window is skipped (``track_bridge``); a gap
+    there long enough to coast off by more than a window's noise starts the outage over."""
     phase = link[BRIDGE]
     if (phase == PENDING or phase == COLLECTING) and not at_rest:
         link[P_TT] += link[COAST_VAR]
@@ -325,9 +358,12 @@ def bridge_phase(link, count, sums, c, dt: float, gyro_ok: bool, at_rest: bool, 
         link[BRIDGE] = PENDING
         link[BRIDGE_HZ] = ringing_hz(link)
     elif phase == COLLECTING and not gyro_ok:
-        link[BRIDGE] = PENDING
+        noise = static_noise(link[P_TT], c[RINGING_COLORED], c[DYNAMIC_REST2], link[RING_POWER])
+        if not coast_negligible(coast_variance(link, c, link[COAST_S] + dt), c[AVERAGE_S], noise, dt):
+            link[BRIDGE] = PENDING
     elif phase == PENDING and gyro_ok:
-        if coast_negligible(link, c, dt, link[RING_POWER]):
+        noise = static_noise(link[P_TT], c[RINGING_COLORED], c[DYNAMIC_REST2], link[RING_POWER])
+        if coast_negligible(link[COAST_VAR], c[AVERAGE_S], noise, dt):
             link[P_TT] += link[COAST_VAR]
             link[BRIDGE] = IDLE
         else:
@@ -336,30 +372,37 @@ def bridge_phase(link, count, sums, c, dt: float, gyro_ok: bool, at_rest: bool, 
             sums[:] = 0.0
 
 
-@njit(cache=True)
-def track_bridge(link, buf, count, c, t: float, y: float, gyro_ok: bool, at_rest: bool) -> None:
-    """After the frame's predict: theta - Q_i (``y``) at time ``t`` into the ring of the last
-    window at rest (no outage under way), or into the window after the outage, resolved when
-    full (``resolve_bridge``)."""
+@njit(**COMPILE, inline="always")
+def track_bridge(link, bridges, i: int, t: float, y: float, gyro_ok: bool, at_rest: bool) -> None:
+    """After the frame's predict: link i's theta - Q_i (``y``) at time ``t`` into the ring of the
+    last window at rest (no outage under way), or into the window after the outage
+    (``collect_bridge``). (Indexed, not a view of link i's samples, and inlined: it runs every
+    frame, and a call per frame and link is as costly as the link's arithmetic.)"""
     phase = link[BRIDGE]
-    size = buf.shape[1]
-    if phase == IDLE or phase == RESUMING:
+    if phase == COLLECTING:
+        if gyro_ok:
+            collect_bridge(link, bridges, i, t, y)
+    elif phase != PENDING:
         if not at_rest:
             link[BRIDGE_SAMPLES] = 0.0
         elif gyro_ok:
             j = int(link[BRIDGE_HEAD])
-            buf[0, j], buf[1, j] = t, y
-            link[BRIDGE_HEAD] = (j + 1) % size
-            link[BRIDGE_SAMPLES] = min(link[BRIDGE_SAMPLES] + 1.0, size)
-    elif phase == COLLECTING:
-        j = int(link[BRIDGE_POST])
-        buf[2, j], buf[3, j] = t, y
-        link[BRIDGE_POST] = j + 1
-        if j + 1 >= size:
-            resolve_bridge(link, buf, count, c)
+            bridges[i, 0, j], bridges[i, 1, j] = t, y
+            link[BRIDGE_HEAD] = j + 1 if j + 1 < bridges.shape[2] else 0
+            if link[BRIDGE_SAMPLES] < bridges.shape[2]:
+                link[BRIDGE_SAMPLES] += 1.0
 
 
-@njit(cache=True)
+@njit(**COMPILE)
+def collect_bridge(link, bridges, i: int, t: float, y: float) -> None:
+    """Link i's theta - Q_i (``y``) at time ``t`` into the window after the outage; ``frames``
+    resolves it at the end of the frame that fills it (``resolve_bridge``)."""
+    j = int(link[BRIDGE_POST])
+    bridges[i, 2, j], bridges[i, 3, j] = t, y
+    link[BRIDGE_POST] = j + 1
+
+
+@njit(**COMPILE)
 def dot(u, v) -> float:
     """u . v of two equally long vectors."""
     total = 0.0
@@ -368,7 +411,7 @@ def dot(u, v) -> float:
     return total
 
 
-@njit(cache=True)
+@njit(**COMPILE)
 def quadratic_form(cov, phi) -> float:
     """phi' cov phi."""
     total = 0.0
@@ -378,14 +421,14 @@ def quadratic_form(cov, phi) -> float:
     return total
 
 
-@njit(cache=True)
+@njit(**COMPILE)
 def link_step(links, coefs, all_sums, counts, bridges, i: int, c, t: float, dt: float, ok: bool,
               omega: float, fx: float, fy: float, a_joint: float, q_cum: float, qd_cum: float, phi,
               at_rest: bool) -> bool:
     """Both stages of link i for one frame, with the outage bridge; returns whether the
     accelerometer was used. (The loop passes whole arrays and an index: a row view per call costs
     more than the link's arithmetic.)"""
-    link, coef, sums, count, buf = links[i], coefs[i], all_sums[i], counts[i], bridges[i]
+    link, coef, sums, count = links[i], coefs[i], all_sums[i], counts[i]
     acc_ok = ok and math.isfinite(fx) and math.isfinite(fy) and (fx != 0.0 or fy != 0.0)
     gyro_ok = ok and math.isfinite(omega)
     count[INVALID] += not acc_ok
@@ -397,14 +440,14 @@ def link_step(links, coefs, all_sums, counts, bridges, i: int, c, t: float, dt: 
         link[THETA] = math.atan2(fx, fy)
         return True
     link[RUNNING_S] += dt
-    bridge_phase(link, count, sums, c, dt, gyro_ok, at_rest, buf.shape[1])
+    if not (gyro_ok and link[BRIDGE] == IDLE):  # (the common case, which changes nothing)
+        bridge_phase(link, count, sums, c, dt, gyro_ok, at_rest, bridges.shape[2])
     bridging = link[BRIDGE] == PENDING or link[BRIDGE] == COLLECTING
     if gyro_ok:
         predict(link, c, dt, omega, qd_cum)
     else:
         coast(link, c, dt, qd_cum, not bridging)
-    track_bridge(link, buf, count, c, t, link[THETA] - q_cum, gyro_ok, at_rest)
-    bridging = link[BRIDGE] == PENDING or link[BRIDGE] == COLLECTING
+    track_bridge(link, bridges, i, t, link[THETA] - q_cum, gyro_ok, at_rest)
     if not acc_ok:
         return False
     r = (c[ACC_VAR] + c[RINGING_COLORED] * link[DIST2]
@@ -421,12 +464,12 @@ def link_step(links, coefs, all_sums, counts, bridges, i: int, c, t: float, dt: 
     # window after its start (the window before is its own start-up transient); not while an
     # outage is being bridged, nor in the rest of the window it was bridged in
     if at_rest and link[RUNNING_S] >= c[AVERAGE_S] and link[BRIDGE] == IDLE:
-        r_static = static_noise(link, c, ringing2)
+        r_static = static_noise(link[P_TT], c[RINGING_COLORED], c[DYNAMIC_REST2], ringing2)
         # theta's coasting error not yet corrected is common to every window after a gap, so
         # no average removes it: theta - Q measures S again once it is below a window's noise;
         # until then the accelerometer's own inclination does (a sample the gate let through),
         # with its noise, the unmodelled accelerations and the ringing
-        if coast_negligible(link, c, dt, ringing2):
+        if coast_negligible(link[COAST_VAR], c[AVERAGE_S], r_static, dt):
             accumulate_static(sums, residual, r_static, phi)
         elif used:
             offset = math.atan2(fx, fy) - link[THETA]
@@ -436,7 +479,7 @@ def link_step(links, coefs, all_sums, counts, bridges, i: int, c, t: float, dt: 
     return used
 
 
-@njit(cache=True)
+@njit(**COMPILE)
 def close_block(links, coef, coef_cov, sums, clock, window_q0, c, t: float, phi, q,
                 predicted_out) -> None:
     """Predict the static stage per link (random walk over the block, faster while the joints
@@ -479,7 +522,7 @@ def close_block(links, coef, coef_cov, sums, clock, window_q0, c, t: float, phi,
         window_q0[:] = q
 
 
-@njit(cache=True)
+@njit(**COMPILE)
 def output(links, c, used, values_out, valid_out, k: int, settled: bool) -> None:
     """Row k of the outputs, ``values_out`` (3, T, n) inclination, deflection and its 1-sigma
     [rad] and ``valid_out`` (T, n): dq_i = S_i - S_{i-1} (eq 4 at the static equilibrium);
@@ -497,7 +540,7 @@ def output(links, c, used, values_out, valid_out, k: int, settled: bool) -> None
         valid_out[k, i] = used[i] and links[i, STARTED] != 0.0 and settled
 
 
-@njit(cache=True)
+@njit(**COMPILE)
 def broken_chain(dt: float, q, q_prev, qd, c) -> bool:
     """Whether the step from the last frame breaks the gyro's chain: a gap in time (longer than
     ``gap_s``) or a pose jump (a joint moved by more than its rate explains plus ``jump_rad``)."""
@@ -509,7 +552,7 @@ def broken_chain(dt: float, q, q_prev, qd, c) -> bool:
     return False
 
 
-@njit(cache=True)
+@njit(**COMPILE)
 def restart(links, sums, clock, window_q0, q, q_prev, t: float, dt: float, c) -> None:
     """After a broken chain: every link restarts from its accelerometer with theta's variance as
     at the start, its coasting and averaging window dropped (they span the gap); the static
@@ -537,7 +580,7 @@ def restart(links, sums, clock, window_q0, q, q_prev, t: float, dt: float, c) ->
         sums[i] = 0.0
 
 
-@njit(cache=True)
+@njit(**COMPILE)
 def pose_features(q, phi) -> None:
     """phi = [cos Q_1 .. cos Q_n, sin Q_1 .. sin Q_n] with Q_j = q_1 + .. + q_j of one frame's
     joint angles q (n,) [rad], into ``phi``."""
@@ -549,7 +592,7 @@ def pose_features(q, phi) -> None:
         phi[n + j] = math.sin(total)
 
 
-@njit(cache=True)
+@njit(**COMPILE)
 def frames(t, ok, q, qd, qdd, gyro, acc, geometry, links, coef, coef_cov, sums, clock, window_q0,
            q_prev, counts, bridges, c, values_out, valid_out, record, hist_coef, hist_cov,
            hist_predicted, frame_block, frame_phi) -> int:
@@ -596,6 +639,10 @@ def frames(t, ok, q, qd, qdd, gyro, acc, geometry, links, coef, coef_cov, sums, 
                                 signals[A_JOINT, i], q_cum, qd_cum, phi, at_rest)
         for i in range(n):
             links[i, STATIC] = dot(coef[i], phi)
+            # (here, not in link_step: the fit's code there would keep link_step from being
+            # inlined, which costs a fifth of the loop's speed)
+            if links[i, BRIDGE] == COLLECTING and links[i, BRIDGE_POST] >= bridges.shape[2]:
+                resolve_bridge(links[i], bridges[i], counts[i], c)
         if record:
             frame_block[k] = blocks
             frame_phi[k] = phi

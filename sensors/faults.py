@@ -5,11 +5,12 @@ except the encoder samples an ``EncoderSilence`` withholds (a link that went qui
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
-from flexsag.estimation.interface import Frame
+from flexsag.estimation.interface import Frame, FrameBatch
 from flexsag.estimation.specs import STIM300
 from flexsag.sensors.source import LoopSource, SourceBlock
 
@@ -162,3 +163,15 @@ class FaultySource:
         for fault in self.faults:
             fault.inject(r, frame.t, self._held)
         return Frame(r.t, r.q, frame.qd, frame.qdd, r.gyro, r.acc, r.valid)
+
+
+def imu_outage(batch: FrameBatch, link: int, start_s: float, stop_s: float) -> FrameBatch:
+    """``batch`` with IMU ``link``'s (1-based) gyro and accelerometer NaN, flagged valid, for
+    ``start_s <= t < stop_s``: an ``ImuFault`` of kind ``nan`` on a recorded batch."""
+    ImuFault(link, start_s, stop_s, "nan")  # checks the window
+    if not 1 <= link <= batch.gyro.shape[1]:
+        raise ValueError(f"link: expected 1..{batch.gyro.shape[1]}, got {link!r}")
+    out = (batch.t >= start_s) & (batch.t < stop_s)
+    gyro, acc = batch.gyro.copy(), batch.acc.copy()
+    gyro[out, link - 1] = acc[out, link - 1] = np.nan
+    return dataclasses.replace(batch, gyro=gyro, acc=acc)

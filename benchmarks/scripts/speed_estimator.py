@@ -2,11 +2,15 @@
 against VQF's ``updateBatch`` per link-sample, timed alternately in the same process.
 
     python benchmarks/scripts/speed_estimator.py [--estimator kalman ...] [--seconds 30] [--compile]
+                                                 [--bridge]
 
 Targets (issues 2, 4, 5 and 16): complementary update <= 30 us, run >= 2 x VQF; kalman update
 <= 15 us, run >= 1 x VQF (about 1 M frames/s here); smoother update <= 250 us, run >= 120 k
 frames/s. ``--compile`` measures the Kalman recursion's first call in a fresh Python, once with
 an empty numba cache (the compile) and once with the cache it left (every later process).
+``--bridge`` times the Kalman filter's frames through an IMU outage at rest on the shipped
+``paper-sim-1s``: the frame that resolves the outage bridge (``kalman_frames.bridge_offset``)
+against the median frame.
 Best of the alternating rounds (``benchmarks.runner.best_times``): the machine is shared.
 """
 
@@ -24,9 +28,11 @@ import numpy as np
 
 from flexsag import estimation
 from flexsag.benchmarks.runner import best_times, vqf_update_batch
+from flexsag.benchmarks.shipped import datasets_dir
 from flexsag.controller.scenarios import paper_move
 from flexsag.estimation.interface import FrameBatch
 from flexsag.estimation.kinematics import imu_angular_rate, imu_specific_force
+from flexsag.sensors.faults import imu_outage
 from flexsag.sensors.plant.mechanics import paper_mechanics
 from flexsag.sensors.recording import load
 
@@ -71,6 +77,23 @@ def compile_seconds() -> tuple[float, float]:
                                           capture_output=True, text=True).stdout) for _ in range(2))
 
 
+def bridge_frame_us(rounds: int = 3) -> tuple[float, float, int]:
+    """The Kalman filter's streaming ``update`` on the shipped ``paper-sim-1s`` with link 2's
+    IMU out for 0.5 s at 5 s (the arm at rest, ringing), best of ``rounds`` per frame: the
+    median frame's wall time and the slowest frame's [us], and the outages one run bridged."""
+    rec = load(datasets_dir() / "paper-sim-1s")
+    frames = list(imu_outage(rec.frame_batch(), 2, 5.0, 5.5))
+    best = np.full(len(frames), np.inf)
+    for _ in range(rounds):
+        est = estimation.create("kalman", rec.robot)
+        for k, frame in enumerate(frames):
+            start = time.perf_counter()
+            est.update(frame)
+            best[k] = min(best[k], time.perf_counter() - start)
+    bridged = int(est.diagnostics["bridged_outages"].sum())
+    return float(np.median(best)) * 1e6, float(best.max()) * 1e6, bridged
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--estimator", nargs="+", default=sorted(estimation.available()),
@@ -83,6 +106,8 @@ def main(argv: list[str] | None = None) -> int:
                         "all its frames) - e.g. datasets/paper-exp-5s, with ringing")
     parser.add_argument("--compile", action="store_true",
                         help="also measure the Kalman recursion's compile and cached first call")
+    parser.add_argument("--bridge", action="store_true",
+                        help="also time the Kalman filter's frame that bridges an IMU outage")
     args = parser.parse_args(argv)
     if args.recording:
         rec = load(args.recording)
@@ -113,6 +138,10 @@ def main(argv: list[str] | None = None) -> int:
         cold, warm = compile_seconds()
         print(f"kalman built and first run in a fresh Python: {cold:.2f} s with an empty numba "
               f"cache (compile), {warm:.2f} s with the cache")
+    if args.bridge:
+        median_us, max_us, bridged = bridge_frame_us()
+        print(f"kalman through an IMU outage at rest ({bridged} bridged): median frame "
+              f"{median_us:.1f} us, the frame that resolves the bridge {max_us:.0f} us")
     return 0
 
 

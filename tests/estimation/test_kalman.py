@@ -15,6 +15,7 @@ from flexsag.estimation.kalman import (
     rts_random_walk,
 )
 from flexsag.estimation.specs import G0_M_S2
+from flexsag.sensors.faults import imu_outage
 from flexsag.sensors.recording import load
 from tests.conftest import DATASETS, once_per_session
 from tests.estimation.test_complementary import damaged
@@ -223,19 +224,11 @@ def test_a_long_imu_outage_while_moving_or_ringing_is_recovered():
     clean = KalmanEstimator(recording.robot).run(fb)
     differences = []
     for start_s in (2.5, 5.0, 6.0, 8.0, 10.0):
-        holed = KalmanEstimator(recording.robot).run(imu_out(fb, 1, start_s))
+        holed = KalmanEstimator(recording.robot).run(imu_outage(fb, 2, start_s, start_s + 0.5))
         assert holed.valid[-1].all()
         differences.append(holed.deflection[-1] - clean.deflection[-1])
     rms = np.sqrt(np.mean(np.square(np.array(differences)[:, 1:])))  # links 2 and 3 (eq 4)
     assert np.degrees(rms) < 3e-3, (np.degrees(rms) * 1e3, np.degrees(differences) * 1e3)
-
-
-def imu_out(fb, link: int, start_s: float, duration_s: float = 0.5):
-    """``fb`` with link ``link``'s gyro and accelerometer NaN for ``duration_s`` from ``start_s``."""
-    out = (fb.t >= start_s) & (fb.t < start_s + duration_s)
-    gyro, acc = fb.gyro.copy(), fb.acc.copy()
-    gyro[out, link] = acc[out, link] = np.nan
-    return dataclasses.replace(fb, gyro=gyro, acc=acc)
 
 
 def test_an_imu_outage_at_rest_is_bridged_and_keeps_the_ringing_out_of_theta():
@@ -248,7 +241,7 @@ def test_an_imu_outage_at_rest_is_bridged_and_keeps_the_ringing_out_of_theta():
     fb = recording.frame_batch()
     clean = KalmanEstimator(recording.robot).run(fb)
     est = KalmanEstimator(recording.robot)
-    holed = est.run(imu_out(fb, 1, 5.0))
+    holed = est.run(imu_outage(fb, 2, 5.0, 5.5))
     assert list(est.diagnostics["bridged_outages"]) == [0, 1, 0]
     assert list(est.diagnostics["unbridged_outages"]) == [0, 0, 0]
     after = fb.t >= 6.0
@@ -266,7 +259,7 @@ def test_an_imu_outage_the_joints_move_in_is_not_bridged():
     onsets = np.flatnonzero(np.diff(metrics.windows(fb.t, fb.qd).motion.astype(int)) == 1) + 1
     clean = KalmanEstimator(recording.robot).run(fb)
     est = KalmanEstimator(recording.robot)
-    holed = est.run(imu_out(fb, 1, fb.t[onsets[1]] - 0.2))
+    holed = est.run(imu_outage(fb, 2, fb.t[onsets[1]] - 0.2, fb.t[onsets[1]] + 0.3))
     assert list(est.diagnostics["unbridged_outages"]) == [0, 1, 0]
     assert list(est.diagnostics["bridged_outages"]) == [0, 0, 0]
     off = holed.deflection[-1] - clean.deflection[-1]

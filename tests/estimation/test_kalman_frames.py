@@ -10,6 +10,9 @@ from filterpy.kalman import ExtendedKalmanFilter
 from flexsag.estimation import kalman_frames as F
 from flexsag.estimation.interface import Estimates
 from flexsag.estimation.kalman import KalmanEstimator, frame_constants
+from flexsag.sensors.faults import imu_outage
+from flexsag.sensors.recording import load
+from tests.conftest import DATASETS
 from tests.estimation.test_complementary import damaged
 
 
@@ -133,18 +136,26 @@ def test_the_bridge_takes_out_only_a_step_its_coast_explains(paper_exp, step_rad
         assert link[F.THETA] == 0.5 and link[F.P_TT] == 1e-8 + 1e-6
         assert link[F.BRIDGE] == F.IDLE and count[F.UNBRIDGED] == 1 and count[F.BRIDGED] == 0
 
-def test_compiled_loop_equals_its_python_source(paper_exp, monkeypatch):
+
+@pytest.mark.parametrize("case", ["start-up", "outage"])
+def test_compiled_loop_equals_its_python_source(paper_exp, monkeypatch, case):
     """The machine code and the Python it was compiled from give the same numbers on damaged
-    frames (NaN, invalid, zero force) through start-up, gating, block closes and smoothing."""
-    fb = damaged(paper_exp.frame_batch().slice(0, 3000))
-    compiled = KalmanEstimator(paper_exp.robot).run(fb, smooth=True)
-    for name in ("frames", "link_step", "close_block", "output", "predict", "coast", "accelerometer_update",
-                 "track_disturbance", "track_ringing", "accumulate_static", "quadratic_form",
-                 "pose_features", "dot", "specific_force_model", "specific_force_jacobian",
-                 "bridge_phase", "track_bridge", "resolve_bridge", "bridge_offset", "bridge_fit",
-                 "static_noise", "coast_negligible", "ringing_hz"):
+    frames (NaN, invalid, zero force): through start-up, gating, block closes and smoothing;
+    and through an IMU outage at rest on a ringing arm, bridged although 5 % of the samples
+    after it are lost too."""
+    if case == "start-up":
+        recording, fb = paper_exp, damaged(paper_exp.frame_batch().slice(0, 3000))
+    else:
+        recording = load(DATASETS / "paper-sim-1s")
+        fb = damaged(imu_outage(recording.frame_batch().slice(4000, 9000), 2, 3.6, 3.8))
+    est = KalmanEstimator(recording.robot)
+    compiled = est.run(fb, smooth=True)
+    assert est.diagnostics["bridged_outages"].sum() == (case == "outage")
+    compiled_functions = [name for name, value in vars(F).items()
+                          if getattr(getattr(value, "py_func", None), "__module__", None) == F.__name__]
+    for name in compiled_functions:
         monkeypatch.setattr(F, name, getattr(F, name).py_func)
-    python = KalmanEstimator(paper_exp.robot).run(fb, smooth=True)
+    python = KalmanEstimator(recording.robot).run(fb, smooth=True)
     for field in ("inclination", "deflection", "deflection_std"):
         np.testing.assert_allclose(getattr(compiled, field), getattr(python, field), rtol=0, atol=1e-12)
     np.testing.assert_array_equal(compiled.valid, python.valid)
