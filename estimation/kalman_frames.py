@@ -261,8 +261,8 @@ def bridge_fit(buf, hz: float, zeta: float, stride: int) -> tuple[float, float, 
     and values) of y = m_pre [pre] + m_post [post] + a c + b d, the mode's basis c, d =
     e^(-zeta w s) (cos w s, sin w s), s = t - (first post time), w = 2 pi ``hz`` (``hz`` 0: the
     offsets alone). The offsets are profiled out (each window's means, ``window_moments``),
-    leaving a 2x2 normal system M [a, b] = r in the centred sums. Returns the residual sum of
-    squares, the step m_post - m_pre = dy - g . [a, b] [rad] (dy, g: the windows' differences in
+    leaving a 2x2 normal system M (a, b) = r in the centred sums. Returns the residual sum of
+    squares, the step m_post - m_pre = dy - g . (a, b) [rad] (dy, g: the windows' differences in
     the means of y and of c, d) and its variance per unit residual variance, 1/n_pre + 1/n_post
     + g' M^-1 g."""
     w = 2.0 * math.pi * hz
