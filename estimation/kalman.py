@@ -20,6 +20,10 @@ Two stages per link i (IMU i on link i), run for every frame:
    phi = [cos Q_1 .. cos Q_n, sin Q_1 .. sin Q_n] (Q_k = q_1 + .. + q_k). ``estimation.statics``
    gives the prior mean of a_i from the robot's mechanics (zero without them); a linear Kalman
    filter refines a_i (a slow random walk) from theta_i (stage 1) - Q_i while the joints rest,
+   every link's a_i in one state: what the pose model leaves out drifts per deflection
+   dq_j = S_j - S_{j-1} with the pose, so S_i = dq_1 + .. + dq_i shares its drift with the
+   links before it (``kalman_frames.walk``), and a measurement on one link corrects the others'
+   share;
    averaged over ``static_average_s``, with the ringing as coloured noise of the power the
    residual shows around its slow mean. theta_i - Q_i is not taken in while theta's coasting
    error (from a gap in the gyro) that the accelerometer has not yet corrected exceeds a
@@ -39,10 +43,13 @@ Two stages per link i (IMU i on link i), run for every frame:
    deflection dominates theta_i - Q_i and the pose model alone carries S: it does not lag
    behind a move, and what is learned at one pose carries to the next. An accelerometer bias
    shifts theta_i by a function of cos/sin of the link's own angle, so it is absorbed in a_i and
-   stays indistinguishable from deflection: the output variance carries its turn-on floor.
+   stays indistinguishable from deflection. The gain is set without it; the 1-sigma is that of
+   the actual error, the bias' turn-on spread included (``kalman_frames.error_update``): all of
+   it at the poses measured, less at a pose not yet measured, to which the coefficients carry
+   only the part of the bias that the poses measured share with it.
 
-Output dq_i = S_i - S_{i-1} (eq 4 at the static equilibrium) with deflection_std from var S of
-both links plus the accelerometer turn-on floor of both.
+Output dq_i = S_i - S_{i-1} (eq 4 at the static equilibrium) with deflection_std from the actual
+error covariance of a_i - a_{i-1} at the pose.
 
 Why this form: filterpy's ``KalmanFilter`` implements exactly these predict/update equations
 (the tests check one step against it), but its general matrix code costs tens of microseconds
@@ -53,7 +60,9 @@ A UKF gains nothing here: the measurement is smooth and the EKF's linearisation 
 1e-3 rad is ~1e-7 rad.
 ``run(..., smooth=True)`` adds a Rauch-Tung-Striebel backward pass over the static stage's
 blocks (the random walk's transition is the identity and has no control input, so the pass is
-the textbook one; the tests check it against filterpy's ``rts_smoother``). Stage 1 is not
+the textbook one; the tests check it against filterpy's ``rts_smoother``); its 1-sigma is the
+filter model's with the bias' whole floor on each IMU, as once the record's poses are measured
+(the backward pass of ``error_update``'s analysis is not done). Stage 1 is not
 smoothed: its control input (the gyro) is what filterpy's smoother would drop, and the static
 deflection, not the inclination, is the output that matters.
 """
@@ -119,19 +128,26 @@ class KalmanParams(LinkModel, ImuNoise):
     more) first."""
     static_residual_rad: float = 2e-4
     """The same for a calibrated description (``RobotModel.calibration``: ``flexsag calibrate``'s,
-    or the rig as it is) [rad]: what the small-deflection model leaves out at a pose it has not
-    seen, its second-order terms (0.1-0.6 mrad RMS in S over the shipped rig's joint ranges,
-    0.06-0.4 beyond what the features absorb). The accelerometer bias, which the coefficients
-    absorb at the poses they are measured at, is not among them: at every pose the output's floor
-    carries it. Looser, the coefficients that the poses before a fast move leave open follow the
-    ringing's first windows after it, and the 1-sigma says degrees where the estimate is
-    hundredths of a degree off."""
-    static_pose_rad_sqrt_s: float = 2e-4
-    """Drift density of the static coefficients per unit joint speed [rad/sqrt(s) per rad/s]:
-    what the pose model leaves out changes with the pose. Here that is its second-order terms
-    alone, since the mechanics' error at a pose not yet seen is in the coefficients' prior
-    (``static_model_error``); a 90 deg move in 1 s opens each by 0.37 mrad. (The smoother's walk
-    of the same name also carries the mechanics' error.)"""
+    or the rig as it is) [rad], per coefficient of each deflection dq_j, S_i's prior the sum of
+    links 1 .. i's as the walk's is (``kalman_frames.walk``): what the small-deflection model
+    leaves out at a pose it has not seen, its second-order terms (0.1-0.6 mrad RMS in S over the
+    shipped rig's joint ranges, 0.06-0.4 beyond what the features absorb). The accelerometer
+    bias, which the coefficients absorb at the poses they are measured at, is not among them: the
+    1-sigma carries it (``kalman_frames.error_update``). Looser, the coefficients that the poses
+    before a fast move leave open follow the ringing's first windows after it, and the 1-sigma
+    says degrees where the estimate is hundredths of a degree off."""
+    static_pose_rad_sqrt_s: float = 1e-4
+    """Drift density of each deflection's static coefficients per unit joint speed [rad/sqrt(s)
+    per rad/s] (``kalman_frames.walk``: S_i sums the drifts of links 1 .. i): what the pose
+    model leaves out changes with the pose. Here that is its second-order terms alone, since the
+    mechanics' error at a pose not yet seen is in the coefficients' prior
+    (``static_model_error``). One joint's 90 deg move in 1 s opens each deflection by about
+    0.32 mrad (18 mdeg), S_3 by 0.55 mrad; over the shipped moves of 90 deg in 1-2 s the rig's
+    second-order terms change by up to 13 mdeg per deflection and 13-28 mdeg in S_3
+    (``statics.static_shape``, order 2 against order 1;
+    ``test_the_pose_walk_covers_the_second_order_change_of_the_shipped_moves``). Twice as loose,
+    and each S walking on its own, the 1-sigma after ``fast-joint3``'s move was twice the error.
+    (The smoother's walk of the same name also carries the mechanics' error.)"""
     static_rw_rad_sqrt_s: float = 1e-6
     """Drift density of the static coefficients at rest (creep, temperature) [rad/sqrt(s)]."""
     static_block_s: float = 0.01
@@ -161,7 +177,8 @@ class KalmanState:
     """Snapshot: last time stamp; per link (arrays over links) the started flag, the time since
     it started, theta, gyro bias, the 2x2 covariance as [P_tt, P_tb, P_bb] (n, 3), the static
     residual's slow mean and ringing power, the accelerometer disturbance power; the static
-    coefficients (n, 2n), their covariance (n, 2n, 2n), the last S and var S; per link the
+    coefficients (n, 2n), their joint covariance (2n^2, 2n^2; ``kalman_frames``), the last S and
+    the pose model's variance of the deflection; per link the
     dynamic rate at the last gyro sample, its mean square, the time coasted and theta's coasting
     variance not yet corrected, the outage bridge's phase, samples held, ring head, samples after
     the outage and frequency searched about [Hz] (``kalman_frames.track_bridge``); the open block's
@@ -181,8 +198,9 @@ class KalmanState:
     disturbance2: np.ndarray
     coef: np.ndarray
     coef_cov: np.ndarray
+    error_cov: np.ndarray
     static: np.ndarray
-    static_var: np.ndarray
+    deflection_var: np.ndarray
     dynamic_rate: np.ndarray
     dynamic_rate_power: np.ndarray
     coast_s: np.ndarray
@@ -204,7 +222,7 @@ class KalmanState:
 
 _LINK_FIELDS = {"started": F.STARTED, "running_s": F.RUNNING_S, "theta": F.THETA, "bias": F.BIAS,
                 "ringing_mean": F.RING_MEAN, "ringing_power": F.RING_POWER,
-                "disturbance2": F.DIST2, "static": F.STATIC, "static_var": F.STATIC_VAR,
+                "disturbance2": F.DIST2, "static": F.STATIC, "deflection_var": F.DEFLECTION_VAR,
                 "dynamic_rate": F.RATE_DYN, "dynamic_rate_power": F.RATE_POWER, "coast_s": F.COAST_S,
                 "coast_var": F.COAST_VAR, "bridge_phase": F.BRIDGE, "bridge_samples": F.BRIDGE_SAMPLES,
                 "bridge_head": F.BRIDGE_HEAD, "bridge_post": F.BRIDGE_POST, "bridge_hz": F.BRIDGE_HZ}
@@ -212,7 +230,8 @@ _LINK_FIELDS = {"started": F.STARTED, "running_s": F.RUNNING_S, "theta": F.THETA
 _P_COLUMNS = [F.P_TT, F.P_TB, F.P_BB]
 _CLOCK_FIELDS = {"t_prev": F.T_PREV, "block_t0": F.BLOCK_T0, "block_speed2_dt": F.BLOCK_SPEED2_DT,
                  "window_t0": F.WINDOW_T0, "valid_from": F.VALID_FROM}
-_ARRAY_FIELDS = {"coef": "_coef", "coef_cov": "_coef_cov", "window_q0": "_window_q0",
+_ARRAY_FIELDS = {"coef": "_coef", "coef_cov": "_coef_cov", "error_cov": "_error_cov",
+                 "window_q0": "_window_q0",
                  "q_prev": "_q_prev", "block_sums": "_sums", "bridge": "_bridge"}
 """KalmanState fields held as arrays of their own, by attribute."""
 
@@ -236,6 +255,7 @@ class KalmanEstimator(Estimator):
         self._constants = frame_constants(params, robot.gravity_m_s2, ts)
         self._geometry = geometry(robot, params.compensate)
         self._coef_prior, self._coef_prior_cov = static_prior(robot, params)
+        self._bias_var = (params.acc_bias_m_s2 / robot.gravity_m_s2) ** 2
         self._counts = np.zeros((self.n, F.COUNTS), np.int64)
         self._bridge_size = max(2, round(params.static_average_s / ts))
         self._rejected = 0
@@ -261,6 +281,7 @@ class KalmanEstimator(Estimator):
         self._clock = np.array([-math.inf, -math.inf, 0.0, -math.inf, -math.inf])
         self._coef = self._coef_prior.copy()
         self._coef_cov = self._coef_prior_cov.copy()
+        self._error_cov = error_prior(self._coef_prior_cov, n, self._bias_var)
         self._window_q0 = np.zeros(n)
         self._q_prev = np.zeros(n)
         self._sums = np.zeros((n, 2 + 2 * n))
@@ -318,17 +339,18 @@ class KalmanEstimator(Estimator):
         of blocks recorded."""
         record = history is not None
         return F.frames(t, ok, q, qd, qdd, gyro, acc, self._geometry, self._links, self._coef,
-                        self._coef_cov, self._sums, self._clock, self._window_q0, self._q_prev,
-                        self._counts, self._bridge, self._constants, values, valid, record,
+                        self._coef_cov, self._error_cov, self._sums, self._clock, self._window_q0,
+                        self._q_prev, self._counts, self._bridge, self._constants, values, valid, record,
                         *(history if record else self._no_history))
 
     def _history(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
         """Room for the static blocks' record over frames ``t``: coefficients, covariances and
         predicted covariances per block, each frame's block index and pose features."""
         n, m = self.n, 2 * self.n
+        size = n * m
         blocks = int(min(t.size, (t[-1] - t[0]) / self.params.static_block_s + 2)) if t.size else 0
-        return (np.empty((blocks, n, m)), np.empty((blocks, n, m, m)), np.empty((blocks, n, m, m)),
-                np.empty(t.size, np.int64), np.empty((t.size, m)))
+        return (np.empty((blocks, n, m)), np.empty((blocks, size, size)),
+                np.empty((blocks, size, size)), np.empty(t.size, np.int64), np.empty((t.size, m)))
 
     def update(self, frame: Frame) -> Estimate:
         """Process one frame (streaming, causal)."""
@@ -336,7 +358,7 @@ class KalmanEstimator(Estimator):
         values, valid = np.empty((3, 1, self.n)), np.zeros((1, self.n), bool)
         if not frame.t > self._clock[F.T_PREV]:
             self._rejected += 1
-            F.output(self._links, self._constants, valid[0], values, valid, 0, False)
+            F.output(self._links, valid[0], values, valid, 0, False)
         else:
             self._frames(np.array([frame.t]), *(np.ascontiguousarray(x)[None] for x in (
                 frame.valid, frame.q, frame.qd, frame.qdd, frame.gyro, frame.acc)), values, valid)
@@ -360,20 +382,20 @@ class KalmanEstimator(Estimator):
         incl, deflection, std = values
         if smooth and blocks:
             deflection, std = smooth_static(*(h[:blocks] for h in history[:3]), *history[3:],
-                                            self._constants[F.FLOOR_VAR])
+                                            self._bias_var)
         return Estimates(fb.t, incl, deflection, std, valid)
 
 
 def frame_constants(params: KalmanParams, g_m_s2: float, sample_period_s: float) -> np.ndarray:
     """The constants the compiled recursion reads, in ``kalman_frames.CONSTANT_NAMES`` order: the
-    white accelerometer variance per sample, the coloured-noise factors 2 tau / T_s, the gate,
-    the bias floor's variance [rad^2] and the squared noise densities."""
+    white accelerometer variance per sample, the coloured-noise factors 2 tau / T_s, the gate and
+    the squared noise densities."""
     p = params
     values = {
         "g": g_m_s2, "acc_var": p.acc_vrw_m_s_sqrt_s**2 / sample_period_s,
         "colored": 2.0 * p.colored_time_s / sample_period_s,
         "ringing_colored": 2.0 * p.ringing_correlation_s / sample_period_s,
-        "gate": float(chi2.ppf(p.gate_probability, 2)), "floor_var": (p.acc_bias_m_s2 / g_m_s2) ** 2,
+        "gate": float(chi2.ppf(p.gate_probability, 2)),
         "arw2": p.gyro_arw_rad_sqrt_s**2, "bias_rw2": p.gyro_bias_rw_rad_s_sqrt_s**2,
         "coast2": p.coast_rad_sqrt_s**2, "coast_hold_s": p.coast_hold_s,
         "compensation_error": p.compensation_error,
@@ -389,21 +411,40 @@ def frame_constants(params: KalmanParams, g_m_s2: float, sample_period_s: float)
 
 
 def static_prior(robot: RobotModel, params: KalmanParams) -> tuple[np.ndarray, np.ndarray]:
-    """Prior mean (n, 2n) and covariance (n, 2n, 2n) of the static coefficients a_i on
-    phi = [cos Q, sin Q]: the closed-form sag of ``estimation.statics`` with the relative error
-    its description states (``statics.sag_relative_sigma``) when the robot has mechanics; beyond
-    it ``static_initial_rad`` on every coefficient, or ``static_residual_rad`` for a calibrated
+    """Prior mean (n, 2n) and joint covariance (2n^2, 2n^2), the links uncorrelated, of the
+    static coefficients a_i on phi = [cos Q, sin Q]: the closed-form sag of
+    ``estimation.statics`` with the relative error its description states
+    (``statics.sag_relative_sigma``) when the robot has mechanics; beyond it
+    ``static_initial_rad`` on every coefficient, or ``static_residual_rad`` for a calibrated
     description with mechanics."""
-    n = robot.n_links
-    mean = np.zeros((n, 2 * n))
-    var = np.full((n, 2 * n), params.static_initial_rad**2)
+    n, m = robot.n_links, 2 * robot.n_links
+    mean = np.zeros((n, m))
+    var = np.full((n, m), params.static_initial_rad**2)
+    chain = 0.0
     if robot.mechanics is not None:
         A = sag_matrix(robot)
         mean[:, :n] = A
         if robot.calibration is not None:
-            var = np.full((n, 2 * n), params.static_residual_rad**2)
+            var[:] = 0.0
+            chain = params.static_residual_rad**2
         var[:, :n] += (sag_relative_sigma(robot, params.static_model_error) * A) ** 2
-    return mean, np.array([np.diag(v) for v in var])
+    cov = np.diag(var.ravel())
+    F.walk(cov, n, m, m, chain, 0.0)
+    return mean, cov
+
+
+def error_prior(coef_cov: np.ndarray, n: int, bias_var: float) -> np.ndarray:
+    """The actual error covariance at the start (``kalman_frames.error_update``): the
+    coefficients' prior ``coef_cov`` (n m, n m) and, uncorrelated with it, each IMU's
+    accelerometer bias over g, ``bias_var`` [rad^2] on each of its two in-plane axes."""
+    m = len(coef_cov) // n
+    row = m + 2
+    out = np.zeros((n * row, n * row))
+    index = (np.arange(n)[:, None] * row + np.arange(m)).ravel()
+    out[np.ix_(index, index)] = coef_cov
+    for i in range(n):
+        out[i * row + m, i * row + m] = out[i * row + m + 1, i * row + m + 1] = bias_var
+    return out
 
 
 def rts_random_walk(coef: np.ndarray, cov: np.ndarray,
@@ -423,16 +464,25 @@ def rts_random_walk(coef: np.ndarray, cov: np.ndarray,
 def smooth_static(coef: np.ndarray, cov: np.ndarray, predicted: np.ndarray, frame_block: np.ndarray,
                   phi: np.ndarray, floor_var: float) -> tuple[np.ndarray, np.ndarray]:
     """Smoothed deflection dq (T, n) and its 1-sigma from the static blocks' filtered history
-    (coef (B, n, m), cov and predicted cov (B, n, m, m)), each frame's block index (T,) and its
-    pose features phi (T, m): each frame takes the smoothed coefficients of the block it was
-    averaged into (the open last block: the last closed one)."""
-    n = coef.shape[1]
-    a_s, P_s = np.empty_like(coef), np.empty_like(cov)
-    for i in range(n):
-        a_s[:, i], P_s[:, i] = rts_random_walk(coef[:, i], cov[:, i], predicted[:, i])
-    index = np.minimum(frame_block, len(coef) - 1)
-    static = np.einsum("tm,tim->ti", phi, a_s[index])
-    var = np.einsum("tm,timk,tk->ti", phi, P_s[index], phi) + floor_var
+    (coef (B, n, m), joint cov and predicted cov (B, n m, n m)), each frame's block index (T,)
+    and its pose features phi (T, m): each frame takes the smoothed coefficients of the block it
+    was averaged into (the open last block: the last closed one); the 1-sigma is the filter
+    model's with the accelerometer bias' whole floor on each IMU."""
+    blocks, n, m = coef.shape
+    a_s, P_s = rts_random_walk(coef.reshape(blocks, n * m), cov, predicted)
+    index = np.minimum(frame_block, blocks - 1)
+    static = np.einsum("tm,tim->ti", phi, a_s.reshape(blocks, n, m)[index])
+    var = np.einsum("tm,timk,tk->ti", phi, deflection_blocks(P_s, n, m)[index], phi)
     parent = np.concatenate([np.zeros((len(phi), 1)), static[:, :-1]], axis=1)
-    parent_var = np.concatenate([np.zeros((len(phi), 1)), var[:, :-1]], axis=1)
-    return static - parent, np.sqrt(var + parent_var)
+    floor = np.where(np.arange(n) > 0, 2.0, 1.0) * floor_var
+    return static - parent, np.sqrt(var + floor)
+
+
+def deflection_blocks(cov: np.ndarray, n: int, m: int) -> np.ndarray:
+    """Covariances (B, n, m, m) of a_i - a_{i-1} (link 1: a_1) from joint ones (B, n m, n m)."""
+    blocks = cov.reshape(len(cov), n, m, n, m)
+    own = np.einsum("biaic->biac", blocks)
+    out = own.copy()
+    below = np.einsum("biaic->biac", blocks[:, 1:, :, :-1, :])  # cov(a_i, a_{i-1})
+    out[:, 1:] += own[:, :-1] - below - below.transpose(0, 1, 3, 2)
+    return out

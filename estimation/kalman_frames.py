@@ -15,13 +15,19 @@ State layout (float64 arrays owned by ``KalmanEstimator``):
 
 - ``links`` (n, LINK_COLUMNS): per link the columns named below (theta [rad], gyro bias [rad/s],
   the 2x2 covariance P_tt, P_tb, P_bb, the static residual's slow mean and ringing power
-  [rad, rad^2], the accelerometer disturbance power [(m/s^2)^2], the last S and var S
-  [rad, rad^2], the time since the link's filter started [s], started (0/1), the dynamic rate
-  at the last gyro sample and its mean square [rad/s, (rad/s)^2], the time the link has coasted
-  without its gyro [s] and the part of P_tt that coasting added and the accelerometer has not
-  yet removed [rad^2]; the outage bridge's phase (``IDLE`` ..), its pre-outage samples held and
-  their ring's head, its post-outage samples, and the ringing's frequency it searches about [Hz]);
-- ``coef`` (n, 2n), ``coef_cov`` (n, 2n, 2n): the static coefficients and their covariance;
+  [rad, rad^2], the accelerometer disturbance power [(m/s^2)^2], the last S [rad] and the
+  pose model's variance of the link's deflection dq_i = S_i - S_{i-1} [rad^2], the time since
+  the link's filter started [s], started (0/1), the dynamic rate at the last gyro sample and its
+  mean square [rad/s, (rad/s)^2], the time the link has coasted without its gyro [s] and the
+  part of P_tt that coasting added and the accelerometer has not yet removed [rad^2]; the outage
+  bridge's phase (``IDLE`` ..), its pre-outage samples held and their ring's head, its
+  post-outage samples, and the ringing's frequency it searches about [Hz]);
+- ``coef`` (n, m), m = 2n: the static coefficients a_i of S_i = a_i . phi; ``coef_cov``
+  (n m, n m): their joint covariance as the filter models it, link i's at rows and columns
+  i m .. i m + m - 1 (``walk``), without the accelerometer biases, which the coefficients absorb;
+- ``error_cov`` (n (m + 2), n (m + 2)): the actual covariance of the coefficients' error and of
+  each IMU's accelerometer bias over g on its two in-plane axes [rad^2], link i's at rows and
+  columns i (m + 2) .. i (m + 2) + m + 1 (``error_update``);
 - ``sums`` (n, 2 + 2n): the open averaging window's [sum w, sum w e, sum w phi];
 - ``clock`` (CLOCK_SIZE,): last stamp, block start, speed^2 dt over the block, window start, and
   the time before which the estimates are invalid after a break in the stream [s];
@@ -44,7 +50,7 @@ from numba import njit
 
 from flexsag.estimation.link_signals import A_JOINT, FX, FY, OMEGA, SIGNALS, frame_signals
 
-THETA, BIAS, P_TT, P_TB, P_BB, RING_MEAN, RING_POWER, DIST2, STATIC, STATIC_VAR, RUNNING_S, \
+THETA, BIAS, P_TT, P_TB, P_BB, RING_MEAN, RING_POWER, DIST2, STATIC, DEFLECTION_VAR, RUNNING_S, \
     STARTED, RATE_DYN, RATE_POWER, COAST_S, COAST_VAR, BRIDGE, BRIDGE_SAMPLES, BRIDGE_HEAD, \
     BRIDGE_POST, BRIDGE_HZ = range(21)
 LINK_COLUMNS = 21
@@ -68,13 +74,13 @@ BRIDGE_FINE = 41
 BRIDGE_ZETAS = (0.0, 0.005, 0.01, 0.02, 0.04)
 """Damping ratios the bridge's fine search tries (a structure's first mode: 0.5-4 %)."""
 
-CONSTANT_NAMES = ("g", "acc_var", "colored", "ringing_colored", "gate", "floor_var", "arw2",
+CONSTANT_NAMES = ("g", "acc_var", "colored", "ringing_colored", "gate", "arw2",
                   "bias_rw2", "coast2", "coast_hold_s", "compensation_error", "disturbance_time_s",
                   "ringing_mean_s", "ringing_power_s", "dynamic_rest2", "static_rw2",
                   "static_pose2", "static_rest_speed_rad_s", "static_block_s",
                   "static_average_s", "downweighted", "gap_s", "jump_rad", "theta_initial_var",
                   "bridge_gate")
-(G, ACC_VAR, COLORED, RINGING_COLORED, GATE, FLOOR_VAR, ARW2, BIAS_RW2, COAST2, COAST_HOLD, COMP_ERROR,
+(G, ACC_VAR, COLORED, RINGING_COLORED, GATE, ARW2, BIAS_RW2, COAST2, COAST_HOLD, COMP_ERROR,
  DISTURBANCE_TIME, RING_MEAN_S, RING_POWER_S, DYNAMIC_REST2, STATIC_RW2, STATIC_POSE2,
  REST_SPEED, BLOCK_S, AVERAGE_S, DOWNWEIGHTED, GAP_S, JUMP_RAD,
  THETA_INITIAL_VAR, BRIDGE_GATE) = range(len(CONSTANT_NAMES))
@@ -404,20 +410,10 @@ def collect_bridge(link, bridges, i: int, t: float, y: float) -> None:
 
 @njit(**COMPILE)
 def dot(u, v) -> float:
-    """u . v of two equally long vectors."""
+    """u . v over the length of v (u may be longer)."""
     total = 0.0
-    for k in range(u.size):
+    for k in range(v.size):
         total += u[k] * v[k]
-    return total
-
-
-@njit(**COMPILE)
-def quadratic_form(cov, phi) -> float:
-    """phi' cov phi."""
-    total = 0.0
-    for a in range(phi.size):
-        for b in range(phi.size):
-            total += phi[a] * cov[a, b] * phi[b]
     return total
 
 
@@ -480,12 +476,103 @@ def link_step(links, coefs, all_sums, counts, bridges, i: int, c, t: float, dt: 
 
 
 @njit(**COMPILE)
-def close_block(links, coef, coef_cov, sums, clock, window_q0, c, t: float, phi, q,
+def walk(coef_cov, n: int, m: int, row: int, pose_var: float, rest_var: float) -> None:
+    """The static coefficients' random walk over one block into a joint covariance whose links
+    take ``row`` rows each, their m coefficients first (``coef_cov``, ``error_cov``; the biases
+    are constant): with the pose, each link's deflection dq_j = S_j - S_{j-1} drifts by
+    ``pose_var`` per coefficient, independently of the others, so S_i, their sum over j <= i,
+    shares min(i, k) of those drifts with S_k (what the small-deflection model leaves out
+    accrues along the chain); at rest, each S drifts on its own by ``rest_var`` (creep,
+    temperature) [rad^2]."""
+    for i in range(n):
+        for k in range(n):
+            var = (min(i, k) + 1) * pose_var + (rest_var if i == k else 0.0)
+            for a in range(m):
+                coef_cov[i * row + a, k * row + a] += var
+
+
+@njit(**COMPILE)
+def static_update(coef, coef_cov, i: int, h, innovation: float, r: float, gain) -> None:
+    """The linear Kalman update of every link's coefficients ``coef`` (n, m) with link i's
+    window: its mean residual ``innovation`` of h . a_i [rad], of variance ``r`` [rad^2]; the
+    gain (n m) into ``gain``. The walk correlates the links (``walk``), so link i's measurement
+    also corrects the others."""
+    row = h.size
+    size = coef_cov.shape[0]
+    ph = np.zeros(size)
+    for a in range(size):
+        for b in range(row):
+            ph[a] += coef_cov[a, i * row + b] * h[b]
+    gain_denominator = r
+    for b in range(row):
+        gain_denominator += h[b] * ph[i * row + b]
+    flat = coef.reshape(size)
+    for a in range(size):
+        gain[a] = ph[a] / gain_denominator
+        flat[a] += gain[a] * innovation
+    for a in range(size):
+        for b in range(size):
+            coef_cov[a, b] -= gain[a] * ph[b]
+
+
+@njit(**COMPILE)
+def error_update(error_cov, gain, i: int, h, own_cos: float, own_sin: float, r: float) -> None:
+    """The actual error covariance ``error_cov`` (``kalman_frames`` layout) through one update of
+    the static stage with the filter's ``gain`` (n m) on link i's window. The window's mean is
+    h . a_i + (b_x cos theta_i - b_y sin theta_i) / g + noise of variance ``r``, theta_i's
+    cosine and sine ``own_cos`` and ``own_sin``, but the gain was set without the bias
+    (``coef_cov``), so the coefficients absorb it: e <- e + gain (w . [e, beta] + noise), w the
+    measurement's row (-h on a_i, the bias' two on its own). This is the sensitivity analysis
+    of a filter that leaves a state out (Gelb, *Applied Optimal Estimation*, ch. 7): the estimate
+    is the filter's, its 1-sigma what its error is. After a move to a pose not yet measured that
+    is less than the bias' whole floor: the coefficients carry there only the part of the bias
+    that the poses measured share with it."""
+    m = h.size
+    n = gain.size // m
+    row = m + 2
+    size = error_cov.shape[0]
+    g = np.zeros(size)
+    for k in range(n):
+        for a in range(m):
+            g[k * row + a] = gain[k * m + a]
+    w = np.zeros(size)
+    for a in range(m):
+        w[i * row + a] = -h[a]
+    w[i * row + m] = own_cos
+    w[i * row + m + 1] = -own_sin
+    ew = error_cov @ w
+    s = w @ ew + r
+    for a in range(size):
+        for b in range(size):
+            error_cov[a, b] += g[a] * ew[b] + ew[a] * g[b] + s * g[a] * g[b]
+
+
+@njit(**COMPILE)
+def deflection_variance(error_cov, phi, i: int) -> float:
+    """The variance of link i's deflection dq_i = (a_i - a_{i-1}) . phi [rad^2] from the actual
+    error covariance (link 1: S_1's)."""
+    m = phi.size
+    own, parent = i * (m + 2), (i - 1) * (m + 2)
+    total = 0.0
+    for a in range(m):
+        for b in range(m):
+            block = error_cov[own + a, own + b]
+            if i:
+                block += (error_cov[parent + a, parent + b] - error_cov[own + a, parent + b]
+                          - error_cov[parent + a, own + b])
+            total += phi[a] * block * phi[b]
+    return total
+
+
+@njit(**COMPILE)
+def close_block(links, coef, coef_cov, error_cov, sums, clock, window_q0, c, t: float, phi, q,
                 predicted_out) -> None:
-    """Predict the static stage per link (random walk over the block, faster while the joints
-    move); once the averaging window is full, the linear Kalman update with its averaged
-    measurement; refresh the output variance at the current pose. ``predicted_out`` (n, m, m)
-    receives the covariances before the update (for the backward pass).
+    """Predict the static stage (``walk`` over the block, faster while the joints move); once
+    the averaging window is full, the linear Kalman update with each link's averaged
+    measurement (``static_update``) and the actual error covariance through it
+    (``error_update``); refresh the output variances at the current pose from the latter.
+    ``predicted_out`` (n m, n m) receives the covariance before the update (for the backward
+    pass).
 
     A window over which the encoders moved faster than ``static_rest_speed_rad_s`` is not
     used even if the reference rested (a compensation controller slewing the joints): the
@@ -495,26 +582,29 @@ def close_block(links, coef, coef_cov, sums, clock, window_q0, c, t: float, phi,
     full = window_s >= c[AVERAGE_S] - 0.5 * c[BLOCK_S]
     moved = np.max(np.abs(q - window_q0))
     resting = moved <= c[REST_SPEED] * window_s
-    q_rw = c[STATIC_RW2] * (t - clock[BLOCK_T0]) + c[STATIC_POSE2] * clock[BLOCK_SPEED2_DT]
-    m = phi.size
-    for i in range(links.shape[0]):
-        cov = coef_cov[i]
-        for a in range(m):
-            cov[a, a] += q_rw
-        predicted_out[i] = cov
-        if full:
+    n, m = links.shape[0], phi.size
+    pose_var = c[STATIC_POSE2] * clock[BLOCK_SPEED2_DT]
+    rest_var = c[STATIC_RW2] * (t - clock[BLOCK_T0])
+    walk(coef_cov, n, m, m, pose_var, rest_var)
+    walk(error_cov, n, m, m + 2, pose_var, rest_var)
+    predicted_out[:] = coef_cov
+    if full:
+        window_coef = coef.copy()  # the coefficients the window's residuals were taken with
+        gain = np.empty(n * m)
+        for i in range(n):
             # (a window an outage is under way in is cut short: its mean over part of a
             # period of the ringing is biased)
             if sums[i, 0] > 0.0 and resting and links[i, BRIDGE] == IDLE:
                 h = sums[i, 2:] / sums[i, 0]
-                ph = cov @ h
-                gain = ph / (h @ ph + 1.0 / sums[i, 0])
-                coef[i] += gain * (sums[i, 1] / sums[i, 0])
-                cov -= np.outer(gain, ph)
+                innovation = sums[i, 1] / sums[i, 0] - dot(coef[i] - window_coef[i], h)
+                static_update(coef, coef_cov, i, h, innovation, 1.0 / sums[i, 0], gain)
+                error_update(error_cov, gain, i, h, math.cos(links[i, THETA]),
+                             math.sin(links[i, THETA]), 1.0 / sums[i, 0])
             sums[i] = 0.0
             if links[i, BRIDGE] == RESUMING:
                 links[i, BRIDGE] = IDLE
-        links[i, STATIC_VAR] = quadratic_form(cov, phi)
+    for i in range(n):
+        links[i, DEFLECTION_VAR] = deflection_variance(error_cov, phi, i)
     clock[BLOCK_T0] = t
     clock[BLOCK_SPEED2_DT] = 0.0
     if full:
@@ -523,20 +613,17 @@ def close_block(links, coef, coef_cov, sums, clock, window_q0, c, t: float, phi,
 
 
 @njit(**COMPILE)
-def output(links, c, used, values_out, valid_out, k: int, settled: bool) -> None:
+def output(links, used, values_out, valid_out, k: int, settled: bool) -> None:
     """Row k of the outputs, ``values_out`` (3, T, n) inclination, deflection and its 1-sigma
-    [rad] and ``valid_out`` (T, n): dq_i = S_i - S_{i-1} (eq 4 at the static equilibrium);
-    variance of both S plus the accelerometer-bias floor of both; valid where the link has
-    started and used its sample, and, after a break in the stream, once an averaging window has
-    passed (``restart``)."""
-    floor = c[FLOOR_VAR]
+    [rad] and ``valid_out`` (T, n): dq_i = S_i - S_{i-1} (eq 4 at the static equilibrium) with
+    its variance (``deflection_variance``); valid where the link has started and used its
+    sample, and, after a break in the stream, once an averaging window has passed
+    (``restart``)."""
     for i in range(links.shape[0]):
-        parent, parent_var = 0.0, 0.0
-        if i:
-            parent, parent_var = links[i - 1, STATIC], links[i - 1, STATIC_VAR] + floor
+        parent = links[i - 1, STATIC] if i else 0.0
         values_out[0, k, i] = links[i, THETA]
         values_out[1, k, i] = links[i, STATIC] - parent
-        values_out[2, k, i] = math.sqrt(links[i, STATIC_VAR] + floor + parent_var)
+        values_out[2, k, i] = math.sqrt(links[i, DEFLECTION_VAR])
         valid_out[k, i] = used[i] and links[i, STARTED] != 0.0 and settled
 
 
@@ -593,8 +680,8 @@ def pose_features(q, phi) -> None:
 
 
 @njit(**COMPILE)
-def frames(t, ok, q, qd, qdd, gyro, acc, geometry, links, coef, coef_cov, sums, clock, window_q0,
-           q_prev, counts, bridges, c, values_out, valid_out, record, hist_coef, hist_cov,
+def frames(t, ok, q, qd, qdd, gyro, acc, geometry, links, coef, coef_cov, error_cov, sums, clock,
+           window_q0, q_prev, counts, bridges, c, values_out, valid_out, record, hist_coef, hist_cov,
            hist_predicted, frame_block, frame_phi) -> int:
     """Every frame k of the arrays (T,) / (T, n) / (T, n, 3) in order: the link signals
     (``link_signals.frame_signals`` with the robot's ``geometry`` table), both stages per link,
@@ -629,7 +716,7 @@ def frames(t, ok, q, qd, qdd, gyro, acc, geometry, links, coef, coef_cov, sums, 
             clock[BLOCK_T0] = clock[WINDOW_T0] = t[k]
             window_q0[:] = q[k]
             for i in range(n):
-                links[i, STATIC_VAR] = quadratic_form(coef_cov[i], phi)
+                links[i, DEFLECTION_VAR] = deflection_variance(error_cov, phi, i)
         q_cum = qd_cum = 0.0
         for i in range(n):
             q_cum += q[k, i]
@@ -647,12 +734,12 @@ def frames(t, ok, q, qd, qdd, gyro, acc, geometry, links, coef, coef_cov, sums, 
             frame_block[k] = blocks
             frame_phi[k] = phi
         if t[k] - clock[BLOCK_T0] >= c[BLOCK_S]:
-            close_block(links, coef, coef_cov, sums, clock, window_q0, c, t[k], phi, q[k],
-                        predicted)
+            close_block(links, coef, coef_cov, error_cov, sums, clock, window_q0, c, t[k], phi,
+                        q[k], predicted)
             if record:
                 hist_coef[blocks] = coef
                 hist_cov[blocks] = coef_cov
                 hist_predicted[blocks] = predicted
                 blocks += 1
-        output(links, c, used, values_out, valid_out, k, t[k] >= clock[VALID_FROM])
+        output(links, used, values_out, valid_out, k, t[k] >= clock[VALID_FROM])
     return blocks

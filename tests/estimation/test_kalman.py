@@ -7,6 +7,7 @@ from filterpy.kalman import KalmanFilter, rts_smoother
 from flexsag import estimation
 from flexsag.benchmarks import metrics
 from flexsag.benchmarks.scripts.honest_sigma import rest_windows, settled_normalised_errors
+from flexsag.estimation import statics
 from flexsag.estimation.interface import Estimates
 from flexsag.estimation.kalman import (
     KalmanEstimator,
@@ -150,8 +151,12 @@ def test_smoothing_lowers_the_error_and_its_sigma(paper_exp_unbiased):
     before = fb.t < 9.0  # rest before and during the move: the smoother knows the later rest
     rms = lambda e: np.sqrt(np.mean((e.deflection[before] - truth[before]) ** 2, axis=0))  # noqa: E731
     assert np.all(rms(smoothed) < rms(forward)), (rms(smoothed), rms(forward))
-    # (forward holds var S over a block, the smoother evaluates it per frame)
-    assert np.all(smoothed.deflection_std <= forward.deflection_std * (1 + 1e-3))
+    # (forward holds var S over a block, the smoother evaluates it per frame.) Settled, both have
+    # absorbed the bias at the pose; before, the forward 1-sigma is the actual error's of an
+    # estimate that has not yet absorbed all of it (``kalman_frames.error_update``, 0.3-3 % and at
+    # the first window a third below the smoothed one, which the later poses' bias enters)
+    settled = metrics.windows(fb.t, fb.qd).settled
+    assert np.all(smoothed.deflection_std[settled] <= forward.deflection_std[settled] * (1 + 1e-3))
     np.testing.assert_array_equal(smoothed.inclination, forward.inclination)
 
 
@@ -192,6 +197,31 @@ def test_deflection_std_is_consistent_over_seeds(fresh_paper_sims):
                         for rec in fresh_paper_sims])
     nees = np.sqrt(np.mean(z**2, axis=0))
     assert np.all((nees > 0.5) & (nees < 2.0)), nees
+
+
+def test_the_pose_walk_covers_the_second_order_change_of_the_shipped_moves():
+    """What the pose walk stands for (``KalmanParams.static_pose_rad_sqrt_s``): the change, from
+    the first pose of each shipped flexible recording to its last, of the small-deflection
+    model's second-order error (the static shape with its loads on the deflected arm against the
+    first-order one, ``statics.static_shape``) on each deflection, against the 1-sigma the walk
+    opens over the recording's motion. Measured: 0-11 mdeg against 6-19, at most 1.08 sigma
+    (``paper-exp-5s``: the walk grows with the speed, the change does not). Within 2 sigma
+    everywhere, and the walk not so loose that even the largest change is below half of it
+    (before issue 37 each S walked on its own, twice as fast: 12-53 mdeg per deflection)."""
+    def second_order(robot, q):
+        exact, linear = (statics.static_shape(robot, q, order=k) for k in (2, 1))
+        return statics.imu_deflection(robot, exact) - statics.imu_deflection(robot, linear)
+
+    ratios = []
+    for name in FLEXIBLE:
+        recording = load(DATASETS / name)
+        robot, fb = recording.robot, recording.frame_batch()
+        change = second_order(robot, fb.q[-1]) - second_order(robot, fb.q[0])
+        speed2_dt = np.sum(np.sum(fb.qd[1:] ** 2, axis=1) * np.diff(fb.t))
+        walk = KalmanParams().static_pose_rad_sqrt_s * np.sqrt(robot.n_links * speed2_dt)
+        ratios.append(np.abs(change) / walk)
+    ratios = np.array(ratios)
+    assert np.all(ratios <= 2.0) and ratios.max() >= 0.5, dict(zip(FLEXIBLE, ratios.round(2), strict=True))
 
 
 @pytest.mark.accuracy

@@ -16,6 +16,32 @@ from tests.conftest import DATASETS
 from tests.estimation.test_complementary import damaged
 
 
+def test_error_update_is_the_covariance_of_the_errors_it_propagates():
+    """``error_update`` against the errors themselves: 200 000 draws of the coefficients' errors
+    and the biases from a covariance, put through one update of link 2 with a gain set without
+    the bias (e <- e + gain (-h . e_2 + g_b . beta + noise)); their sample covariance matches
+    the propagated one within its sampling error."""
+    rng = np.random.default_rng(7)
+    n, m = 3, 6
+    row, size = m + 2, 3 * (m + 2)
+    root = rng.normal(size=(size, size)) * 1e-4
+    cov = root @ root.T
+    gain, h = rng.normal(size=n * m) * 0.3, rng.normal(size=m)
+    theta, r = 0.7, 2e-9
+    draws = rng.multivariate_normal(np.zeros(size), cov, size=200_000)
+    noise = rng.normal(scale=math.sqrt(r), size=len(draws))
+    i = 1
+    measured = (-draws[:, i * row:i * row + m] @ h + draws[:, i * row + m] * math.cos(theta)
+                - draws[:, i * row + m + 1] * math.sin(theta) + noise)
+    coefficients = np.concatenate([np.arange(k * row, k * row + m) for k in range(n)])
+    after = draws.copy()
+    after[:, coefficients] += measured[:, None] * gain[None, :]
+    propagated = cov.copy()
+    F.error_update(propagated, gain, i, h, math.cos(theta), math.sin(theta), r)
+    scale = np.sqrt(np.outer(np.diag(propagated), np.diag(propagated)))
+    np.testing.assert_allclose(np.cov(after.T) / scale, propagated / scale, atol=0.02)
+
+
 def test_one_step_equals_filterpy_ekf(paper_exp):
     """Predict with the gyro as control input, update with the 2-vector specific force: the same
     numbers through filterpy's ExtendedKalmanFilter."""
