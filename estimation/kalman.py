@@ -142,8 +142,8 @@ class KalmanParams(LinkModel, ImuNoise):
     model leaves out changes with the pose. Here that is its second-order terms alone, since the
     mechanics' error at a pose not yet seen is in the coefficients' prior
     (``static_model_error``). One joint's 90 deg move in 1 s opens each deflection by about
-    0.32 mrad (18 mdeg), S_3 by 0.55 mrad; over the shipped moves of 90 deg in 1-2 s the rig's
-    second-order terms change by up to 13 mdeg per deflection and 13-28 mdeg in S_3
+    0.32 mrad (18 mdeg), S_3 by 0.55 mrad; over the shipped recordings' moves the rig's
+    second-order terms change by up to 11 mdeg per deflection and 8-25 mdeg in S_3
     (``statics.static_shape``, order 2 against order 1;
     ``test_the_pose_walk_covers_the_second_order_change_of_the_shipped_moves``). Twice as loose,
     and each S walking on its own, the 1-sigma after ``fast-joint3``'s move was twice the error.
