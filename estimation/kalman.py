@@ -178,7 +178,7 @@ class KalmanState:
     it started, theta, gyro bias, the 2x2 covariance as [P_tt, P_tb, P_bb] (n, 3), the static
     residual's slow mean and ringing power, the accelerometer disturbance power; the static
     coefficients (n, 2n), their joint covariance (2n^2, 2n^2; ``kalman_frames``), the last S and
-    the pose model's variance of the deflection; per link the
+    the variance of the deflection; per link the
     dynamic rate at the last gyro sample, its mean square, the time coasted and theta's coasting
     variance not yet corrected, the outage bridge's phase, samples held, ring head, samples after
     the outage and frequency searched about [Hz] (``kalman_frames.track_bridge``); the open block's
@@ -411,12 +411,13 @@ def frame_constants(params: KalmanParams, g_m_s2: float, sample_period_s: float)
 
 
 def static_prior(robot: RobotModel, params: KalmanParams) -> tuple[np.ndarray, np.ndarray]:
-    """Prior mean (n, 2n) and joint covariance (2n^2, 2n^2), the links uncorrelated, of the
-    static coefficients a_i on phi = [cos Q, sin Q]: the closed-form sag of
+    """Prior mean (n, 2n) and joint covariance (2n^2, 2n^2) of the static coefficients a_i on
+    phi = [cos Q, sin Q]: the closed-form sag of
     ``estimation.statics`` with the relative error its description states
     (``statics.sag_relative_sigma``) when the robot has mechanics; beyond it
-    ``static_initial_rad`` on every coefficient, or ``static_residual_rad`` for a calibrated
-    description with mechanics."""
+    ``static_initial_rad`` on every coefficient, the links uncorrelated, or for a calibrated
+    description with mechanics ``static_residual_rad`` per deflection, S_i's the sum of links
+    1 .. i's (``kalman_frames.walk``)."""
     n, m = robot.n_links, 2 * robot.n_links
     mean = np.zeros((n, m))
     var = np.full((n, m), params.static_initial_rad**2)

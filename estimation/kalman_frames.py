@@ -410,9 +410,9 @@ def collect_bridge(link, bridges, i: int, t: float, y: float) -> None:
 
 @njit(**COMPILE)
 def dot(u, v) -> float:
-    """u . v over the length of v (u may be longer)."""
+    """u . v of two equally long vectors."""
     total = 0.0
-    for k in range(v.size):
+    for k in range(u.size):
         total += u[k] * v[k]
     return total
 
